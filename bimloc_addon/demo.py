@@ -1,0 +1,50 @@
+"""``demo``: the whole pipeline on the built-in synthetic scene, ending with a table of what it measured.
+
+Each step is a function ``step(ctx) -> dict`` of figures (name -> value); steps run in order, and a step
+that raises stops the demo with its error. ``ctx`` carries the output folder and what earlier steps made.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+
+def add_arguments(p):
+    p.add_argument("--out", default="out/demo", help="output folder (default: out/demo)")
+    p.add_argument("--seed", type=int, default=0)
+
+
+def step_camera(ctx) -> dict:
+    """The paper's CCTV lens: how consistent its stated fields of view are."""
+    from .camera import fov_consistency
+
+    rep = fov_consistency(1920, 1080, 47.0, 27.0, 61.0)
+    return {"VFOV implied by HFOV 47° (stated 27°)": f"{rep['fov_deg_from_first']['vfov']:.2f}°",
+            "DFOV implied by HFOV 47° (stated 61°)": f"{rep['fov_deg_from_first']['dfov']:.2f}°"}
+
+
+STEPS = [
+    ("camera model", step_camera),
+]
+
+
+def run(args) -> int:
+    from .progress import ProgressLine
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    ctx = {"out": out, "seed": args.seed, "progress": ProgressLine()}
+    rows = []
+    for name, step in STEPS:
+        t0 = time.perf_counter()
+        print(f"== {name}", flush=True)
+        figures = step(ctx) or {}
+        dt = time.perf_counter() - t0
+        rows.append((name, f"{dt:.1f} s", ""))
+        rows += [("", "", f"{k}: {v}") for k, v in figures.items()]
+    width = max(len(r[0]) for r in rows)
+    print("\nBIMLoc demo — results under", out)
+    for name, dt, fig in rows:
+        print(f"  {name.ljust(width)}  {dt:>7}  {fig}")
+    return 0

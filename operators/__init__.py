@@ -1,0 +1,1 @@
+"""Blender operators: read properties, call the engine, write datablocks (through ``convert``)."""

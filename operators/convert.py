@@ -1,0 +1,162 @@
+"""The Blender boundary: engine data (numpy, Intrinsics, poses) <-> Blender datablocks.
+
+The only place that knows Blender's camera convention (looks along -Z, +Y up):
+``T_blender = T_wc @ diag(1, -1, -1, 1)``. World coordinates in Blender are BIM coordinates minus the
+scene's false origin (``scene["bimloc_false_origin"]``, metres), so that large site coordinates keep
+their precision in Blender's single-precision matrices; the engine keeps float64 BIM coordinates.
+"""
+
+from __future__ import annotations
+
+import bpy
+import numpy as np
+from mathutils import Matrix
+
+from ..bimloc_addon.camera import Intrinsics
+
+CV_TO_BLENDER_CAMERA = np.diag([1.0, -1.0, -1.0, 1.0])
+SENSOR_WIDTH_MM = 36.0
+
+
+# --- false origin -----------------------------------------------------------------------------------
+def false_origin(scene) -> np.ndarray:
+    return np.asarray(scene.get("bimloc_false_origin", (0.0, 0.0, 0.0)), dtype=np.float64)
+
+
+def set_false_origin(scene, origin) -> None:
+    scene["bimloc_false_origin"] = [float(v) for v in origin]
+
+
+# --- poses ------------------------------------------------------------------------------------------
+def blender_matrix_from_pose(T_wc: np.ndarray, scene=None, camera: bool = True) -> Matrix:
+    """Object matrix_world for a pose in the BIM frame; ``camera`` flips OpenCV to Blender camera axes."""
+    T = np.array(T_wc, dtype=np.float64)
+    if camera:
+        T = T @ CV_TO_BLENDER_CAMERA
+    if scene is not None:
+        T[:3, 3] -= false_origin(scene)
+    return Matrix(T.tolist())
+
+
+def pose_from_blender_matrix(M, scene=None, camera: bool = True) -> np.ndarray:
+    """Inverse of blender_matrix_from_pose (scale is removed for cameras)."""
+    T = np.array(M, dtype=np.float64)
+    if scene is not None:
+        T[:3, 3] += false_origin(scene)
+    if camera:
+        R = T[:3, :3] / np.linalg.norm(T[:3, :3], axis=0)
+        T[:3, :3] = R
+        T = T @ CV_TO_BLENDER_CAMERA
+    return T
+
+
+# --- cameras ----------------------------------------------------------------------------------------
+def apply_intrinsics(cam, scene, intr: Intrinsics) -> None:
+    """Set Blender camera data and the scene's render size so Blender projects like ``intr``'s pinhole.
+
+    Horizontal sensor fit; fx != fy becomes a pixel aspect; the principal point becomes shift_x/shift_y
+    (in units of the image width, as Blender defines them). Distortion is not representable here.
+    """
+    r = scene.render
+    r.resolution_x, r.resolution_y, r.resolution_percentage = intr.width, intr.height, 100
+    ycor = intr.fx / intr.fy  # Blender: pixel_aspect_y / pixel_aspect_x
+    if ycor >= 1.0:
+        r.pixel_aspect_x, r.pixel_aspect_y = 1.0, ycor
+    else:
+        r.pixel_aspect_x, r.pixel_aspect_y = 1.0 / ycor, 1.0
+    cam.type = "PERSP"
+    cam.sensor_fit = "HORIZONTAL"
+    cam.sensor_width = SENSOR_WIDTH_MM
+    cam.lens = intr.fx * SENSOR_WIDTH_MM / intr.width
+    # Pixel-centre convention: pixel (0, 0)'s centre is 0.5 px in from the image's top-left corner.
+    cam.shift_x = (intr.width / 2.0 - (intr.cx + 0.5)) / intr.width
+    cam.shift_y = ((intr.cy + 0.5) - intr.height / 2.0) * ycor / intr.width
+
+
+def intrinsics_from_camera(cam, scene) -> Intrinsics:
+    """The pinhole Intrinsics that a Blender camera and the scene's render settings describe."""
+    r = scene.render
+    w = r.resolution_x * r.resolution_percentage // 100
+    h = r.resolution_y * r.resolution_percentage // 100
+    ycor = r.pixel_aspect_y / r.pixel_aspect_x
+    if cam.sensor_fit == "AUTO":  # Blender: sensor_width, fitted to the larger aspect-corrected side
+        sensor = cam.sensor_width
+        horizontal = w * r.pixel_aspect_x >= h * r.pixel_aspect_y
+    else:
+        horizontal = cam.sensor_fit == "HORIZONTAL"
+        sensor = cam.sensor_width if horizontal else cam.sensor_height
+    viewfac = w if horizontal else ycor * h
+    fx = cam.lens * viewfac / sensor
+    fy = fx / ycor
+    cx = w / 2.0 - cam.shift_x * viewfac - 0.5
+    cy = h / 2.0 + cam.shift_y * viewfac / ycor - 0.5
+    return Intrinsics(w, h, fx, fy, cx, cy)
+
+
+def new_camera_object(name: str, intr: Intrinsics, T_wc: np.ndarray, scene, collection=None):
+    """Create (not link unless ``collection`` is given) a camera object at a pose with the intrinsics."""
+    cam = bpy.data.cameras.new(name)
+    apply_intrinsics(cam, scene, intr)
+    obj = bpy.data.objects.new(name, cam)
+    obj.matrix_world = blender_matrix_from_pose(T_wc, scene)
+    obj["bimloc_intrinsics"] = [intr.width, intr.height, intr.fx, intr.fy, intr.cx, intr.cy]
+    if collection is not None:
+        collection.objects.link(obj)
+    return obj
+
+
+def intrinsics_of_object(obj, scene) -> Intrinsics:
+    """Intrinsics stored on a BIMLoc camera, else derived from the Blender camera data."""
+    stored = obj.get("bimloc_intrinsics")
+    if stored is not None and len(stored) == 6:
+        w, h, fx, fy, cx, cy = stored
+        return Intrinsics(int(w), int(h), fx, fy, cx, cy)
+    return intrinsics_from_camera(obj.data, scene)
+
+
+# --- collections ------------------------------------------------------------------------------------
+def ensure_collection(name: str, parent=None):
+    """The child collection ``name`` of ``parent`` (scene collection if None), created when missing."""
+    parent = parent or bpy.context.scene.collection
+    coll = parent.children.get(name)
+    if coll is None:
+        coll = bpy.data.collections.new(name)
+        parent.children.link(coll)
+    return coll
+
+
+# --- meshes -----------------------------------------------------------------------------------------
+def mesh_from_arrays(name: str, vertices: np.ndarray, faces: np.ndarray, offset=None):
+    """A mesh datablock from Nx3 float64 vertices (minus ``offset``) and Mx3 int triangles."""
+    v = np.asarray(vertices, dtype=np.float64)
+    if offset is not None:
+        v = v - np.asarray(offset, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int32).reshape(-1, 3)
+    mesh = bpy.data.meshes.new(name)
+    mesh.vertices.add(len(v))
+    mesh.vertices.foreach_set("co", v.astype(np.float32).ravel())
+    mesh.loops.add(3 * len(f))
+    mesh.loops.foreach_set("vertex_index", f.ravel())
+    mesh.polygons.add(len(f))
+    mesh.polygons.foreach_set("loop_start", np.arange(0, 3 * len(f), 3, dtype=np.int32))
+    mesh.update(calc_edges=True)
+    mesh.validate(clean_customdata=False)
+    return mesh
+
+
+def mesh_world_vertices(obj, scene=None) -> np.ndarray:
+    """Object vertices in the BIM frame (float64), false origin added back."""
+    me = obj.data
+    co = np.empty(3 * len(me.vertices), dtype=np.float32)
+    me.vertices.foreach_get("co", co)
+    M = np.array(obj.matrix_world, dtype=np.float64)
+    out = co.reshape(-1, 3).astype(np.float64) @ M[:3, :3].T + M[:3, 3]
+    if scene is not None:
+        out += false_origin(scene)
+    return out
+
+
+# --- images -----------------------------------------------------------------------------------------
+def load_image(path: str, check_existing: bool = True):
+    """A Blender image datablock for a file on disk (reused when already loaded)."""
+    return bpy.data.images.load(str(path), check_existing=check_existing)

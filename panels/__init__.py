@@ -1,0 +1,1 @@
+"""Sidebar panels, scene PropertyGroups and add-on preferences."""
