@@ -1,0 +1,1 @@
+"""Fast BIM views by raycasting (open3d): depth, normals, element id, edges; no GPU needed."""
