@@ -20,7 +20,8 @@ infinity (|z| tiny or farther than ``FAR_WIDTHS`` = 10 image widths from the ima
 Vanishing lines (``VanishingLine``): the image of the plane through the camera centre spanned by two
 dominant directions d_i, d_j: all pinhole pixels p = (u, v, 1) with (K⁻ᵀ (d_i × d_j))·p = 0, i.e.
 a·u + b·v + c = 0 with (a, b, c) ∝ K⁻ᵀ d_k (k the third direction), scaled so that a² + b² = 1 and
-b ≥ 0. It passes through VP_i and VP_j (where finite) and is defined even when they are at infinity.
+b ≥ 0. It passes through VP_i and VP_j (where finite) and is defined even when they are at infinity;
+when d_k is the optical axis it is the line at infinity, (a, b, c) = (0, 0, 1).
 ``vls[k]`` is the line of the pair other than k (the polar of d_k); the horizon is the vanishing line of
 the vertical direction. ``slope`` = dv/du = -a/b (image y down), the VL slope of the paper's
 Δθ = atan((VL_bim − VL_key) / (1 + VL_bim·VL_key)).
@@ -144,7 +145,10 @@ def vp_pixel(d: np.ndarray, intr: Intrinsics) -> np.ndarray | None:
 def vanishing_line(d_k: np.ndarray, intr: Intrinsics, axes: tuple[int, int]) -> VanishingLine:
     """The image line of the plane orthogonal to ``d_k`` (through the VPs of the two other axes)."""
     l = np.linalg.inv(intr.K).T @ np.asarray(d_k, dtype=np.float64)
-    l = l / np.hypot(l[0], l[1])
+    norm = np.hypot(l[0], l[1])
+    if norm < 1e-12 * abs(l[2]):  # d_k along the optical axis: the line at infinity
+        return VanishingLine(axes, 0.0, 0.0, 1.0)
+    l = l / norm
     if l[1] < 0 or (l[1] == 0 and l[0] < 0):
         l = -l
     return VanishingLine(axes, float(l[0]), float(l[1]), float(l[2]))
