@@ -17,6 +17,9 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "demo": (".demo", "run the whole pipeline on the built-in synthetic scene"),
     "synth": (".synth.cli", "write a synthetic scene with ground truth (presets: corridor, cctv, large)"),
     "camera-info": (".camera_cli", "read intrinsics (JSON, OpenCV/ROS YAML, FOVs) and print them as JSON"),
+    "evaluate": (".evaluate_cli", "ATE/RPE of a trajectory against a reference, as evo computes them"),
+    "align": (".align_cli", "align a cloud to a BIM map: point pairs, ICP, global registration"),
+    "detect-vps": (".vp.detect_cli", "line segments and the three Manhattan vanishing points of an image"),
 }
 
 
