@@ -1,0 +1,211 @@
+"""Edges of a BIM view: an edge image from a raycast view, and the mesh's 3D feature edges projected
+with visibility from the view's depth buffer.
+
+Frames: 3D edges are world (BIM) coordinates, metres; image coordinates are pixels of the pinhole
+camera ``intr.pinhole()`` (pixel (0, 0)'s centre at (0, 0)), OpenCV camera axes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..camera import Intrinsics
+from .raycast import NO_HIT, MeshScene, View
+
+NEAR_M = 0.05
+
+
+def edge_image(view: View, depth_jump_rel: float = 0.03, crease_deg: float = 20.0) -> np.ndarray:
+    """uint8 mask (255 = edge) of a raycast view: depth discontinuities (relative jump between
+    neighbours above ``depth_jump_rel``), normal creases (plane change with normals more than
+    ``crease_deg`` apart), element-id boundaries and hit/miss boundaries. The edge pixel is the nearer
+    of the two neighbours."""
+    d = view.depth.astype(np.float32)
+    out = np.zeros(d.shape, dtype=bool)
+    cos_crease = np.cos(np.radians(crease_deg))
+    for axis in (0, 1):
+        a = [slice(None), slice(None)]
+        b = [slice(None), slice(None)]
+        a[axis], b[axis] = slice(None, -1), slice(1, None)
+        a, b = tuple(a), tuple(b)
+        da, db = d[a], d[b]
+        jump = np.abs(da - db) > depth_jump_rel * np.minimum(da, db)
+        edge = (view.element[a] != view.element[b]) | ((da == 0) != (db == 0)) | jump
+        if view.normal is not None:
+            plane_change = view.plane[a] != view.plane[b]
+            crease = plane_change & (np.einsum("ijk,ijk->ij", view.normal[a], view.normal[b]) < cos_crease)
+            edge |= crease
+        else:
+            edge |= view.plane[a] != view.plane[b]
+        nearer_a = (da > 0) & ((db == 0) | (da <= db))
+        out[a] |= edge & nearer_a
+        out[b] |= edge & ~nearer_a
+    return out.astype(np.uint8) * 255
+
+
+def feature_edges(vertices: np.ndarray, faces: np.ndarray, crease_deg: float = 30.0) -> np.ndarray:
+    """(E, 2, 3) float64 world endpoints of the mesh's feature edges: creases (the two faces' normals
+    more than ``crease_deg`` apart) and boundary edges (one face, or more than two)."""
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+    n = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    area2 = np.linalg.norm(n, axis=1)
+    ok = area2 > 1e-12
+    f, n = f[ok], n[ok] / area2[ok, None]
+    e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+    owner = np.tile(np.arange(len(f)), 3)
+    e.sort(axis=1)
+    order = np.lexsort((e[:, 1], e[:, 0]))
+    e, owner = e[order], owner[order]
+    _, start, count = np.unique(e, axis=0, return_index=True, return_counts=True)
+    keep = count != 2
+    pair = start[count == 2]
+    cos = np.einsum("ij,ij->i", n[owner[pair]], n[owner[pair + 1]])
+    crease = np.zeros(len(start), dtype=bool)
+    crease[count == 2] = cos < np.cos(np.radians(crease_deg))
+    sel = e[start[keep | crease]]
+    return np.stack([v[sel[:, 0]], v[sel[:, 1]]], axis=1)
+
+
+@dataclass
+class ProjectedEdges:
+    """Visible samples of the feature edges in one view."""
+
+    points_world: np.ndarray  # (N, 3) sample points on visible edge parts, metres
+    px: np.ndarray  # (N, 2) their pinhole pixels
+    edge_index: np.ndarray  # (N,) which feature edge each sample lies on
+    segments_px: np.ndarray  # (S, 4) visible runs as pinhole segments x1, y1, x2, y2
+    segments_world: np.ndarray  # (S, 2, 3) the runs' 3D endpoints
+
+    def __len__(self) -> int:
+        return len(self.px)
+
+    def raster(self, shape, thickness: int = 1) -> np.ndarray:
+        """uint8 image (255 = edge) of the visible runs."""
+        import cv2
+
+        img = np.zeros(shape, dtype=np.uint8)
+        for x1, y1, x2, y2 in np.round(self.segments_px).astype(np.int32):
+            cv2.line(img, (int(x1), int(y1)), (int(x2), int(y2)), 255, thickness)
+        return img
+
+
+def project_edges(edges_world: np.ndarray, intr: Intrinsics, T_wc: np.ndarray, view: View | None = None,
+                  step_px: float = 3.0, depth_tol_rel: float = 0.02, depth_tol_m: float = 0.02,
+                  min_run_px: float = 6.0) -> ProjectedEdges:
+    """Sample the 3D edges every ~``step_px`` pixels in the view of ``intr``'s pinhole at ``T_wc``,
+    clipped to the near plane and the image, and keep the samples the depth buffer of ``view`` (a
+    raycast at the same pose) shows: z <= buffer + tol (no visibility test without a view)."""
+    pin = intr.pinhole()
+    w, h = pin.width, pin.height
+    R, t = T_wc[:3, :3], T_wc[:3, 3]
+    E = np.asarray(edges_world, dtype=np.float64).reshape(-1, 2, 3)
+    P = (E - t) @ R  # camera frame
+    z0, z1 = P[:, 0, 2], P[:, 1, 2]
+    front = (z0 > NEAR_M) | (z1 > NEAR_M)
+    idx = np.flatnonzero(front)
+    a, b = P[idx, 0].copy(), P[idx, 1].copy()
+    # clip to the near plane
+    for p, q in ((a, b), (b, a)):
+        behind = p[:, 2] < NEAR_M
+        s = (NEAR_M - p[behind, 2]) / (q[behind, 2] - p[behind, 2])
+        p[behind] = p[behind] + s[:, None] * (q[behind] - p[behind])
+    K = pin.K
+    ua = (a @ K.T)[:, :2] / a[:, 2:3]
+    ub = (b @ K.T)[:, :2] / b[:, 2:3]
+    # clip the image segments to the image (Liang-Barsky): image parameter range [s0, s1]
+    s0, s1 = _clip_to_rect(ua, ub, np.array([-0.5, -0.5]), np.array([w - 0.5, h - 0.5]))
+    keep = s1 > s0
+    idx, a, b, ua, ub, s0, s1 = idx[keep], a[keep], b[keep], ua[keep], ub[keep], s0[keep], s1[keep]
+    if view is not None and len(idx):
+        # coarse pass: drop edges none of whose samples every 4 steps is visible
+        rep, _, _, pc, px = _sample(a, b, ua, ub, s0, s1, K, 4 * step_px)
+        seen = np.zeros(len(idx), dtype=bool)
+        seen[rep[_visible(pc, px, view, w, h, depth_tol_rel, depth_tol_m)]] = True
+        idx, a, b, ua, ub, s0, s1 = idx[seen], a[seen], b[seen], ua[seen], ub[seen], s0[seen], s1[seen]
+    rep, start, n, pc, px = _sample(a, b, ua, ub, s0, s1, K, step_px)
+    vis = _visible(pc, px, view, w, h, depth_tol_rel, depth_tol_m)
+    pts_world = pc @ R.T + t
+    segs_px, segs_w = _runs(vis, rep, start, n, px, pts_world, min_run_px)
+    return ProjectedEdges(pts_world[vis], px[vis], idx[rep[vis]], segs_px, segs_w)
+
+
+def _sample(a, b, ua, ub, s0, s1, K, step_px):
+    """Samples every ~step_px image pixels on camera-frame segments a-b over image parameters s0..s1:
+    (segment of each sample, first sample of each segment, samples per segment, camera points, px)."""
+    length = np.linalg.norm(ub - ua, axis=1) * (s1 - s0)
+    n = np.clip(np.ceil(length / step_px).astype(np.int64) + 1, 2, 4096)
+    rep = np.repeat(np.arange(len(a)), n)
+    start = np.cumsum(n) - n
+    k = np.arange(n.sum()) - np.repeat(start, n)
+    s = s0[rep] + (s1 - s0)[rep] * k / np.repeat(n - 1, n)
+    # the image parameter s maps to the 3D parameter lam perspective-correctly
+    za, zb = a[rep, 2], b[rep, 2]
+    lam = s * za / (s * za + (1 - s) * zb)
+    pc = a[rep] + lam[:, None] * (b[rep] - a[rep])
+    px = (pc @ K.T)[:, :2] / pc[:, 2:3]
+    return rep, start, n, pc, px
+
+
+def _visible(pc, px, view, w, h, depth_tol_rel, depth_tol_m) -> np.ndarray:
+    """Samples inside the image and not behind the view's depth buffer."""
+    vis = (px[:, 0] >= -0.5) & (px[:, 0] < w - 0.5) & (px[:, 1] >= -0.5) & (px[:, 1] < h - 0.5)
+    if view is not None:
+        ui = np.clip(np.round(px[:, 0]).astype(np.int64), 0, w - 1)
+        vi = np.clip(np.round(px[:, 1]).astype(np.int64), 0, h - 1)
+        buf = view.depth[vi, ui].astype(np.float64)
+        buf = np.where(view.element[vi, ui] == NO_HIT, np.inf, buf)
+        vis &= pc[:, 2] <= buf * (1 + depth_tol_rel) + depth_tol_m
+    return vis
+
+
+def _clip_to_rect(ua: np.ndarray, ub: np.ndarray, lo: np.ndarray, hi: np.ndarray):
+    """Parameter range [s0, s1] of the segments ua + s (ub - ua), s in [0, 1], inside the rectangle
+    lo..hi (s1 <= s0 when outside)."""
+    d = ub - ua
+    s0, s1 = np.zeros(len(ua)), np.ones(len(ua))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        for k in (0, 1):
+            for bound, sign in ((lo[k], -1.0), (hi[k], 1.0)):
+                p, q = sign * d[:, k], sign * (bound - ua[:, k])
+                r = q / p
+                s0 = np.where(p < 0, np.maximum(s0, r), s0)
+                s1 = np.where(p > 0, np.minimum(s1, r), s1)
+                s1 = np.where((p == 0) & (q < 0), -1.0, s1)
+    return s0, s1
+
+
+def _runs(vis, rep, start, n, px, pts_world, min_run_px):
+    """Maximal runs of consecutive visible samples on each edge, as segments."""
+    if not len(vis):
+        return np.zeros((0, 4)), np.zeros((0, 2, 3))
+    v = vis.astype(np.int8)
+    first_of_edge = np.zeros(len(v), dtype=bool)
+    first_of_edge[start] = True
+    prev = np.concatenate([[0], v[:-1]])
+    prev[first_of_edge] = 0
+    nxt = np.concatenate([v[1:], [0]])
+    last_of_edge = np.zeros(len(v), dtype=bool)
+    last_of_edge[start + n - 1] = True
+    nxt[last_of_edge] = 0
+    begins = np.flatnonzero((v == 1) & (prev == 0))
+    ends = np.flatnonzero((v == 1) & (nxt == 0))
+    seg = np.hstack([px[begins], px[ends]])
+    long_enough = np.hypot(seg[:, 2] - seg[:, 0], seg[:, 3] - seg[:, 1]) >= min_run_px
+    return seg[long_enough], np.stack([pts_world[begins], pts_world[ends]], axis=1)[long_enough]
+
+
+class EdgeModel:
+    """A mesh's raycast scene plus its feature edges, for repeated edge views."""
+
+    def __init__(self, scene: MeshScene, crease_deg: float = 30.0):
+        self.scene = scene
+        self.edges_world = feature_edges(scene.vertices, scene.faces, crease_deg)
+
+    def view_edges(self, intr: Intrinsics, T_wc: np.ndarray, view: View | None = None,
+                   **kw) -> ProjectedEdges:
+        if view is None:
+            view = self.scene.render(intr.pinhole(), T_wc, outputs=())
+        return project_edges(self.edges_world, intr, T_wc, view, **kw)
