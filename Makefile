@@ -8,7 +8,7 @@ LOCK := requirements/lock.txt
 LTS_VENV := .venv-lts
 export BLENDER_USER_RESOURCES ?= $(CURDIR)/out/blender-user
 
-.PHONY: env sysdeps demo test test-fast test-blender-lts bench lint lock clean
+.PHONY: env sysdeps demo test test-fast test-blender-lts bench lint lock clean extension
 
 env: sysdeps $(STAMP)
 
@@ -43,6 +43,10 @@ test-blender-lts: sysdeps
 	@$(LTS_VENV)/bin/python -m pip install -q --disable-pip-version-check uv==$(UV_VERSION)
 	$(LTS_VENV)/bin/uv pip install -q --python $(LTS_VENV)/bin/python -r requirements/blender-lts.txt
 	$(LTS_VENV)/bin/python -m pytest -q -m blender
+
+# One extension zip per platform (Linux x86-64, Windows x64, macOS arm64) in dist/, wheels bundled.
+extension: env
+	$(PY) tools/build_extension.py --out dist
 
 bench: env
 	$(PY) -m bench
