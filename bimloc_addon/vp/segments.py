@@ -52,8 +52,8 @@ def max_line_bend_px(intr: Intrinsics, n: int = 9) -> float:
     """Largest sagitta (px) of an image-spanning straight 3D line as the distorted camera sees it.
 
     Measured on the image's borders and its mid lines: the deviation from the chord of the distorted
-    images of straight pinhole lines. Below ~1 px, LSD sees straight segments and undistorting the
-    endpoints is exact enough; above it, undistort the image first.
+    images of straight pinhole lines. ``detect_segments(undistort="auto")`` remaps the image when it
+    exceeds ``max_bend_px``.
     """
     if not intr.has_distortion:
         return 0.0
@@ -131,15 +131,19 @@ def segments_from_endpoints(px_pinhole, intr: Intrinsics, px=None) -> Segments:
 
 
 def detect_segments(image, intr: Intrinsics, min_length_px: float = 20.0, undistort: str = "auto",
-                    refine: str = "std", max_bend_px: float = 1.0) -> Segments:
+                    refine: str = "std", max_bend_px: float = 8.0) -> Segments:
     """LSD line segments of an image taken by the camera ``intr``, undistorted into ``intr.pinhole()``.
 
     ``min_length_px``: drop segments shorter than this in the pinhole image (short ones carry little
     direction: a ±0.5 px endpoint error on a 20 px segment is ±1.4°). ``undistort``: ``"points"``
-    undistorts the LSD endpoints (exact while distorted lines stay straight over a segment), ``"image"``
-    remaps the image into the pinhole camera first (~1 ms; needed when distortion bends lines), ``"auto"``
-    picks ``"image"`` when an image-spanning line bends by more than ``max_bend_px``. ``refine``: LSD's
-    ``"std"`` (fast) or ``"adv"`` (also gives NFA).
+    undistorts the LSD endpoints (exact while distorted lines stay straight over a segment: LSD cuts a
+    bent line into pieces whose endpoints lie on it), ``"image"`` remaps the image into the pinhole camera
+    first (~1-2 ms; the interpolation blurs edges slightly), ``"auto"`` picks ``"image"`` when an
+    image-spanning line bends by more than ``max_bend_px`` (``max_line_bend_px``). Measured on rendered
+    tiled rooms at 640x480, f = 500 px, rotation error from a 2-5° prior, median (max) of 8 views:
+    k1 = -0.05 (4 px bend): both ~0.03-0.08° (≤ 0.22°); k1 = -0.28 (37 px bend): long edges 0.07° (0.23°)
+    by points vs 0.03° (0.06°) by image, short tile edges 0.05° (0.13°) vs 0.13° (0.29°) — hence the
+    8 px default. ``refine``: LSD's ``"std"`` (fast) or ``"adv"`` (also gives NFA).
     """
     import cv2
 
