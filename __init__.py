@@ -9,6 +9,8 @@ import importlib
 
 _MODULES = (
     "panels.properties",
+    "panels.state",
+    "panels.preferences",
     "operators.camera",
     "panels.sidebar",
 )
