@@ -1,0 +1,85 @@
+"""``align``: the similarity that puts a cloud (and its trajectory) onto a BIM map, written as TRANSFORM.json.
+
+Steps run in order: point pairs (``--pairs``) or global registration (``--global``) propose the initial
+alignment, ``--icp`` refines it; with neither, ``--init`` (a TRANSFORM.json) or identity starts ICP.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from . import align
+from .errors import InputError
+from .formats.clouds import SUFFIXES, read_cloud, write_cloud
+from .formats.trajectory import read_trajectory, write_tum
+from .progress import ProgressLine
+
+
+def add_arguments(p):
+    p.add_argument("--source", required=True, help=f"the cloud to move ({', '.join(SUFFIXES)})")
+    p.add_argument("--target", required=True, help="the BIM map: a cloud, or an IFC model (sampled)")
+    p.add_argument("--pairs", help='PAIRS.json {"pairs": [{"source": [x,y,z], "target": [x,y,z]}, ...]}')
+    p.add_argument("--scale", action="store_true", help="estimate a scale too (point pairs; SLAM clouds)")
+    p.add_argument("--icp", action="store_true", help="refine with point-to-plane ICP against the map")
+    p.add_argument("--global", dest="global_", action="store_true",
+                   help="propose the initial alignment by FPFH + RANSAC (no picks needed)")
+    p.add_argument("--init", help="a TRANSFORM.json to start ICP from")
+    p.add_argument("--voxels", default=",".join(map(str, align.DEFAULT_VOXELS_M)),
+                   help="ICP voxel sizes, coarse to fine, metres (default %(default)s)")
+    p.add_argument("--map-spacing", type=float, default=0.05, help="IFC sampling spacing, m")
+    p.add_argument("--trajectory", help="a trajectory of the source (any format) to move with it")
+    p.add_argument("--trajectory-out", help="where to write the moved trajectory (TUM)")
+    p.add_argument("--cloud-out", help="where to write the moved cloud")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", required=True, help="TRANSFORM.json")
+
+
+def load_map(path, spacing_m: float = 0.05):
+    """(points, normals or None) of a map: a cloud file, or an IFC model sampled at ``spacing_m``."""
+    path = Path(path)
+    if path.suffix.lower() == ".ifc":
+        from .bim.model import load_model
+
+        v, f, _ = load_model(path).combined()
+        return align.sample_mesh(v, f, spacing_m)
+    cloud = read_cloud(path)
+    return cloud.points, cloud.normals
+
+
+def run(args) -> int:
+    if not (args.pairs or args.icp or args.global_):
+        raise InputError("give --pairs, --global and/or --icp")
+    voxels = tuple(float(v) for v in args.voxels.split(","))
+    source = read_cloud(args.source)
+    result = None
+    if args.pairs:
+        result = align.solve_pairs(*align.read_pairs(args.pairs), with_scale=args.scale)
+    elif args.init:
+        result = align.read_transform(args.init)
+    need_map = args.icp or args.global_
+    target_pts, target_nrm = load_map(args.target, args.map_spacing) if need_map else (None, None)
+    if args.global_ and not args.pairs:
+        result = align.global_registration(source.points, target_pts, voxel_m=voxels[0] / 2, seed=args.seed,
+                                           target_normals=target_nrm)
+    if args.icp:
+        init = None if result is None else result.matrix
+        refined = align.icp(source.points, target_pts, target_nrm, init=init, voxels_m=voxels,
+                            progress=ProgressLine())
+        refined.method = f"{result.method}+icp" if result is not None else "icp"
+        refined.residuals_m = list(result.residuals_m) if result is not None else []
+        result = refined
+    align.write_transform(args.out, result)
+    if args.cloud_out:
+        write_cloud(args.cloud_out, source.transformed(result.matrix))
+    if args.trajectory:
+        if not args.trajectory_out:
+            raise InputError("--trajectory needs --trajectory-out")
+        write_tum(args.trajectory_out, read_trajectory(args.trajectory).transformed(world=result.matrix),
+                  header=f"aligned with {args.out} ({result.method})")
+    print(json.dumps({"method": result.method, "scale": result.scale, "rmse_m": result.rmse_m,
+                      "fitness": result.fitness,
+                      "translation_m": np.round(result.matrix[:3, 3], 6).tolist()}))
+    return 0
