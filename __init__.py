@@ -12,6 +12,9 @@ _MODULES = (
     "panels.state",
     "panels.preferences",
     "operators.camera",
+    "operators.import_ifc",
+    "operators.bim_map",
+    "operators.look_through",
     "panels.sidebar",
 )
 

@@ -39,10 +39,9 @@ class RecordingLayout:
         import bpy
 
         module, _, name = idname.partition(".")
-        rna = getattr(bpy.types, f"{module.upper()}_OT_{name}", None)
-        assert rna is not None, f"panel draws unregistered operator {idname}"
+        assert hasattr(bpy.types, f"{module.upper()}_OT_{name}"), f"panel draws unregistered operator {idname}"
         self.log.append(("operator", idname))
-        return _OperatorProps(rna.bl_rna.properties)
+        return _OperatorProps(getattr(getattr(bpy.ops, module), name).get_rna_type().properties)
 
 
 class _OperatorProps:
