@@ -39,7 +39,7 @@ class RecordingLayout:
         import bpy
 
         module, _, name = idname.partition(".")
-        assert hasattr(bpy.types, f"{module.upper()}_OT_{name}"), f"panel draws unregistered operator {idname}"
+        assert hasattr(bpy.types, f"{module.upper()}_OT_{name}"), f"unregistered operator {idname}"
         self.log.append(("operator", idname))
         return _OperatorProps(getattr(getattr(bpy.ops, module), name).get_rna_type().properties)
 
