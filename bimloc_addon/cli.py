@@ -20,6 +20,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "evaluate": (".evaluate_cli", "ATE/RPE of a trajectory against a reference, as evo computes them"),
     "align": (".align_cli", "align a cloud to a BIM map: point pairs, ICP, global registration"),
     "detect-vps": (".vp.detect_cli", "line segments and the three Manhattan vanishing points of an image"),
+    "place-objects": (".mapping.cli", "place a fixed camera's detections on the BIM floor (OBJECTS.csv)"),
 }
 
 

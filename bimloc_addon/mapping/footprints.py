@@ -1,0 +1,70 @@
+"""Object footprints per class: a vertical cylinder of ``radius_m`` and ``height_m`` standing on the floor.
+
+CLASSES.json: ``{"person": {"radius_m": 0.25, "height_m": 1.75}, …}`` with class names as in the
+detections; unknown keys are ignored. Classes not listed get :data:`DEFAULT_FOOTPRINT`.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+from ..errors import InputError
+
+
+@dataclass(frozen=True)
+class Footprint:
+    radius_m: float
+    height_m: float
+
+
+DEFAULT_FOOTPRINTS = {
+    "person": Footprint(0.25, 1.75),
+    "pedestrian": Footprint(0.25, 1.75),
+    "traffic cone": Footprint(0.18, 0.70),
+    "traffic_cone": Footprint(0.18, 0.70),
+    "cone": Footprint(0.18, 0.70),
+    "chair": Footprint(0.25, 0.90),
+    "suitcase": Footprint(0.20, 0.65),
+}
+DEFAULT_FOOTPRINT = Footprint(0.20, 1.00)
+
+
+class Footprints:
+    """Class name -> Footprint, defaults for people and traffic cones, overridable from CLASSES.json."""
+
+    def __init__(self, table: dict[str, Footprint] | None = None):
+        self.table = {**DEFAULT_FOOTPRINTS, **(table or {})}
+
+    def __getitem__(self, cls: str) -> Footprint:
+        return self.table.get(cls) or self.table.get(cls.lower()) or DEFAULT_FOOTPRINT
+
+    def to_dict(self) -> dict:
+        return {k: {"radius_m": v.radius_m, "height_m": v.height_m} for k, v in self.table.items()}
+
+
+def read_classes(path) -> Footprints:
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: classes file does not exist")
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except json.JSONDecodeError as exc:
+        raise InputError(f"{path}:{exc.lineno}: not valid JSON ({exc.msg})") from None
+    if not isinstance(data, dict):
+        raise InputError(f"{path}: expected an object of class name -> {{radius_m, height_m}}")
+    table = {}
+    for name, spec in data.items():
+        if not isinstance(spec, dict):
+            continue  # a note or comment entry
+        try:
+            r, h = float(spec.get("radius_m", DEFAULT_FOOTPRINT.radius_m)), float(spec.get("height_m", 1.0))
+        except (TypeError, ValueError):
+            raise InputError(
+                f"{path}: class {name!r}: radius_m and height_m must be numbers (metres)"
+            ) from None
+        if r < 0 or h <= 0:
+            raise InputError(f"{path}: class {name!r}: radius_m must be >= 0 and height_m > 0")
+        table[str(name)] = Footprint(r, h)
+    return Footprints(table)

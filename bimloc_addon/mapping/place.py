@@ -1,0 +1,208 @@
+"""Detection boxes -> object positions on the BIM floor, seen by a fixed, calibrated camera.
+
+For each box (pixel-edge coordinates, see :mod:`bimloc_addon.formats.detections`):
+
+1. The reference point is the bottom centre of the box, minus 0.5 px to OpenCV pixel centres, undistorted
+   with the real distortion model (:meth:`Intrinsics.rays`) and cast onto the floor surface. That point
+   is where the box puts the FRONT of the object's base, not its centre.
+2. The object is a vertical cylinder of its class footprint (:mod:`.footprints`). Its centre starts one
+   radius behind the front point, across the floor line of the image row (the row's plane through the
+   camera meets the floor in a line the base circle touches).
+3. Gauss-Newton on the centre (x, y) then makes the cylinder's projected box — distortion included — have
+   the observed bottom centre: this removes the lean of upright objects off the image centre (their
+   tops project further out), which shifts the box centre sideways by tens of pixels.
+
+``error_m`` is the 1-sigma position uncertainty: ``pixel_sigma_px`` of noise on the box's bottom centre
+through the local Jacobian, plus ``footprint_sigma`` times the radius for the unknown true footprint.
+Boxes whose reference point is outside the image (or whose bottom edge is clipped by it) are ``outside``;
+boxes whose rays never meet the floor are ``no_floor``; both get NaN positions and are skipped.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..camera import Intrinsics
+from .floor import PlaneFloor
+from .footprints import Footprints
+
+OK, OUTSIDE, NO_FLOOR = "ok", "outside", "no_floor"
+
+
+@dataclass
+class Placement:
+    positions: np.ndarray  # (N, 3) object centres on the floor, BIM frame metres; NaN where skipped
+    error_m: np.ndarray  # (N,) 1-sigma position uncertainty, metres
+    status: np.ndarray  # (N,) "ok" | "outside" | "no_floor"
+    distance_m: np.ndarray  # (N,) horizontal distance camera -> object, metres
+    front: np.ndarray  # (N, 3) where the raw box bottom centre meets the floor (the paper's estimate)
+
+    @property
+    def ok(self) -> np.ndarray:
+        return self.status == OK
+
+
+class ObjectMapper:
+    """Places boxes of one fixed camera (``intr``, pose ``T_wc``) on ``floor`` (default: plane z = 0)."""
+
+    def __init__(
+        self,
+        intr: Intrinsics,
+        T_wc: np.ndarray,
+        floor=None,
+        footprints: Footprints | None = None,
+        pixel_sigma_px: float = 1.0,
+        footprint_sigma: float = 0.2,
+        refine: bool = True,
+        samples: int = 16,
+        iterations: int = 3,
+    ):
+        self.intr = intr
+        self.T_wc = np.asarray(T_wc, dtype=np.float64)
+        self.R, self.C = self.T_wc[:3, :3], self.T_wc[:3, 3]
+        self.floor = floor if floor is not None else PlaneFloor(0.0)
+        self.footprints = footprints or Footprints()
+        self.pixel_sigma_px = float(pixel_sigma_px)
+        self.footprint_sigma = float(footprint_sigma)
+        self.refine = refine
+        self.iterations = iterations
+        a = np.linspace(0.0, 2 * np.pi, samples, endpoint=False)
+        self._cos, self._sin = np.cos(a), np.sin(a)
+
+    def place(self, boxes, classes) -> Placement:
+        boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
+        n = len(boxes)
+        x0, y0, x1, y1 = boxes.T
+        cx = 0.5 * (x0 + x1)
+        status = np.full(n, OK, dtype=object)
+        with np.errstate(invalid="ignore"):
+            outside = ~(
+                np.isfinite(boxes).all(axis=1)
+                & (x1 > x0)
+                & (y1 > y0)
+                & (cx >= 0)
+                & (cx <= self.intr.width)
+                & (y1 > 0)
+                & (y1 < self.intr.height)
+            )
+        status[outside] = OUTSIDE
+        positions = np.full((n, 3), np.nan)
+        front = np.full((n, 3), np.nan)
+        error = np.full(n, np.nan)
+        idx = np.flatnonzero(~outside)
+        if len(idx):
+            obs = np.column_stack([cx[idx], y1[idx]])
+            d = self.intr.rays(obs - 0.5) @ self.R.T
+            P, normal, hit = self.floor.intersect(np.broadcast_to(self.C, d.shape), d)
+            status[idx[~hit]] = NO_FLOOR
+            idx, obs, d, P, normal = idx[hit], obs[hit], d[hit], P[hit], normal[hit]
+            front[idx] = P
+            fp = [self.footprints[classes[i]] for i in idx]
+            r = np.array([f.radius_m for f in fp])
+            h = np.array([f.height_m for f in fp])
+            centre, err = self._centre(obs, d, P, normal, r, h)
+            positions[idx], error[idx] = centre, err
+        dist = np.hypot(positions[:, 0] - self.C[0], positions[:, 1] - self.C[1])
+        return Placement(positions, error, status, dist, front)
+
+    def floor_points(self, pixels) -> np.ndarray:
+        """Where rays through pixels (N, 2, OpenCV pixel centres) of points ON the floor meet it (N, 3);
+        NaN where they never do."""
+        d = self.intr.rays(np.asarray(pixels, dtype=np.float64).reshape(-1, 2)) @ self.R.T
+        P, _, hit = self.floor.intersect(np.broadcast_to(self.C, d.shape), d)
+        P[~hit] = np.nan
+        return P
+
+    # --- internals ----------------------------------------------------------------------------------
+    def _centre(self, obs, d, P, normal, r, h):
+        """Object centres (M, 3) and 1-sigma errors (M,) from the observed bottom centres (edge px)."""
+        row_normal = np.cross(self.R[:, 0], d)  # normal of the image row's plane through the camera
+        nh = row_normal - np.einsum("ij,ij->i", row_normal, normal)[:, None] * normal
+        nh /= np.maximum(np.linalg.norm(nh, axis=1, keepdims=True), 1e-12)
+        nh *= np.sign(np.einsum("ij,ij->i", nh, d) + 1e-30)[:, None]  # away from the camera
+        xy, z = P[:, :2] + r[:, None] * nh[:, :2], P[:, 2]
+        # Chord method: the Jacobian at the start point serves every iteration (it varies slowly).
+        g, J = self._predict_with_jacobian(xy, z, r, h, 1e-3)
+        Jinv = _inv2(J)
+        for i in range(self.iterations if self.refine else 0):
+            if i:
+                g = self._predict(xy, z, r, h)
+            step = np.einsum("mij,mj->mi", Jinv, obs - g)
+            step = np.clip(np.where(np.isfinite(step), step, 0.0), -1.0, 1.0)
+            xy = xy + step
+            if np.abs(step).max(initial=0.0) < 1e-5:  # 0.01 mm: converged
+                break
+        var = self.pixel_sigma_px**2 * np.einsum("mij,mij->m", Jinv, Jinv) + (self.footprint_sigma * r) ** 2
+        return np.column_stack([xy, z]), np.sqrt(var)
+
+    def _predict_with_jacobian(self, xy, z, r, h, eps):
+        """Predicted box bottom centre (edge px) of cylinders at ``xy`` and its 2x2 Jacobian per object."""
+        m = len(xy)
+        pts = np.concatenate([xy, xy + [eps, 0.0], xy + [0.0, eps]])
+        g = self._predict(pts, np.tile(z, 3), np.tile(r, 3), np.tile(h, 3))
+        g0, gx, gy = g[:m], g[m : 2 * m], g[2 * m :]
+        return g0, np.stack([(gx - g0) / eps, (gy - g0) / eps], axis=2)
+
+    def _predict(self, xy, z, r, h):
+        u, v = _cylinder_pixels(self.intr, self.T_wc, xy, z, r, h, self._cos, self._sin)
+        return np.column_stack(
+            [0.5 * (_extreme(u).max(axis=1) - _extreme(-u).max(axis=1)), _extreme(v[:, 0])]
+        )
+
+
+def _inv2(J: np.ndarray) -> np.ndarray:
+    """Inverses of (M, 2, 2) matrices (closed form; NaN where singular)."""
+    a, b, c, d = J[:, 0, 0], J[:, 0, 1], J[:, 1, 0], J[:, 1, 1]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        det = a * d - b * c
+        return np.stack([np.stack([d, -b], 1), np.stack([-c, a], 1)], 1) / det[:, None, None]
+
+
+def _extreme(f: np.ndarray) -> np.ndarray:
+    """Maximum over the last axis of samples of a smooth periodic function, refined by a parabola
+    through the best sample and its two neighbours (sampling a circle at 16 points then loses < 0.1 mm)."""
+    shape, k = f.shape[:-1], f.shape[-1]
+    f = f.reshape(-1, k)
+    rows = np.arange(len(f))
+    i = np.argmax(f, axis=1)
+    fm, f0, fp = f[rows, (i - 1) % k], f[rows, i], f[rows, (i + 1) % k]
+    curv = fm - 2 * f0 + fp
+    with np.errstate(divide="ignore", invalid="ignore"):
+        off = np.where(curv < 0, 0.5 * (fm - fp) / curv, 0.0)
+    return (f0 - 0.25 * (fm - fp) * off).reshape(shape)
+
+
+def _cylinder_pixels(intr, T_wc, xy, z, radius, height, cos, sin):
+    """Pixel-edge u, v (M, 2, K) of K samples on the base (index 0) and top (1) circles of cylinders."""
+    xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+    m, k = len(xy), len(cos)
+    z, r, h = (np.broadcast_to(np.asarray(a, dtype=np.float64), (m,)) for a in (z, radius, height))
+    ring_x = xy[:, 0:1] + r[:, None] * cos
+    ring_y = xy[:, 1:2] + r[:, None] * sin
+    zb = np.broadcast_to(z[:, None], ring_x.shape)
+    pts = np.stack(
+        [np.hstack([ring_x, ring_x]), np.hstack([ring_y, ring_y]), np.hstack([zb, zb + h[:, None]])], axis=-1
+    )
+    px, _ = intr.project_world(T_wc, pts.reshape(-1, 3))
+    px = px.reshape(m, 2, k, 2) + 0.5  # OpenCV pixel centres -> pixel-edge coordinates
+    return px[..., 0], px[..., 1]
+
+
+def cylinder_boxes(
+    intr: Intrinsics, T_wc: np.ndarray, xy, z, radius, height, samples: int = 720
+) -> np.ndarray:
+    """Pixel-edge boxes (M, 4) of upright cylinders (centre ``xy`` on the floor at height ``z``), as the
+    distorted camera sees them: extremes over ``samples`` points of the base and top circles, refined
+    between samples."""
+    a = np.linspace(0.0, 2 * np.pi, samples, endpoint=False)
+    u, v = _cylinder_pixels(intr, T_wc, xy, z, radius, height, np.cos(a), np.sin(a))
+    return np.column_stack(
+        [
+            -_extreme(-u).max(axis=1),
+            -_extreme(-v).max(axis=1),
+            _extreme(u).max(axis=1),
+            _extreme(v).max(axis=1),
+        ]
+    )

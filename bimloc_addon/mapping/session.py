@@ -1,0 +1,135 @@
+"""Setting up a fixed camera's object placement, and a frame-by-frame session around it.
+
+:func:`build_placer` reads CAMERA.json (pose from the file or solvePnP on surveyed floor points), the floor
+(IFC slabs or a plane), footprints and an optional correction fitted on the surveyed points.
+:class:`LiveSession` feeds one frame at a time (from detection files, or a detector on a frame source)
+through the placer: its ``step()`` is what the live Blender operator calls from its timer.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import InputError
+from ..formats.camera_file import FixedCamera, read_camera_file
+from ..formats.detections import DetectionSet, FrameDetections, read_detections
+from .calibration import SurveyedPoints, pose_from_floor_points, read_points
+from .correction import MODELS, Correction, select_correction
+from .floor import PlaneFloor, load_floor
+from .footprints import Footprints, read_classes
+from .pipeline import FrameResult, ObjectPlacer, PlacementLog
+from .place import ObjectMapper
+from .tracking import IouTracker
+
+
+@dataclass
+class PlacerSetup:
+    camera: FixedCamera
+    placer: ObjectPlacer
+    report: dict = field(default_factory=dict)
+
+
+def build_placer(
+    camera_path,
+    model_path=None,
+    floor_z: float = 0.0,
+    calibration=None,
+    classes=None,
+    storey: str | None = None,
+    models=MODELS,
+    smoothing: float = 1.0,
+    pixel_sigma_px: float = 1.0,
+) -> PlacerSetup:
+    cam = read_camera_file(camera_path)
+    report: dict = {"camera": str(camera_path)}
+    points: SurveyedPoints | None = read_points(calibration) if calibration else None
+    pose_from_points = cam.T_wc is None
+    if pose_from_points:
+        if points is None:
+            raise InputError(
+                f"{camera_path}: no camera pose ('T_wc', or 'position' with yaw/pitch/roll) and no "
+                "surveyed floor points (--calibration POINTS.csv) to solve it from"
+            )
+        cam.T_wc, rms = pose_from_floor_points(cam.intrinsics, points.pixels, points.world)
+        report["pose"] = {"from": f"solvePnP on {len(points.world)} surveyed points", "rms_px": rms}
+    else:
+        report["pose"] = {"from": "camera file"}
+    floor = load_floor(model_path, cam.T_wc[:3, 3], storey) if model_path else PlaneFloor(floor_z)
+    report["floor"] = floor.description
+    footprints = read_classes(classes) if classes else Footprints()
+    mapper = ObjectMapper(cam.intrinsics, cam.T_wc, floor, footprints, pixel_sigma_px=pixel_sigma_px)
+    correction = Correction()
+    if points is not None and not pose_from_points:
+        est = mapper.floor_points(points.pixels)
+        good = np.isfinite(est).all(axis=1)
+        if good.sum() >= 3:
+            correction = select_correction(est[good, :2], points.world[good, :2], models)
+            report["correction"] = correction.to_dict()
+    tracker = IouTracker(alpha=smoothing, beta=0.0 if smoothing >= 1.0 else 0.3 * smoothing**2)
+    return PlacerSetup(cam, ObjectPlacer(mapper, correction, tracker), report)
+
+
+class LiveSession:
+    """One frame per ``step()``: detections for it (from a DetectionSet, or ``detector(image)`` on the next
+    frame of ``frames``), placed, corrected and tracked. ``step()`` returns None when the input ends."""
+
+    def __init__(
+        self,
+        placer: ObjectPlacer,
+        frames: Iterator | None = None,
+        detections: DetectionSet | None = None,
+        detector: Callable | None = None,
+    ):
+        if detector is not None and frames is None:
+            raise InputError("a detector needs frames (a video file, image folder or camera device)")
+        if detector is None and detections is None:
+            raise InputError("give detections or a detector with frames")
+        self.placer, self.frames, self.detector = placer, frames, detector
+        self._by_frame = detections.by_frame() if detections is not None else {}
+        self._order = iter(sorted(self._by_frame)) if frames is None else None
+        self.log = PlacementLog()
+        self.last_image: np.ndarray | None = None
+        self.last_result: FrameResult | None = None
+
+    def step(self) -> FrameResult | None:
+        if self.frames is not None:
+            item = next(self.frames, None)
+            if item is None:
+                return None
+            index, ts, image = item
+            self.last_image = image
+            if self.detector is not None:
+                dets = self.detector(image, index, ts)
+            else:
+                dets = self._by_frame.get(index) or FrameDetections(index, np.zeros((0, 4)), [], None, None)
+        else:
+            index = next(self._order, None)
+            if index is None:
+                return None
+            dets, ts = self._by_frame[index], None
+        result = self.placer.step(dets, ts)
+        self.log.add(result)
+        self.last_result = result
+        return result
+
+    def run(self, progress=None, total: int = 0) -> PlacementLog:
+        while self.step() is not None:
+            if progress is not None:
+                progress(self.log.n_frames, total, "placing objects")
+        return self.log
+
+
+def open_detections(spec: str, width: int, height: int, frames_source=None, names=None):
+    """``spec``: a detections file/folder, ``hog`` or an ``.onnx`` model (both need ``frames_source``).
+    Returns (DetectionSet or None, detector or None)."""
+    from .detectors import HogPeopleDetector, YoloOnnxDetector
+
+    if spec == "hog":
+        return None, HogPeopleDetector()
+    if str(spec).lower().endswith(".onnx"):
+        return None, YoloOnnxDetector(Path(spec), names=names)
+    return read_detections(spec, width, height, names), None
