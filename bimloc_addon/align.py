@@ -72,7 +72,8 @@ def check_picks(points: np.ndarray, what: str) -> None:
     if len(p) < 3:
         raise GeometryError(f"{what}: need at least 3 point pairs, got {len(p)}")
     extent = float(np.linalg.norm(p.max(axis=0) - p.min(axis=0)))
-    d = np.linalg.norm(p[:, None] - p[None], axis=2) + np.eye(len(p)) * np.inf
+    d = np.linalg.norm(p[:, None] - p[None], axis=2)
+    np.fill_diagonal(d, np.inf)
     i, j = np.unravel_index(np.argmin(d), d.shape)
     if d[i, j] <= max(1e-9, 1e-4 * extent):
         raise GeometryError(f"{what}: picks {min(i, j) + 1} and {max(i, j) + 1} coincide "
