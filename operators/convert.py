@@ -126,8 +126,12 @@ def ensure_collection(name: str, parent=None):
 
 
 # --- meshes -----------------------------------------------------------------------------------------
-def mesh_from_arrays(name: str, vertices: np.ndarray, faces: np.ndarray, offset=None):
-    """A mesh datablock from Nx3 float64 vertices (minus ``offset``) and Mx3 int triangles."""
+def mesh_from_arrays(name: str, vertices: np.ndarray, faces: np.ndarray, offset=None, face_data=None):
+    """A mesh datablock from Nx3 float64 vertices (minus ``offset``) and Mx3 int triangles.
+
+    ``face_data``: per-triangle integer arrays, set before validation so they stay with their faces:
+    ``"material_index"`` (material slot) or the name of an INT face attribute to create.
+    """
     v = np.asarray(vertices, dtype=np.float64)
     if offset is not None:
         v = v - np.asarray(offset, dtype=np.float64)
@@ -139,6 +143,12 @@ def mesh_from_arrays(name: str, vertices: np.ndarray, faces: np.ndarray, offset=
     mesh.loops.foreach_set("vertex_index", f.ravel())
     mesh.polygons.add(len(f))
     mesh.polygons.foreach_set("loop_start", np.arange(0, 3 * len(f), 3, dtype=np.int32))
+    for key, values in (face_data or {}).items():
+        values = np.ascontiguousarray(values, dtype=np.int32)
+        if key == "material_index":
+            mesh.polygons.foreach_set("material_index", values)
+        else:
+            mesh.attributes.new(key, "INT", "FACE").data.foreach_set("value", values)
     mesh.update(calc_edges=True)
     mesh.validate(clean_customdata=False)
     return mesh
@@ -160,3 +170,20 @@ def mesh_world_vertices(obj, scene=None) -> np.ndarray:
 def load_image(path: str, check_existing: bool = True):
     """A Blender image datablock for a file on disk (reused when already loaded)."""
     return bpy.data.images.load(str(path), check_existing=check_existing)
+
+
+# --- materials --------------------------------------------------------------------------------------
+def new_material(name: str, rgba):
+    """A material showing ``rgba`` (linear 0..1) in the viewport (diffuse colour) and in renders."""
+    mat = bpy.data.materials.new(name)
+    rgba = [float(c) for c in rgba]
+    mat.diffuse_color = rgba
+    if mat.node_tree is None:  # Blender < 5.0 creates materials without nodes
+        mat.use_nodes = True
+    bsdf = next((n for n in mat.node_tree.nodes if n.type == "BSDF_PRINCIPLED"), None)
+    if bsdf is not None:
+        bsdf.inputs["Base Color"].default_value = rgba
+        bsdf.inputs["Alpha"].default_value = rgba[3]
+    if rgba[3] < 1.0 and hasattr(mat, "surface_render_method"):
+        mat.surface_render_method = "BLENDED"
+    return mat

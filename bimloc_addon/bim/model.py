@@ -1,11 +1,21 @@
 """IFC models triangulated with ifcopenshell.geom, per product, with element identity and storey.
 
-Coordinates are metres (ifcopenshell converts the file's units) in the IFC world frame, float64.
+Coordinates are metres (ifcopenshell converts the file's units), float64. The iterator always runs in
+each representation's own frame: ``ElementMesh.vertices`` are local and ``ElementMesh.matrix`` places
+them in the IFC world frame, so products that map one representation share one vertex array (and one
+``geometry_id``). ``world_vertices()`` / ``BimModel.combined()`` give world coordinates.
+
+Which products count: those with a shape representation in a 'Model' context whose identifier is
+'Body' (or 'Facetation', or none). Products with a representation but no body (annotations, 2D plans)
+are listed in ``BimModel.without_body``; body products that fail to triangulate in ``failures`` with
+the reason. Nothing is dropped silently.
 """
 
 from __future__ import annotations
 
 import multiprocessing
+import re
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -15,6 +25,23 @@ from ..errors import GeometryError, InputError
 from ..progress import CancelFn, ProgressFn, check_cancel, no_progress
 
 DEFAULT_EXCLUDE = ("IfcSpace", "IfcOpeningElement")
+SUPPORTED_SCHEMAS = ("IFC2X3", "IFC4", "IFC4X1", "IFC4X2", "IFC4X3", "IFC4X3_ADD1", "IFC4X3_ADD2")
+BODY_IDENTIFIERS = ("Body", "Facetation", "Body-Fallback", None)
+DERIVED_MISMATCH = "does not match actual type <derived>"
+# Spatial elements that become collections; products in an IfcSpace go to the space's storey.
+COLLECTION_CLASSES = ("IfcProject", "IfcSite", "IfcBuilding", "IfcBuildingStorey", "IfcFacility",
+                      "IfcFacilityPart")
+
+
+@dataclass
+class SpatialNode:
+    """A spatial structure element (project, site, building, storey, ...)."""
+
+    guid: str
+    ifc_class: str
+    name: str
+    parent: str | None  # GlobalId of the parent node, None for the project
+    elevation: float | None = None  # storeys: metres
 
 
 @dataclass
@@ -27,16 +54,21 @@ class Element:
     name: str
     storey: str | None
     step_id: int
+    container: str | None = None  # GlobalId of the nearest collection-level SpatialNode
 
 
 @dataclass
 class ElementMesh:
     element: Element
-    vertices: np.ndarray  # (N, 3) float64, metres; world frame unless loaded with world_coords=False
+    vertices: np.ndarray  # (N, 3) float64, metres, in the representation's frame (see matrix)
     faces: np.ndarray  # (M, 3) int32
-    matrix: np.ndarray  # (4, 4) placement, identity for world coordinates
-    representation_id: int  # shared by products that share a representation
+    matrix: np.ndarray  # (4, 4) float64 placement: world = matrix @ local
+    representation_id: int  # STEP id of the representation; shared by products that map it
     material_ids: np.ndarray  # (M,) index into BimModel.materials, -1 none
+    geometry_id: str = ""  # ifcopenshell's geometry id: equal ids mean identical vertices/faces/styles
+
+    def world_vertices(self) -> np.ndarray:
+        return self.vertices @ self.matrix[:3, :3].T + self.matrix[:3, 3]
 
 
 @dataclass
@@ -45,33 +77,68 @@ class BimModel:
     schema: str
     meshes: list[ElementMesh]
     storeys: list[tuple[str, float]]  # (name, elevation m), sorted by elevation
-    failures: list[dict] = field(default_factory=list)  # {"guid", "ifc_class", "reason"}
-    materials: list[dict] = field(default_factory=list)  # {"name", "rgba"}
-    n_with_representation: int = 0
+    failures: list[dict] = field(default_factory=list)  # {"guid", "ifc_class", "name", "reason"}
+    materials: list[dict] = field(default_factory=list)  # {"name", "rgba", "style_id"}
+    n_with_representation: int = 0  # products with a body representation (after class/storey filters)
+    without_body: list[dict] = field(default_factory=list)  # {"guid", "ifc_class", "name", "representations"}
+    spatial: dict[str, SpatialNode] = field(default_factory=dict)  # GlobalId -> node
+    georef: dict = field(default_factory=dict)  # see georeference()
+    repaired_attributes: dict = field(default_factory=dict)  # IFC class -> '*' placeholders unset in memory
+    timings_s: dict = field(default_factory=dict)  # stage -> seconds
 
     @property
     def elements(self) -> list[Element]:
         return [m.element for m in self.meshes]
 
     def combined(self, storey: str | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """All triangles in one mesh: vertices (N,3), faces (M,3), element index per face (M,)."""
+        """All triangles in world coordinates: vertices (N,3), faces (M,3), element index per face (M,)."""
         verts, faces, owner, n = [], [], [], 0
         for m in self.meshes:
             if storey is not None and m.element.storey != storey:
                 continue
-            v = m.vertices if np.allclose(m.matrix, np.eye(4)) else m.vertices @ m.matrix[:3, :3].T + m.matrix[:3, 3]
-            verts.append(v)
+            verts.append(m.world_vertices())
             faces.append(m.faces + n)
             owner.append(np.full(len(m.faces), m.element.index, dtype=np.int32))
-            n += len(v)
+            n += len(m.vertices)
         if not verts:
             raise GeometryError(f"{self.path}: no triangles" + (f" on storey {storey!r}" if storey else ""))
         return np.vstack(verts), np.vstack(faces).astype(np.int32), np.concatenate(owner)
 
+    def world_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """(min, max) corners of all triangles in world coordinates, metres."""
+        lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
+        for m in self.meshes:
+            if len(m.vertices):
+                w = m.world_vertices()
+                lo, hi = np.minimum(lo, w.min(0)), np.maximum(hi, w.max(0))
+        return lo, hi
+
+
+MIN_IFCOPENSHELL = (0, 8)
+
+
+def require_ifcopenshell():
+    """The ifcopenshell this process has loaded (Bonsai's own, if Bonsai loaded it first), checked to be
+    recent enough for the geometry iterator used here; InputError with what to do otherwise."""
+    try:
+        import ifcopenshell
+        import ifcopenshell.geom
+    except ImportError as exc:
+        raise InputError(f"ifcopenshell is not installed in this Python ({exc}); install the BIMLoc "
+                         "requirements or enable Bonsai") from None
+    version = getattr(ifcopenshell, "version", "0")
+    numbers = tuple(int(x) for x in re.findall(r"\d+", version)[:2])
+    if numbers < MIN_IFCOPENSHELL or not hasattr(ifcopenshell.geom, "iterator"):
+        where = Path(getattr(ifcopenshell, "__file__", "?")).parent
+        raise InputError(f"ifcopenshell {version} (loaded from {where}, perhaps by Bonsai) is older than "
+                         f"{'.'.join(map(str, MIN_IFCOPENSHELL))}, which BIMLoc needs: update Bonsai or "
+                         "start Blender without it")
+    return ifcopenshell
+
 
 def open_ifc(path):
     """Open an IFC file with a clear error naming the file and the cause."""
-    import ifcopenshell
+    ifcopenshell = require_ifcopenshell()
 
     path = Path(path)
     if not path.exists():
@@ -86,11 +153,26 @@ def open_ifc(path):
         f = ifcopenshell.open(str(path))
     except Exception as exc:  # ifcopenshell raises plain Exceptions for parse errors
         raise InputError(f"{path}: cannot be read as IFC ({type(exc).__name__}: {exc})") from None
-    if f.schema not in ("IFC2X3", "IFC4", "IFC4X3", "IFC4X3_ADD2"):
-        raise InputError(f"{path}: unsupported IFC schema {f.schema!r} (expected IFC2X3, IFC4 or IFC4X3)")
+    if f.schema_identifier.upper() not in SUPPORTED_SCHEMAS and f.schema not in SUPPORTED_SCHEMAS:
+        raise InputError(f"{path}: unsupported IFC schema {f.schema_identifier!r} "
+                         "(expected IFC2X3, IFC4 or IFC4X3)")
     if not f.by_type("IfcProject"):
         raise InputError(f"{path}: no IfcProject: the file is truncated or not a complete IFC model")
     return f
+
+
+def has_body(product) -> bool:
+    """True when the product has a shape representation in a 'Model' context with a body identifier."""
+    shape = getattr(product, "Representation", None)
+    if shape is None or not shape.is_a("IfcProductDefinitionShape"):
+        return False
+    for rep in shape.Representations or ():
+        ctx = rep.ContextOfItems
+        ctx_type = getattr(ctx, "ContextType", None) or getattr(getattr(ctx, "ParentContext", None),
+                                                                 "ContextType", None)
+        if ctx_type == "Model" and rep.RepresentationIdentifier in BODY_IDENTIFIERS and rep.Items:
+            return True
+    return False
 
 
 def storey_of(product) -> str | None:
@@ -107,75 +189,330 @@ def list_storeys(f) -> list[tuple[str, float]]:
     import ifcopenshell.util.unit as uu
 
     scale = uu.calculate_unit_scale(f)
-    out = [(s.Name or f"#{s.id()}", float(s.Elevation or 0.0) * scale) for s in f.by_type("IfcBuildingStorey")]
+    out = [(s.Name or f"#{s.id()}", float(s.Elevation or 0.0) * scale)
+           for s in f.by_type("IfcBuildingStorey")]
     return sorted(out, key=lambda s: s[1])
 
 
-def load_model(path, exclude_classes=DEFAULT_EXCLUDE, storeys=None, world_coords: bool = True,
-               threads: int | None = None, progress: ProgressFn = no_progress,
-               cancelled: CancelFn | None = None, ifc_file=None) -> BimModel:
-    """Triangulate every product with a body representation.
+class SpatialIndex:
+    """Spatial structure of a file: each product's collection-level container and storey name."""
 
-    ``world_coords=False`` keeps vertices in the representation's frame and puts the placement in
-    ``matrix`` (products sharing a representation then share ``representation_id``). Products that fail
-    to triangulate are listed in ``failures`` with the reason; none is dropped silently.
+    def __init__(self, f):
+        import ifcopenshell.util.unit as uu
+
+        self.f = f
+        self.scale = uu.calculate_unit_scale(f)
+        self.nodes: dict[str, SpatialNode] = {}
+        self._node_of: dict[int, str | None] = {}
+
+    def node_for(self, spatial) -> str | None:
+        """GlobalId of the collection-level node for a spatial element (IfcSpace -> its storey)."""
+        import ifcopenshell.util.element as ue
+
+        if spatial is None:
+            return None
+        key = spatial.id()
+        if key in self._node_of:
+            return self._node_of[key]
+        parent = ue.get_aggregate(spatial) or ue.get_container(spatial)
+        parent_guid = self.node_for(parent) if parent is not None and parent.id() != key else None
+        if any(spatial.is_a(c) for c in COLLECTION_CLASSES):
+            elev = getattr(spatial, "Elevation", None) if spatial.is_a("IfcBuildingStorey") else None
+            name = spatial.Name or getattr(spatial, "LongName", None) or f"{spatial.is_a()} #{spatial.id()}"
+            self.nodes[spatial.GlobalId] = SpatialNode(spatial.GlobalId, spatial.is_a(), name, parent_guid,
+                                                       None if elev is None else float(elev) * self.scale)
+            result = spatial.GlobalId
+        else:
+            result = parent_guid
+        self._node_of[key] = result
+        return result
+
+    def container_of(self, product) -> str | None:
+        """The product's nearest collection-level node (through containment and aggregation)."""
+        import ifcopenshell.util.element as ue
+
+        x, seen = product, set()
+        while x is not None and x.id() not in seen:
+            seen.add(x.id())
+            c = ue.get_container(x)
+            if c is not None:
+                return self.node_for(c)
+            agg = ue.get_aggregate(x)
+            if agg is not None and (agg.is_a("IfcSpatialStructureElement") or agg.is_a("IfcSpatialElement")
+                                    or agg.is_a("IfcProject")):
+                return self.node_for(agg)
+            x = agg
+        return None
+
+    def storey_node(self, node_guid: str | None) -> SpatialNode | None:
+        """The storey at or above a node, None when the node is above storey level."""
+        while node_guid is not None:
+            node = self.nodes[node_guid]
+            if node.ifc_class == "IfcBuildingStorey":
+                return node
+            node_guid = node.parent
+        return None
+
+    def storey_name(self, node_guid: str | None) -> str | None:
+        node = self.storey_node(node_guid)
+        return node.name if node else None
+
+    def storey_guid(self, node_guid: str | None) -> str | None:
+        node = self.storey_node(node_guid)
+        return node.guid if node else None
+
+
+def georeference(f) -> dict:
+    """Georeferencing as the file states it: IfcMapConversion (IFC4+) and the site's reference
+    latitude/longitude/elevation. Lengths in metres; empty when the file says nothing."""
+    import ifcopenshell.util.unit as uu
+
+    out: dict = {}
+    scale = uu.calculate_unit_scale(f)
+    for mc in _by_type(f, "IfcMapConversion")[:1]:
+        out["map_conversion"] = {
+            "eastings": float(mc.Eastings) * scale, "northings": float(mc.Northings) * scale,
+            "orthogonal_height": float(mc.OrthogonalHeight) * scale,
+            "x_axis_abscissa": float(mc.XAxisAbscissa or 1.0),
+            "x_axis_ordinate": float(mc.XAxisOrdinate or 0.0),
+            "scale": float(mc.Scale or 1.0), "target_crs": getattr(mc.TargetCRS, "Name", None)}
+    for site in f.by_type("IfcSite")[:1]:
+        if site.RefLatitude and site.RefLongitude:
+            out["site_reference"] = {"latitude_deg": _dms_deg(site.RefLatitude),
+                                     "longitude_deg": _dms_deg(site.RefLongitude),
+                                     "elevation": float(site.RefElevation or 0.0) * scale}
+    return out
+
+
+def _dms_deg(compound) -> float:
+    """IfcCompoundPlaneAngleMeasure (degrees, minutes, seconds, millionths of a second) in degrees."""
+    d, m, s, us = (list(compound) + [0, 0, 0, 0])[:4]
+    return d + m / 60 + s / 3600 + us / 3.6e9
+
+
+def _by_type(f, ifc_class: str, include_subtypes: bool = True) -> list:
+    """Instances of a class, empty when the file's schema has no such class."""
+    try:
+        return f.by_type(ifc_class, include_subtypes=include_subtypes)
+    except RuntimeError:
+        return []
+
+
+_PLACEHOLDER_TYPES = re.compile(rb"=\s*(IFC[A-Z0-9_]+)\s*\((?:[^;']|'[^']*')*?[(,]\s*\*\s*[,)]")
+
+
+def repair_derived_placeholders(f, path=None) -> dict[str, int]:
+    """Unset, in memory, attributes written as '*' (derived) where the schema expects a value.
+
+    Some exporters (Renga 2.2) write ``IFCARBITRARYCLOSEDPROFILEDEF(.AREA.,*,#86)``; ifcopenshell 0.9's
+    geometry kernel then fails with "Requested type <string> does not match actual type <derived>"
+    (83 of House.ifc's 134 body products). Python reads such an attribute as None; writing None back
+    stores '$', which is what the schema allows. ``path`` (the file's text) narrows the scan to the
+    entity types that have a '*' at all. Returns {IFC class: attributes changed}; the file on disk is
+    not touched.
     """
-    import ifcopenshell.geom
+    if path is not None:
+        types = {t.decode() for t in _PLACEHOLDER_TYPES.findall(Path(path).read_bytes())}
+        candidates = [e for t in sorted(types) for e in _by_type(f, t, include_subtypes=False)]
+    else:
+        candidates = f
+    changed: dict[str, int] = {}
+    for entity in candidates:
+        text = str(entity)
+        if "*" not in text:
+            continue
+        derived = entity.declaration.derived()
+        for i, arg in enumerate(_step_arguments(text)):
+            if arg == "*" and i < len(derived) and not derived[i]:
+                entity[i] = None
+                changed[entity.is_a()] = changed.get(entity.is_a(), 0) + 1
+    return {k: v for k, v in changed.items() if v}
 
-    path = Path(path)
-    f = ifc_file if ifc_file is not None else open_ifc(path)
-    exclude = set(exclude_classes or ())
-    products = [p for p in f.by_type("IfcProduct")
-                if getattr(p, "Representation", None) is not None and not any(p.is_a(c) for c in exclude)]
-    storey_by_id = {p.id(): storey_of(p) for p in products}
-    if storeys:
-        wanted = set(storeys)
-        products = [p for p in products if storey_by_id[p.id()] in wanted]
-    n_total = len(products)
-    model = BimModel(path, f.schema, [], list_storeys(f), n_with_representation=n_total)
-    if not products:
-        raise GeometryError(f"{path}: no products with geometry" + (f" on storeys {storeys}" if storeys else ""))
-    settings = ifcopenshell.geom.settings()
-    settings.set("use-world-coords", world_coords)
-    settings.set("weld-vertices", True)
-    it = ifcopenshell.geom.iterator(settings, f, threads or multiprocessing.cpu_count(), include=products)
-    materials: dict[str, int] = {}
-    done_ids = set()
-    if it.initialize():
-        while True:
-            check_cancel(cancelled)
-            shape = it.get()
-            product = f.by_id(shape.id)
-            g = shape.geometry
-            verts = np.asarray(g.verts, dtype=np.float64).reshape(-1, 3)
-            faces = np.asarray(g.faces, dtype=np.int32).reshape(-1, 3)
-            mat_map = []
-            for m in g.materials:
-                key = m.name
-                if key not in materials:
-                    materials[key] = len(model.materials)
-                    rgb = list(m.diffuse.components) if hasattr(m.diffuse, "components") else [0.8, 0.8, 0.8]
-                    alpha = 1.0 - (m.transparency if m.transparency == m.transparency else 0.0)
-                    model.materials.append({"name": key, "rgba": [*rgb[:3], alpha]})
-                mat_map.append(materials[key])
-            mids = np.asarray(g.material_ids, dtype=np.int64)
-            mat_ids = np.where(mids >= 0, np.asarray(mat_map + [-1])[np.clip(mids, 0, None)], -1) if len(mat_map) else \
-                np.full(len(faces), -1)
-            M = np.asarray(shape.transformation.matrix, dtype=np.float64).reshape(4, 4).T
-            if len(faces):
-                el = Element(len(model.meshes), shape.guid, product.is_a(), product.Name or "",
-                             storey_by_id.get(shape.id), shape.id)
-                model.meshes.append(ElementMesh(el, verts, faces, M, _representation_key(g.id), mat_ids))
-                done_ids.add(shape.id)
-            progress(len(done_ids), n_total, f"triangulating {product.is_a()}")
-            if not it.next():
-                break
-    for p in products:
-        if p.id() not in done_ids:
-            model.failures.append({"guid": p.GlobalId, "ifc_class": p.is_a(), "name": p.Name or "",
-                                   "reason": _failure_reason(settings, p)})
-    if not model.meshes:
-        raise GeometryError(f"{path}: none of the {n_total} products with a representation could be triangulated")
+
+def _step_arguments(text: str) -> list[str]:
+    """Top-level arguments of a STEP instance ``#1=IFCX(a,'b,c',(d,e),*)`` as stripped strings."""
+    body = text[text.index("(") + 1:text.rindex(")")]
+    args, depth, quoted, start = [], 0, False, 0
+    for i, ch in enumerate(body):
+        if ch == "'":
+            quoted = not quoted
+        elif not quoted:
+            if ch == "(":
+                depth += 1
+            elif ch == ")":
+                depth -= 1
+            elif ch == "," and depth == 0:
+                args.append(body[start:i].strip())
+                start = i + 1
+    args.append(body[start:].strip())
+    return args
+
+
+class ModelLoader:
+    """Triangulate a file step by step (for progress, cancellation and modal operators).
+
+    ``step(budget_s)`` consumes shapes from ifcopenshell's iterator for about ``budget_s`` seconds and
+    returns False when every product was handled; ``finish()`` returns the BimModel.
+    """
+
+    def __init__(self, path, exclude_classes=DEFAULT_EXCLUDE, storeys=None, threads: int | None = None,
+                 ifc_file=None, repair: bool = True):
+        t0 = time.perf_counter()
+        self.path = Path(path)
+        self.f = ifc_file if ifc_file is not None else open_ifc(self.path)
+        self.repair = repair
+        self.threads = threads or multiprocessing.cpu_count()
+        exclude = tuple(exclude_classes or ())
+        index = SpatialIndex(self.f)
+        products, without_body = [], []
+        for p in self.f.by_type("IfcProduct"):
+            if getattr(p, "Representation", None) is None or any(p.is_a(c) for c in exclude):
+                continue
+            if has_body(p):
+                products.append(p)
+            else:
+                without_body.append({"guid": p.GlobalId, "ifc_class": p.is_a(), "name": p.Name or "",
+                                     "representations": [r.RepresentationIdentifier for r in
+                                                         p.Representation.Representations or ()]})
+        self.container = {p.id(): index.container_of(p) for p in products}
+        self.storey = {pid: index.storey_name(c) for pid, c in self.container.items()}
+        if storeys:
+            wanted = set(storeys)
+            storey_nodes = [n for n in index.nodes.values() if n.ifc_class == "IfcBuildingStorey"]
+            unknown = wanted - {n.name for n in storey_nodes} - {n.guid for n in storey_nodes}
+            if unknown:
+                raise InputError(f"{self.path}: no storey named {sorted(unknown)} "
+                                 f"(storeys: {sorted(n.name for n in storey_nodes)})")
+            products = [p for p in products if self.storey[p.id()] in wanted
+                        or index.storey_guid(self.container[p.id()]) in wanted]
+        self.products = products
+        for p in self.f.by_type("IfcProject"):
+            index.node_for(p)
+        self.model = BimModel(self.path, self.f.schema_identifier, [], list_storeys(self.f),
+                              n_with_representation=len(products), without_body=without_body,
+                              spatial=index.nodes, georef=georeference(self.f))
+        if not products:
+            what = f" on storeys {list(storeys)}" if storeys else ""
+            raise GeometryError(f"{self.path}: no products with a body representation{what} "
+                                f"({len(without_body)} products with other representations only)")
+        if repair and ifc_file is None:  # never edit a file someone else (Bonsai) has open
+            self.model.repaired_attributes = repair_derived_placeholders(self.f, self.path)
+        self.model.timings_s["open"] = time.perf_counter() - t0
+        self._materials: dict[str, int] = {}
+        self._geometry: dict[str, tuple] = {}
+        self._done: set[int] = set()
+        self._pending = list(products)
+        self._iterator = None
+        self._t_geom = 0.0
+
+    @property
+    def total(self) -> int:
+        return len(self.products)
+
+    @property
+    def done(self) -> int:
+        return len(self._done)
+
+    def _start(self, products) -> bool:
+        import ifcopenshell.geom
+
+        settings = ifcopenshell.geom.settings()
+        settings.set("use-world-coords", False)
+        settings.set("weld-vertices", True)
+        self._settings = settings
+        self._iterator = ifcopenshell.geom.iterator(settings, self.f, self.threads, include=products)
+        return bool(self._iterator.initialize())
+
+    def step(self, budget_s: float = 0.05) -> bool:
+        """Handle shapes for about ``budget_s`` seconds; False when finished."""
+        t0 = time.perf_counter()
+        if self._iterator is None:
+            if not self._pending or not self._start(self._pending):
+                return self._next_round()
+            self._add(self._iterator.get())
+        while time.perf_counter() - t0 < budget_s:
+            if not self._iterator.next():
+                self._t_geom += time.perf_counter() - t0
+                return self._next_round()
+            self._add(self._iterator.get())
+        self._t_geom += time.perf_counter() - t0
+        return True
+
+    def _next_round(self) -> bool:
+        self._iterator, self._pending = None, []
+        return False
+
+    def _material_index(self, m) -> int:
+        try:
+            style = self.f.by_id(m.instance_id())
+            key = f"#{style.id()}"
+            name = getattr(style, "Name", None) or m.name
+            style_id = style.id()
+        except Exception:  # default materials have no instance in the file
+            key, name, style_id = m.name, m.name, None
+        if key not in self._materials:
+            self._materials[key] = len(self.model.materials)
+            rgb = list(m.diffuse.components)[:3] if m.diffuse is not None else [0.8, 0.8, 0.8]
+            t = m.transparency
+            alpha = 1.0 - (t if t == t else 0.0)
+            self.model.materials.append({"name": name, "rgba": [*rgb, alpha], "style_id": style_id})
+        return self._materials[key]
+
+    def _add(self, shape) -> None:
+        g = shape.geometry
+        gid = str(g.id)
+        cached = self._geometry.get(gid)
+        if cached is None:
+            verts = np.frombuffer(g.verts_buffer, dtype=np.float64).reshape(-1, 3)
+            faces = np.frombuffer(g.faces_buffer, dtype=np.int32).reshape(-1, 3)
+            mat_map = np.asarray([self._material_index(m) for m in g.materials] + [-1], dtype=np.int32)
+            mids = np.frombuffer(g.material_ids_buffer, dtype=np.int32)
+            if len(mids) == len(faces):
+                mat_ids = mat_map[np.where((mids >= 0) & (mids < len(mat_map) - 1), mids, -1)]
+            else:
+                mat_ids = np.full(len(faces), -1, dtype=np.int32)
+            cached = self._geometry[gid] = (verts, faces, mat_ids)
+        verts, faces, mat_ids = cached
+        if not len(faces):
+            return
+        product = self.f.by_id(shape.id)
+        M = np.asarray(shape.transformation.matrix, dtype=np.float64).reshape(4, 4).T
+        el = Element(len(self.model.meshes), shape.guid, product.is_a(), product.Name or "",
+                     self.storey.get(shape.id), shape.id, self.container.get(shape.id))
+        self.model.meshes.append(ElementMesh(el, verts, faces, M, _representation_key(gid), mat_ids, gid))
+        self._done.add(shape.id)
+
+    def finish(self) -> BimModel:
+        for p in self.products:
+            if p.id() not in self._done:
+                self.model.failures.append({"guid": p.GlobalId, "ifc_class": p.is_a(), "name": p.Name or "",
+                                            "reason": _failure_reason(p)})
+        self.model.timings_s["triangulate"] = self._t_geom
+        if not self.model.meshes:
+            raise GeometryError(f"{self.path}: none of the {self.total} products with a body representation "
+                                "could be triangulated (first reason: "
+                                f"{self.model.failures[0]['reason'] if self.model.failures else 'none'})")
+        return self.model
+
+
+def load_model(path, exclude_classes=DEFAULT_EXCLUDE, storeys=None, world_coords: bool = False,
+               threads: int | None = None, progress: ProgressFn = no_progress,
+               cancelled: CancelFn | None = None, ifc_file=None, repair: bool = True) -> BimModel:
+    """Triangulate every product with a body representation (see the module docstring).
+
+    ``world_coords=True`` bakes each placement into its vertices (matrix identity, no sharing);
+    the default keeps vertices local with the placement in ``matrix``.
+    """
+    loader = ModelLoader(path, exclude_classes, storeys, threads, ifc_file, repair)
+    progress(0, loader.total, "triangulating")
+    while loader.step():
+        check_cancel(cancelled)
+        progress(loader.done, loader.total, "triangulating")
+    model = loader.finish()
+    progress(loader.total, loader.total, "triangulated")
+    if world_coords:
+        for m in model.meshes:
+            m.vertices, m.matrix = m.world_vertices(), np.eye(4)
     return model
 
 
@@ -186,11 +523,11 @@ def _representation_key(geometry_id: str) -> int:
     return int(head) if head.isdigit() else hash(geometry_id)
 
 
-def _failure_reason(settings, product) -> str:
+def _failure_reason(product) -> str:
     import ifcopenshell.geom
 
     try:
-        shape = ifcopenshell.geom.create_shape(settings, product)
+        shape = ifcopenshell.geom.create_shape(ifcopenshell.geom.settings(), product)
     except Exception as exc:
         return f"{type(exc).__name__}: {exc}".strip()
     if shape is None or not len(shape.geometry.faces):
