@@ -1,0 +1,261 @@
+"""As-planned/as-built deviations from localized scans: points that stay far from every BIM surface.
+
+Each localized scan's points (world frame) are measured against the BIM: distance to the nearest
+surface (the map's triangles when it has them, else its points' tangent planes) and that surface's
+element. Points nearer than ``far_m`` support the element where it was planned; the others are pooled
+on a voxel grid (with the scans that saw each voxel), clustered, and each cluster is explained either as
+a displaced BIM element (a translation of the element's planned surface fits the cluster and the planned
+surface itself is hardly seen) or as clutter that the BIM does not have.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .map import BimMap
+
+
+@dataclass
+class DeviationConfig:
+    far_m: float = 0.12  # ~4 sigma of a VLP-16's range noise plus tracking error
+    voxel_m: float = 0.05  # pooling grid
+    min_scans: int = 2  # a voxel seen in fewer scans is noise
+    cluster_eps_m: float = 0.2
+    cluster_min_points: int = 30
+    candidate_radius_m: float = 1.5  # elements this close to a cluster may have moved there
+    fit_inlier_m: float = 0.06  # a cluster point within this of the moved surface is explained
+    min_explained: float = 0.6  # share of a cluster a moved element must explain
+    max_planned_support: float = 0.5  # planned-surface voxels seen, relative to the cluster's voxels
+    max_points_per_scan: int = 20000
+
+
+class _Surface:
+    """Nearest BIM surface: exact triangles (open3d) or the map points' tangent planes."""
+
+    def __init__(self, bim_map: BimMap):
+        self.map = bim_map
+        if bim_map.mesh is not None:
+            import open3d as o3d
+
+            v, f, fe = bim_map.mesh
+            self.origin = v.mean(axis=0)
+            self.scene = o3d.t.geometry.RaycastingScene()
+            self.scene.add_triangles(o3d.core.Tensor((v - self.origin).astype(np.float32)),
+                                     o3d.core.Tensor(np.asarray(f, dtype=np.uint32)))
+            self.face_element = fe
+        else:
+            from scipy.spatial import cKDTree
+
+            self.scene = None
+            self.tree = cKDTree(bim_map.points)
+            self.spacing = float(np.sqrt(_map_area_per_point(bim_map)))
+
+    def nearest(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(distance m, element index) per point."""
+        if self.scene is not None:
+            import open3d as o3d
+
+            query = o3d.core.Tensor((points - self.origin).astype(np.float32))
+            ans = self.scene.compute_closest_points(query)
+            closest = ans["points"].numpy().astype(np.float64) + self.origin
+            prim = ans["primitive_ids"].numpy().astype(np.int64)
+            return np.linalg.norm(points - closest, axis=1), self.face_element[prim]
+        d, idx = self.tree.query(points, k=1)
+        q, n = self.map.points[idx], self.map.normals[idx]
+        plane = np.abs(np.einsum("ij,ij->i", n, points - q))
+        lateral = np.sqrt(np.maximum(d * d - plane * plane, 0.0))
+        return np.hypot(plane, np.maximum(lateral - 3.0 * self.spacing, 0.0)), self.map.element[idx]
+
+
+def _map_area_per_point(bim_map: BimMap) -> float:
+    """Rough map spacing: the area a map point stands for, from its 4 nearest neighbours."""
+    from scipy.spatial import cKDTree
+
+    rng = np.random.default_rng(0)
+    sample = bim_map.points[rng.choice(len(bim_map.points), min(2000, len(bim_map.points)), replace=False)]
+    d, _ = cKDTree(bim_map.points).query(sample, k=5)
+    return float(np.median(d[:, 1:]) ** 2)
+
+
+@dataclass
+class DeviationCollector:
+    bim_map: BimMap
+    config: DeviationConfig = field(default_factory=DeviationConfig)
+
+    def __post_init__(self):
+        self.surface = _Surface(self.bim_map)
+        self.surface_spacing = float(np.sqrt(_map_area_per_point(self.bim_map)))
+        self._far_keys, self._far_scans, self._far_points = [], [], []
+        self._near_keys, self._near_elements = [], []
+        self.rng = np.random.default_rng(0)
+        self.n_scans = 0
+
+    def add(self, scan_index: int, points_w: np.ndarray) -> None:
+        """Measure one localized scan (world-frame points)."""
+        cfg = self.config
+        if len(points_w) > cfg.max_points_per_scan:
+            points_w = points_w[self.rng.choice(len(points_w), cfg.max_points_per_scan, replace=False)]
+        d, el = self.surface.nearest(points_w)
+        keys = _voxel_keys(points_w, cfg.voxel_m)
+        far = d > cfg.far_m
+        self._far_keys.append(keys[far])
+        self._far_scans.append(np.full(int(far.sum()), scan_index, dtype=np.int32))
+        self._far_points.append(points_w[far])
+        near_keys, first = np.unique(keys[~far], return_index=True)  # a voxel's element: its first point's
+        self._near_keys.append(near_keys)
+        self._near_elements.append(el[~far][first])
+        self.n_scans += 1
+
+    def result(self) -> dict:
+        """{'elements': [...], 'not_in_bim': [...], 'points': (N, 3), 'labels': (N,)} where labels index
+        first the elements, then the clutter clusters (-1: far but in no cluster)."""
+        cfg = self.config
+        empty = {"elements": [], "not_in_bim": [], "points": np.zeros((0, 3)), "labels": np.zeros(0, int),
+                 "n_scans": self.n_scans, "far_m": cfg.far_m}
+        if not self._far_keys or not sum(len(k) for k in self._far_keys):
+            return empty
+        keys = np.concatenate(self._far_keys)
+        scans = np.concatenate(self._far_scans)
+        pts = np.vstack(self._far_points)
+        uniq, inv = np.unique(keys, return_inverse=True)
+        inv = inv.reshape(-1)
+        n_vox = len(uniq)
+        centre = np.zeros((n_vox, 3))
+        np.add.at(centre, inv, pts)
+        count = np.bincount(inv, minlength=n_vox)
+        centre /= count[:, None]
+        pair = np.unique(np.column_stack([inv, scans]), axis=0)
+        seen_by = np.bincount(pair[:, 0], minlength=n_vox)
+        keep = seen_by >= cfg.min_scans
+        centre, vox_idx = centre[keep], np.nonzero(keep)[0]
+        if len(centre) < cfg.cluster_min_points:
+            return empty
+        labels = _dbscan(centre, cfg.cluster_eps_m, cfg.cluster_min_points)
+        near_support = self._planned_support()
+        elements, clutter = [], []
+        out_labels = np.full(len(centre), -1, dtype=int)
+        for c in range(labels.max() + 1):
+            members = labels == c
+            cpts = centre[members]
+            cluster_scans = np.unique(pair[np.isin(pair[:, 0], vox_idx[members]), 1])
+            moved = self._explain_as_moved(cpts, near_support)
+            if moved is not None:
+                moved.update(n_points=int(members.sum()), n_scans=int(len(cluster_scans)),
+                             centroid=cpts.mean(axis=0).tolist())
+                elements.append((moved, members))
+            else:
+                d, el = self.surface.nearest(cpts)
+                lo, hi = cpts.min(axis=0), cpts.max(axis=0)
+                nearest = (self.bim_map.element_label(int(np.bincount(el[el >= 0]).argmax()))
+                           if (el >= 0).any() else None)
+                clutter.append(({"centroid": cpts.mean(axis=0).tolist(), "min": lo.tolist(),
+                                 "max": hi.tolist(), "extent_m": (hi - lo).tolist(),
+                                 "n_points": int(members.sum()), "n_scans": int(len(cluster_scans)),
+                                 "mean_distance_m": float(d.mean()), "nearest_element": nearest}, members))
+        # one entry per element: merge clusters that the same element explains
+        merged: dict[int, tuple[dict, np.ndarray]] = {}
+        for info, members in elements:
+            e = info["element"]
+            if e in merged and merged[e][0]["n_points"] >= info["n_points"]:
+                merged[e] = (merged[e][0], merged[e][1] | members)
+            else:
+                merged[e] = (info, members if e not in merged else merged[e][1] | members)
+        element_list = sorted(merged.values(), key=lambda im: -im[0]["n_points"])
+        for k, (_, members) in enumerate(element_list):
+            out_labels[members] = k
+        for k, (_, members) in enumerate(clutter):
+            out_labels[members] = len(element_list) + k
+        return {"elements": [im[0] for im in element_list], "not_in_bim": [c[0] for c in clutter],
+                "points": centre, "labels": out_labels, "n_scans": self.n_scans, "far_m": cfg.far_m}
+
+    def _planned_support(self) -> dict[int, int]:
+        """Element -> number of voxels where scans saw its planned surface."""
+        _, first = np.unique(np.concatenate(self._near_keys), return_index=True)
+        el = np.concatenate(self._near_elements)[first]
+        counts = np.bincount(el[el >= 0])
+        return {int(i): int(c) for i, c in enumerate(counts) if c}
+
+    def _explain_as_moved(self, cpts: np.ndarray, near_support: dict[int, int]) -> dict | None:
+        """The best element whose planned surface, translated, fits the cluster; None when none does."""
+        from scipy.spatial import cKDTree
+
+        cfg = self.config
+        m = self.bim_map
+        lo, hi = cpts.min(axis=0) - cfg.candidate_radius_m, cpts.max(axis=0) + cfg.candidate_radius_m
+        inside = np.all((m.points >= lo) & (m.points <= hi), axis=1)
+        best = None
+        for e in np.unique(m.element[inside]):
+            if e < 0:
+                continue
+            epts, enrm = m.points[m.element == e], m.normals[m.element == e]
+            ext = np.ptp(epts, axis=0)
+            if np.any(np.ptp(cpts, axis=0) > ext + 2 * cfg.fit_inlier_m + cfg.voxel_m):
+                continue  # the cluster is larger than the element
+            if near_support.get(int(e), 0) > cfg.max_planned_support * len(cpts):
+                continue  # the element is seen where it was planned
+            tree = cKDTree(epts)
+            for t0 in _translation_starts(cpts, epts):
+                t, explained, rmse = _fit_translation(cpts, tree, epts, enrm, t0, cfg.fit_inlier_m,
+                                                     self.surface_spacing)
+                if explained < cfg.min_explained or np.linalg.norm(t) <= cfg.far_m:
+                    continue
+                if best is None or (explained, -rmse) > (best[1] + 1e-6, -best[2]):
+                    best = (int(e), explained, rmse, t)
+        if best is None:
+            return None
+        e, explained, rmse, t = best
+        d, _ = tree_dist(cpts, m.points[m.element == e])
+        return {**m.element_label(e), "offset": t.tolist(), "offset_m": float(np.linalg.norm(t)),
+                "mean_distance_m": float(d.mean()), "fit_rmse_m": float(rmse), "explained": float(explained),
+                "planned_support_voxels": int(near_support.get(e, 0))}
+
+
+def _voxel_keys(points: np.ndarray, voxel_m: float) -> np.ndarray:
+    """One int64 per voxel: 21 bits per axis (about +-52 km at 5 cm)."""
+    k = np.floor(points / voxel_m).astype(np.int64) + (1 << 20)
+    return (k[:, 0] << 42) | (k[:, 1] << 21) | k[:, 2]
+
+
+def tree_dist(a: np.ndarray, b: np.ndarray):
+    from scipy.spatial import cKDTree
+
+    return cKDTree(b).query(a, k=1)
+
+
+def _translation_starts(cpts: np.ndarray, epts: np.ndarray) -> list[np.ndarray]:
+    """Starting translations: none, and the horizontal shift between the centres of cluster and element."""
+    d = cpts.mean(axis=0) - epts.mean(axis=0)
+    d[2] = 0.0
+    box = 0.5 * (cpts.min(axis=0) + cpts.max(axis=0)) - 0.5 * (epts.min(axis=0) + epts.max(axis=0))
+    box[2] = 0.0
+    return [np.zeros(3), d, box]
+
+
+def _fit_translation(cpts, tree, epts, enrm, t0, inlier_m: float, spacing: float, iterations: int = 30):
+    """Translation t with cluster ≈ element + t by trimmed point-to-point ICP; (t, explained share,
+    rmse), a cluster point being explained when it lies within ``inlier_m`` of the moved element's
+    tangent plane at its nearest sample, and within 2 sample spacings of that sample."""
+    t = np.array(t0, dtype=np.float64)
+    for _ in range(iterations):
+        d, idx = tree.query(cpts - t, k=1)
+        w = d < max(3 * inlier_m, np.percentile(d, 70))
+        if w.sum() < 3:
+            break
+        step = np.mean((cpts - t)[w] - epts[idx[w]], axis=0)
+        t += step
+        if np.linalg.norm(step) < 1e-4:
+            break
+    d, idx = tree.query(cpts - t, k=1)
+    plane = np.abs(np.einsum("ij,ij->i", enrm[idx], cpts - t - epts[idx]))
+    inl = (plane < inlier_m) & (d < 2 * spacing + inlier_m)
+    rmse = float(np.sqrt(np.mean(plane[inl] ** 2))) if inl.any() else float("inf")
+    return t, float(inl.mean()), rmse
+
+
+def _dbscan(points: np.ndarray, eps: float, min_points: int) -> np.ndarray:
+    import open3d as o3d
+
+    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
+    return np.asarray(pc.cluster_dbscan(eps=eps, min_points=min_points, print_progress=False))

@@ -1,0 +1,292 @@
+"""Tracking a sequence of scans in the BIM map: prediction, deskewing, ICP, loss detection, recovery.
+
+Per scan: predict the pose (constant velocity, or the relative motion of an odometry/IMU prior),
+subsample the scan (voxel grid, then a random cap), deskew it with the predicted motion when it carries
+per-point times, pick the storey map by the sensor's height, and register it (``icp.register``). A scan
+whose fitness or RMSE fails the thresholds, or that follows a gap in the stream, is a loss: the pose is
+searched around the prediction (a grid of positions and headings scored on a few hundred points, the
+best few refined by ICP), then by global registration (FPFH + RANSAC); the scan is then ``recovered``,
+or ``lost`` and left out of the trajectory.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from ..errors import ConvergenceError
+from ..progress import CancelFn, ProgressFn, check_cancel, no_progress
+from ..transforms import invert, make_pose, matrix_to_rotvec, rotation_angle, rotvec_to_matrix
+from .icp import IcpConfig, IcpResult, register
+from .map import BimMap
+
+TRACKING, RECOVERED, LOST = "tracking", "recovered", "lost"
+
+
+@dataclass
+class TrackerConfig:
+    voxel_m: float = 0.25  # subsampling grid
+    max_points: int = 2000  # random cap after the grid
+    icp: IcpConfig = field(default_factory=IcpConfig)
+    min_fitness: float = 0.45  # below: lost
+    max_rmse_m: float = 0.06  # above: lost
+    gap_s: float = 0.5  # a larger gap between scans is a loss (the sensor moved unseen)
+    max_speed_m_s: float = 2.0  # bounds the recovery search after a gap
+    recovery_step_m: float = 0.5
+    recovery_yaw_step_deg: float = 15.0
+    recovery_min_radius_m: float = 1.0
+    deskew: bool = True
+    seed: int = 0
+
+
+@dataclass
+class ScanReport:
+    index: int
+    timestamp: float
+    source: str
+    state: str  # tracking | recovered | lost
+    fitness: float
+    rmse_m: float
+    time_ms: float
+    n_points: int  # points in the scan (finite)
+    n_used: int  # after subsampling
+    iterations: int
+    condition: float
+    degenerate: list[str]
+    storey: str | None
+    gap_s: float | None = None
+    recovery: str | None = None  # how a loss was resolved: 'search' | 'global'
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["rmse_m"] = None if not np.isfinite(self.rmse_m) else self.rmse_m
+        return d
+
+
+def subsample(points: np.ndarray, voxel_m: float, max_points: int, rng: np.random.Generator) -> np.ndarray:
+    """Indices of one point per occupied voxel, then at most ``max_points`` at random. Large scans are
+    thinned at random to 4 x ``max_points`` first (the grid keeps the spatial spread; it costs a sort)."""
+    cand = np.arange(len(points))
+    if len(points) > 4 * max_points:
+        cand = np.unique(rng.integers(0, len(points), 4 * max_points))
+    keys = np.floor(points[cand] / voxel_m).astype(np.int64)
+    keys -= keys.min(axis=0)
+    span = keys.max(axis=0) + 1
+    flat = (keys[:, 0] * span[1] + keys[:, 1]) * span[2] + keys[:, 2]
+    _, first = np.unique(flat, return_index=True)
+    if len(first) > max_points:
+        first = rng.choice(first, max_points, replace=False)
+    return cand[np.sort(first)]
+
+
+def deskew(points: np.ndarray, times: np.ndarray, motion: np.ndarray, dt: float) -> np.ndarray:
+    """Move points measured at their own times into the frame at time 0, given the motion ``motion``
+    (4x4, the sensor's pose at ``dt`` in its pose at 0) assumed constant over the sweep."""
+    from scipy.spatial.transform import Rotation
+
+    if dt <= 0:
+        return points
+    omega = matrix_to_rotvec(motion[:3, :3]) / dt
+    v = motion[:3, 3] / dt
+    R = Rotation.from_rotvec(times[:, None] * omega[None, :])
+    return R.apply(points) + times[:, None] * v[None, :]
+
+
+def scale_motion(D: np.ndarray, a: float) -> np.ndarray:
+    """The relative motion ``D`` scaled to a fraction ``a`` of its duration (constant twist approx.)."""
+    return make_pose(rotvec_to_matrix(a * matrix_to_rotvec(D[:3, :3])), a * D[:3, 3])
+
+
+class Tracker:
+    """Localize scans one by one; ``step(scan)`` returns the ScanReport and the pose (None when lost)."""
+
+    def __init__(self, bim_map: BimMap, T_init: np.ndarray, config: TrackerConfig | None = None,
+                 odometry=None):
+        self.map = bim_map
+        self.cfg = config or TrackerConfig()
+        self.odometry = odometry  # Trajectory of relative motion (sensor frame), or None
+        self.rng = np.random.default_rng(self.cfg.seed)
+        self.T_init = np.asarray(T_init, dtype=np.float64)
+        self.last: tuple[float, np.ndarray] | None = None  # (t, T) of the last localized scan
+        self.prev: tuple[float, np.ndarray] | None = None  # the one before
+        self.index = 0
+
+    # --- prediction -----------------------------------------------------------------------------
+    def _relative_motion(self, t: float) -> np.ndarray | None:
+        """Predicted motion from the last localized scan to time ``t`` (in the last scan's frame)."""
+        if self.last is None:
+            return None
+        t1, T1 = self.last
+        if self.odometry is not None:
+            o1, _ = self.odometry.pose_at(t1)
+            o2, _ = self.odometry.pose_at(t)
+            if o1 is not None and o2 is not None:
+                return invert(o1) @ o2
+        if self.prev is None:
+            return np.eye(4)
+        t0, T0 = self.prev
+        return scale_motion(invert(T0) @ T1, (t - t1) / (t1 - t0))
+
+    def predict(self, t: float) -> np.ndarray:
+        if self.last is None:
+            return self.T_init.copy()
+        D = self._relative_motion(t)
+        return self.last[1] @ D
+
+    # --- one scan ---------------------------------------------------------------------------------
+    def step(self, scan) -> tuple[ScanReport, np.ndarray | None]:
+        t_start = time.perf_counter()
+        cfg = self.cfg
+        gap = None if self.last is None else scan.timestamp - self.last[0]
+        T_pred = self.predict(scan.timestamp)
+        sel = subsample(scan.points, cfg.voxel_m, cfg.max_points, self.rng)
+        pts = scan.points[sel]
+        if cfg.deskew and scan.times is not None and self.last is not None:
+            D = self._relative_motion(scan.timestamp)
+            span = float(np.ptp(scan.times))
+            if gap and gap > 0 and span > 0:
+                pts = deskew(pts, scan.times[sel], scale_motion(D, span / gap), span)
+        storey = self.map.storey_at(T_pred[2, 3])
+        mp, mn, _, tree = self.map.submap(storey)
+        first = self.last is None
+        res = register(pts, T_pred, tree, mp, mn, cfg.icp,
+                       corr_start_m=2.0 * cfg.icp.corr_start_m if first else None)
+        state, how = TRACKING, None
+        lost_gap = gap is not None and gap > cfg.gap_s
+        if lost_gap or first or not self._good(res):
+            radius = max(cfg.recovery_min_radius_m, cfg.max_speed_m_s * (gap or 0.0))
+            how = "prediction" if self._good(res) else None
+            cand = self._search(pts, T_pred, radius, tree, mp, mn)
+            if cand is not None and cand.fitness > res.fitness + 0.02:
+                res, how = cand, "search"
+            if not self._good(res):
+                cand = self._global(pts, T_pred, radius, mp, mn, tree)
+                if cand is not None and cand.fitness > res.fitness:
+                    res, how = cand, "global"
+            if not self._good(res):
+                state = LOST
+            elif not first:
+                state = RECOVERED
+        report = ScanReport(self.index, scan.timestamp, scan.source, state, res.fitness, res.rmse_m,
+                            1e3 * (time.perf_counter() - t_start), len(scan.points), len(pts),
+                            res.iterations, res.condition, res.degenerate, storey,
+                            gap_s=gap if lost_gap else None, recovery=how)
+        self.index += 1
+        if state == LOST:
+            return report, None
+        if self.last is not None and not lost_gap:
+            self.prev = self.last
+        else:
+            self.prev = None
+        self.last = (scan.timestamp, res.T)
+        return report, res.T
+
+    def _good(self, res: IcpResult) -> bool:
+        return res.fitness >= self.cfg.min_fitness and res.rmse_m <= self.cfg.max_rmse_m
+
+    # --- recovery ---------------------------------------------------------------------------------
+    def _search(self, pts, T_pred, radius, tree, mp, mn, n_score: int = 300, n_refine: int = 6):
+        """Grid of horizontal positions within ``radius`` and headings about the prediction, scored by
+        fitness on ``n_score`` points; the best ``n_refine`` are refined by ICP."""
+        cfg = self.cfg
+        step = cfg.recovery_step_m
+        k = int(np.ceil(radius / step))
+        offs = np.array([(i * step, j * step) for i in range(-k, k + 1) for j in range(-k, k + 1)
+                         if (i * i + j * j) * step * step <= radius * radius + 1e-9])
+        yaws = np.deg2rad(np.arange(0.0, 360.0, cfg.recovery_yaw_step_deg))
+        sub = pts[self.rng.choice(len(pts), min(n_score, len(pts)), replace=False)]
+        scored = []
+        for yaw in yaws:
+            R = rotvec_to_matrix([0.0, 0.0, yaw]) @ T_pred[:3, :3]
+            base = sub @ R.T + T_pred[:3, 3]
+            cand = base[None, :, :] + np.concatenate([offs, np.zeros((len(offs), 1))], axis=1)[:, None, :]
+            d, idx = tree.query(cand.reshape(-1, 3), k=1, distance_upper_bound=0.2)
+            ok = np.isfinite(d)
+            sensor = np.repeat(T_pred[:3, 3] + np.concatenate([offs, np.zeros((len(offs), 1))], axis=1),
+                               len(sub), axis=0)
+            good = np.zeros(len(d), dtype=bool)
+            q = mp[idx[ok]]
+            nn = mn[idx[ok]]
+            pw = cand.reshape(-1, 3)[ok]
+            facing = np.einsum("ij,ij->i", nn, sensor[ok] - q) > 0
+            good[np.nonzero(ok)[0]] = facing & (np.abs(np.einsum("ij,ij->i", nn, pw - q)) < 0.15)
+            fit = good.reshape(len(offs), len(sub)).mean(axis=1)
+            for o, f in zip(offs, fit, strict=True):
+                # prefer candidates near the prediction when the scores tie
+                scored.append((f - 0.02 * np.hypot(*o) / max(radius, 1e-9) - 0.01 * min(yaw, 2 * np.pi - yaw),
+                               o, R))
+        scored.sort(key=lambda s: -s[0])
+        best = None
+        for _, o, R in scored[:n_refine]:
+            T0 = make_pose(R, T_pred[:3, 3] + [o[0], o[1], 0.0])
+            res = register(pts, T0, tree, mp, mn, cfg.icp, corr_start_m=0.5)
+            if best is None or res.fitness > best.fitness + 0.02:
+                best = res
+        return best
+
+    def _global(self, pts, T_pred, radius, mp, mn, tree):
+        """FPFH + RANSAC against the map within ``radius`` + 15 m of the prediction, refined by ICP."""
+        from ..align import global_registration
+
+        near = np.linalg.norm(mp[:, :2] - T_pred[:2, 3], axis=1) < radius + 15.0
+        try:
+            g = global_registration(pts, mp[near], voxel_m=max(self.cfg.voxel_m, 0.2),
+                                    target_normals=mn[near], seed=self.cfg.seed)
+        except ConvergenceError:
+            return None
+        return register(pts, g.matrix, tree, mp, mn, self.cfg.icp, corr_start_m=0.5)
+
+
+def initial_pose_global(bim_map: BimMap, scan, config: TrackerConfig | None = None) -> np.ndarray:
+    """Sensor pose of the first scan by global registration (FPFH + RANSAC) against the whole map, then
+    ICP; raises ConvergenceError when no registration scores as tracking."""
+    from ..align import global_registration
+
+    cfg = config or TrackerConfig()
+    rng = np.random.default_rng(cfg.seed)
+    pts = scan.points[subsample(scan.points, cfg.voxel_m, 4 * cfg.max_points, rng)]
+    best = None
+    for storey in [b[0] for b in bim_map.storey_bands()] or [None]:
+        mp, mn, _, tree = bim_map.submap(storey)
+        for seed in range(3):
+            try:
+                g = global_registration(pts, mp, voxel_m=max(cfg.voxel_m, 0.2), target_normals=mn,
+                                        seed=cfg.seed + seed)
+            except ConvergenceError:
+                continue
+            res = register(pts, g.matrix, tree, mp, mn, cfg.icp, corr_start_m=0.5)
+            if best is None or res.fitness > best.fitness:
+                best = res
+            if res.fitness >= cfg.min_fitness and res.rmse_m <= cfg.max_rmse_m:
+                return res.T
+    fit = 0.0 if best is None else best.fitness
+    raise ConvergenceError(f"{scan.source}: global registration of the first scan found no pose "
+                           f"(best fitness {fit:.2f} < {cfg.min_fitness}); give --init INIT.txt")
+
+
+def track(bim_map: BimMap, scans, T_init: np.ndarray, config: TrackerConfig | None = None, odometry=None,
+          on_scan=None, progress: ProgressFn = no_progress, cancelled: CancelFn | None = None,
+          total: int = 0):
+    """Track an iterable of scans. Returns (reports, timestamps, poses) of the localized scans.
+    ``on_scan(scan, report, T)`` is called after each scan (T None when lost)."""
+    tracker = Tracker(bim_map, T_init, config, odometry)
+    reports, stamps, poses = [], [], []
+    for k, scan in enumerate(scans):
+        check_cancel(cancelled)
+        report, T = tracker.step(scan)
+        reports.append(report)
+        if T is not None:
+            stamps.append(scan.timestamp)
+            poses.append(T)
+        if on_scan is not None:
+            on_scan(scan, report, T)
+        progress(k + 1, total, f"scan {k + 1}: {report.state}, fitness {report.fitness:.2f}")
+    return reports, np.array(stamps), np.array(poses).reshape(-1, 4, 4)
+
+
+def jump_m(T_a: np.ndarray, T_b: np.ndarray) -> tuple[float, float]:
+    """(translation m, rotation rad) between two poses."""
+    D = invert(T_a) @ T_b
+    return float(np.linalg.norm(D[:3, 3])), rotation_angle(D[:3, :3])
