@@ -87,6 +87,16 @@ class MeshScene:
         t, face = self._cast_local(rays)
         return t.astype(np.float64), face.astype(np.int64)
 
+    def closest_points(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Closest points on the triangles (N, 3 world) to N world points, and those faces' unit
+        normals (as triangulated, not turned)."""
+        import open3d as o3d
+
+        q = o3d.core.Tensor((np.asarray(points, dtype=np.float64) - self.origin).astype(np.float32))
+        ans = self._scene.compute_closest_points(q)
+        face = ans["primitive_ids"].numpy().astype(np.int64)
+        return ans["points"].numpy().astype(np.float64) + self.origin, self.face_normals[face]
+
     def _cast_local(self, rays: np.ndarray):
         import open3d as o3d
 
@@ -177,15 +187,14 @@ class MeshScene:
         inv_full = cv2.warpAffine(inv_z.astype(np.float32), M, (w, h),
                                   flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
                                   borderMode=cv2.BORDER_REPLICATE)
-        by, bx = np.arange(h) // s, np.arange(w) // s
-        block_plane = p00[by][:, bx]
-        block_face = face[:-1, :-1][by][:, bx]
-        todo = ~uniform[by][:, bx]
+        def up(a):  # each block's value on its s x s pixels
+            return np.repeat(np.repeat(a, s, axis=0), s, axis=1)[:h, :w]
+
+        plane_full = up(p00.astype(np.int32))
+        face_full = up(face[:-1, :-1])
         with np.errstate(divide="ignore"):
-            depth = np.where(block_plane >= 0, 1.0 / inv_full, 0.0)
-        plane_full = block_plane.copy()
-        face_full = block_face.copy()
-        idx = np.flatnonzero(todo)
+            depth = np.where(plane_full >= 0, 1.0 / inv_full, np.float32(0.0))
+        idx = np.flatnonzero(up(~uniform))
         if len(idx):
             sub = np.empty((len(idx), 6), dtype=np.float32)
             sub[:, :3] = o_local

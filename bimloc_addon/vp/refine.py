@@ -1,0 +1,216 @@
+"""Correct rough camera poses against a BIM from one keyframe each: ``direct`` (default) and ``seed``.
+
+``direct``: (1) rotation from the keyframe's segments and the BIM's dominant directions (the detector's
+robust SO(3) refinement seeded with the rough rotation); (2) translation, rotation held, by
+point-to-plane ICP of the depth image against the mesh when depth is given, then by matching the BIM's
+projected feature edges to the keyframe's segments of the same Manhattan direction. Each stage is
+accepted only when its own residual improves; a flagged frame (too few lines, one direction, clutter)
+keeps its rough pose. ``seed``: the paper's iterative correction (``seed.py``).
+
+Frames: poses camera-to-world ``T_wc`` (OpenCV axes, BIM frame, metres); pixels of ``intr.pinhole()``.
+Agreement figures between the keyframe and the BIM view at a pose: Δd (px) is the mean distance of the
+VPs finite in both (within 10 image widths of the centre), ``delta_vp_deg`` the mean angle between the
+three corresponding directions, Δθ (deg) the angle between the two horizons (the VL of the vertical
+direction), atan((m_bim − m_key)/(1 + m_bim·m_key)) for slopes m.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..camera import Intrinsics
+from ..render.edges import EdgeModel
+from ..render.raycast import MeshScene
+from ..transforms import make_pose
+from .bim_directions import dominant_directions, predicted_vps
+from .manhattan import ManhattanResult, VanishingLine, estimate_from_pose, rotation_wc_from_manhattan
+from .segments import Segments, detect_segments, to_gray
+from .translation import align_depth, align_edges, depth_points, edge_axes, edge_cost, line_maps
+
+METHODS = ("direct", "seed")
+
+
+@dataclass
+class FrameResult:
+    timestamp: float
+    T_rough: np.ndarray
+    T_refined: np.ndarray
+    flagged: bool = False
+    reason: str | None = None
+    stages: dict = field(default_factory=dict)  # stage -> {"accepted": bool, "why": str, ...}
+    ms: dict = field(default_factory=dict)
+    agreement_before: dict = field(default_factory=dict)
+    agreement_after: dict = field(default_factory=dict)
+    n_segments: int = 0
+    steps: int = 0  # correction steps (seed)
+
+    def report(self) -> dict:
+        b, a = self.agreement_before, self.agreement_after
+        return {"timestamp": self.timestamp, "flagged": self.flagged, "reason": self.reason,
+                "vps_keyframe": b.get("vps_keyframe"), "vps_before": b.get("vps_bim"),
+                "vps_after": a.get("vps_bim"),
+                "delta_d_px_before": b.get("delta_d_px"), "delta_d_px_after": a.get("delta_d_px"),
+                "delta_vp_deg_before": b.get("delta_vp_deg"), "delta_vp_deg_after": a.get("delta_vp_deg"),
+                "delta_theta_deg_before": b.get("delta_theta_deg"),
+                "delta_theta_deg_after": a.get("delta_theta_deg"),
+                "n_segments": self.n_segments, "stages": self.stages, "steps": self.steps,
+                "ms": {k: round(v, 2) for k, v in self.ms.items()},
+                "pose_rough": self.T_rough.tolist(), "pose_refined": self.T_refined.tolist()}
+
+
+def _vl_angle_deg(a: VanishingLine, b: VanishingLine) -> float | None:
+    """Signed angle (deg) from line a to line b in the image, wrapped to (-90, 90]; None at infinity."""
+    if (a.a == 0 and a.b == 0) or (b.a == 0 and b.b == 0):
+        return None
+    d = np.degrees(b.angle_rad() - a.angle_rad())
+    return float((d + 90.0) % 180.0 - 90.0)
+
+
+def vp_records(vps) -> list[dict]:
+    """VPs as REPORT.json records, by confidence."""
+    return [{"axis": vp.axis, "dir_cam": vp.dir_cam.tolist(), "px": None if vp.px is None else vp.px.tolist(),
+             "confidence": vp.confidence, "n_segments": vp.n_segments}
+            for vp in sorted(vps, key=lambda v: -v.confidence)]
+
+
+def agreement(key: ManhattanResult, T_wc: np.ndarray, M: np.ndarray, intr: Intrinsics) -> dict:
+    """Δd, delta_vp_deg and Δθ between the keyframe's VPs/VLs and those the BIM predicts at ``T_wc``."""
+    vps, vls = predicted_vps(T_wc[:3, :3], M, intr)
+    dists, angles = [], []
+    for k in range(3):
+        kv, bv = key.vps[k], vps[k]
+        c = abs(float(np.dot(kv.dir_cam, bv.dir_cam)))
+        angles.append(np.degrees(np.arccos(min(c, 1.0))))
+        if kv.px is not None and bv.px is not None:
+            dists.append(float(np.linalg.norm(kv.px - bv.px)))
+    theta = _vl_angle_deg(key.vls[2], vls[2])
+    return {"vps_keyframe": vp_records(key.vps), "vps_bim": vp_records(vps),
+            "delta_d_px": float(np.mean(dists)) if dists else None,
+            "delta_vp_deg": float(np.mean(angles)), "delta_theta_deg": None if theta is None else abs(theta)}
+
+
+def _rotation_cost(segs: Segments, R_cam_from_manhattan: np.ndarray, scale_deg: float = 1.5) -> float:
+    """Length-weighted truncated-quadratic cost of the segments against their nearest direction."""
+    if not len(segs):
+        return 0.0
+    c = np.sin(np.radians(scale_deg))
+    r = np.abs(segs.normals @ R_cam_from_manhattan).min(axis=1)
+    return float((segs.lengths * np.minimum((r / c) ** 2, 1.0)).sum() / segs.lengths.sum())
+
+
+class Refiner:
+    """One BIM (raycast scene, feature edges, dominant directions) and one camera; ``refine(...)`` per
+    keyframe. ``intr`` is the keyframe camera (distortion allowed); BIM views use its pinhole."""
+
+    def __init__(self, scene: MeshScene, intr: Intrinsics, M_world: np.ndarray | None = None):
+        self.scene = scene
+        self.intr = intr
+        self.pin = intr.pinhole()
+        self.M = dominant_directions(scene.vertices, scene.faces) if M_world is None else np.asarray(M_world)
+        self.edges = EdgeModel(scene)
+        self.edge_axes = edge_axes(self.edges.edges_world, self.M)
+        self._pinhole_maps = None
+
+    @classmethod
+    def from_model(cls, model, intr: Intrinsics) -> Refiner:
+        v, f, e = model.combined()
+        return cls(MeshScene(v, f, e), intr)
+
+    def pinhole_gray(self, image) -> np.ndarray:
+        """The keyframe as a uint8 grey image of the pinhole camera (undistorted when it has distortion)."""
+        import cv2
+
+        gray = to_gray(image)
+        if not self.intr.has_distortion:
+            return gray
+        if self._pinhole_maps is None:
+            pin, intr = self.pin, self.intr
+            u, v = np.meshgrid(np.arange(pin.width, dtype=np.float64),
+                               np.arange(pin.height, dtype=np.float64))
+            xn = np.column_stack([(u.ravel() - pin.cx) / pin.fx, (v.ravel() - pin.cy) / pin.fy])
+            src = (intr.distort_normalized(xn) * [intr.fx, intr.fy] + [intr.cx, intr.cy])
+            src = src.astype(np.float32).reshape(pin.height, pin.width, 2)
+            self._pinhole_maps = cv2.convertMaps(src[..., 0], src[..., 1], cv2.CV_16SC2)
+        return cv2.remap(gray, *self._pinhole_maps, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+
+    def detect(self, image, T_rough: np.ndarray):
+        """Keyframe segments and VPs with the rough rotation as prior; stage times in ms."""
+        t0 = time.perf_counter()
+        segs = detect_segments(image, self.intr)
+        t1 = time.perf_counter()
+        key = estimate_from_pose(segs, T_rough[:3, :3], self.M)
+        t2 = time.perf_counter()
+        return segs, key, {"lines": 1e3 * (t1 - t0), "vps": 1e3 * (t2 - t1)}
+
+    def refine(self, image, T_rough: np.ndarray, timestamp: float = 0.0, depth=None,
+               depth_scale: float = 1000.0, method: str = "direct") -> FrameResult:
+        if method == "seed":
+            from .seed import seed_refine
+
+            return seed_refine(self, image, T_rough, timestamp)
+        segs, key, ms = self.detect(image, T_rough)
+        res = FrameResult(timestamp, T_rough.copy(), T_rough.copy(), ms=ms, n_segments=len(segs))
+        res.agreement_before = agreement(key, T_rough, self.M, self.pin)
+        if key.flagged:
+            res.flagged, res.reason = True, key.flag_reason
+            res.agreement_after = res.agreement_before
+            return res
+        # (1) rotation
+        t0 = time.perf_counter()
+        R_new = rotation_wc_from_manhattan(key.R_cam_from_manhattan, self.M)
+        cost0 = _rotation_cost(segs, T_rough[:3, :3].T @ self.M)
+        cost1 = _rotation_cost(segs, key.R_cam_from_manhattan)
+        T = T_rough.copy()
+        if cost1 <= cost0:
+            T = make_pose(R_new, T_rough[:3, 3])
+            res.stages["rotation"] = {"accepted": True, "cost_before": cost0, "cost_after": cost1,
+                                      "why": f"segment cost {cost0:.3f} -> {cost1:.3f}"}
+        else:
+            res.stages["rotation"] = {"accepted": False, "cost_before": cost0, "cost_after": cost1,
+                                      "why": f"segment cost would rise {cost0:.3f} -> {cost1:.3f}"}
+        res.ms["rotation"] = 1e3 * (time.perf_counter() - t0)
+        # (2a) translation from depth
+        depth_rms = None
+        if depth is not None:
+            t0 = time.perf_counter()
+            pts = depth_points(depth, self.intr, depth_scale)
+            fit = align_depth(self.scene, pts, T)
+            ok = fit.rms_after_m < fit.rms_before_m
+            res.stages["depth_icp"] = {"accepted": bool(ok), "rms_before_m": fit.rms_before_m,
+                                       "rms_after_m": fit.rms_after_m, "n_points": fit.n_points,
+                                       "why": f"point-to-plane RMS {fit.rms_before_m:.4f} -> "
+                                              f"{fit.rms_after_m:.4f} m"}
+            if ok:
+                T = fit.T_wc
+                depth_rms = fit.rms_after_m
+            res.ms["depth_icp"] = 1e3 * (time.perf_counter() - t0)
+        # (2b) translation from edges
+        t0 = time.perf_counter()
+        T = self._edge_stage(segs, key, T, res, depth, depth_scale, depth_rms)
+        res.ms["edges"] = 1e3 * (time.perf_counter() - t0)
+        res.T_refined = T
+        res.agreement_after = agreement(key, T, self.M, self.pin)
+        return res
+
+    def _edge_stage(self, segs, key, T, res, depth, depth_scale, depth_rms):
+        maps = line_maps(segs, key.assignment)
+        view = self.scene.render(self.pin, T, outputs=())
+        pe = self.edges.view_edges(self.pin, T, view, step_px=4.0)
+        fit = align_edges(maps, self.edge_axes, pe, self.pin, T)
+        # judged on the same samples (visibility from the starting pose) at both poses
+        before, n_before = edge_cost(maps, self.edge_axes, pe, self.pin, T)
+        after, n_after = edge_cost(maps, self.edge_axes, pe, self.pin, fit.T_wc)
+        ok = after < before and n_after >= 0.5 * n_before
+        why = f"edge cost {before:.2f} -> {after:.2f} px ({n_before} -> {n_after} matched samples)"
+        if ok and depth_rms is not None:
+            rms = depth_rms(self.scene, depth_points(depth, self.intr, depth_scale), fit.T_wc)
+            if rms > 1.2 * depth_rms + 0.005:
+                ok, why = False, why + f"; depth RMS would rise {depth_rms:.4f} -> {rms:.4f} m"
+        res.stages["edges"] = {"accepted": bool(ok), "cost_before_px": before, "cost_after_px": after,
+                               "n_samples": len(pe), "why": why,
+                               "free_direction": None if fit.weak_direction is None
+                               else fit.weak_direction.tolist()}
+        return fit.T_wc if ok else T

@@ -1,0 +1,223 @@
+"""A refine run over a keyframe sequence: frame listing, frame-to-pose association, one step per
+keyframe (what the CLI loops over and the modal operator calls per tick), REFINED.txt and REPORT.json.
+
+Keyframes: a folder with a TUM-style ``rgb.txt`` (``timestamp filename``) or images named by their
+timestamp (``1700000000.123456.png``). Depth: 16-bit PNGs in units of 1/``depth_scale`` m, listed in a
+``depth.txt`` or named like the keyframes. Association: each keyframe takes the rough pose nearest in time
+within 0.02 s, else the pose interpolated between neighbours < 0.5 s apart, else it is skipped and
+reported. Output: every input pose, corrected where its keyframe was refined; a keyframe matched by
+interpolation passes its correction (T_refined · T_interpolated⁻¹, in the world frame) to the two
+bracketing poses unless they have keyframes of their own.
+"""
+
+from __future__ import annotations
+
+import re
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import InputError
+from ..formats.trajectory import Trajectory, read_tum, write_tum
+from ..progress import CancelFn, ProgressFn, check_cancel, no_progress
+from ..transforms import invert
+from .refine import METHODS, Refiner
+
+IMAGE_EXTS = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp")
+_TS_NAME = re.compile(r"^(\d+(?:\.\d+)?)$")
+
+
+def _read_list(path: Path) -> list[tuple[float, Path]]:
+    out = []
+    for lineno, line in enumerate(path.read_text(encoding="utf-8", errors="replace").splitlines(), 1):
+        s = line.strip()
+        if not s or s.startswith("#"):
+            continue
+        parts = s.split()
+        try:
+            out.append((float(parts[0]), path.parent / parts[1]))
+        except (ValueError, IndexError):
+            raise InputError(f"{path}:{lineno}: expected 'timestamp filename', got {s!r}") from None
+    return out
+
+
+def list_frames(folder, list_name: str = "rgb.txt") -> list[tuple[float, Path]]:
+    """(timestamp s, image path) of a keyframe folder, sorted by time."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise InputError(f"{folder}: keyframe folder does not exist")
+    listing = folder / list_name
+    if listing.is_file():
+        frames = _read_list(listing)
+    else:
+        frames = [(float(p.stem), p) for p in folder.iterdir()
+                  if p.suffix.lower() in IMAGE_EXTS and _TS_NAME.match(p.stem)]
+    if not frames:
+        raise InputError(f"{folder}: no {list_name} and no images named by their timestamp")
+    return sorted(frames, key=lambda f: f[0])
+
+
+def depth_for(frames, depth_dir) -> dict[float, Path]:
+    """Depth image per keyframe timestamp: from ``depth.txt`` (nearest within 0.02 s) or same file names."""
+    depth_dir = Path(depth_dir)
+    listing = depth_dir / "depth.txt"
+    out = {}
+    if listing.is_file():
+        entries = _read_list(listing)
+        ts = np.array([e[0] for e in entries])
+        for t, _ in frames:
+            i = int(np.argmin(np.abs(ts - t))) if len(ts) else -1
+            if i >= 0 and abs(ts[i] - t) <= 0.02:
+                out[t] = entries[i][1]
+    else:
+        for t, p in frames:
+            q = depth_dir / p.name
+            if q.is_file():
+                out[t] = q
+    return out
+
+
+def read_image(path: Path, flags=None) -> np.ndarray:
+    import cv2
+
+    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED if flags is None else flags)
+    if img is None:
+        raise InputError(f"{path}: not an image cv2 can read")
+    return img
+
+
+class RefineRun:
+    """Refine every keyframe of a sequence, one ``step()`` at a time."""
+
+    def __init__(self, refiner: Refiner, frames: list[tuple[float, Path]], rough: Trajectory,
+                 method: str = "direct", depth: dict[float, Path] | None = None, depth_scale: float = 1000.0):
+        if method not in METHODS:
+            raise InputError(f"--method must be one of {METHODS}, not {method!r}")
+        self.refiner, self.rough, self.method = refiner, rough, method
+        self.depth, self.depth_scale = depth or {}, depth_scale
+        self.items, self.skipped = [], []
+        for t, path in frames:
+            T, how = rough.pose_at(t)
+            if T is None:
+                self.skipped.append({"timestamp": t, "image": str(path),
+                                     "reason": "no rough pose within 0.02 s nor neighbours < 0.5 s apart"})
+            else:
+                self.items.append((t, path, T, how))
+        self.results = []
+        self.index = 0
+
+    @property
+    def total(self) -> int:
+        return len(self.items)
+
+    @property
+    def done(self) -> bool:
+        return self.index >= len(self.items)
+
+    def step(self):
+        """Refine the next keyframe; returns its FrameResult."""
+        t, path, T, how = self.items[self.index]
+        t0 = time.perf_counter()
+        image = read_image(path)
+        d = self.depth.get(t)
+        depth = read_image(d) if d is not None else None
+        load_ms = 1e3 * (time.perf_counter() - t0)
+        t1 = time.perf_counter()
+        res = self.refiner.refine(image, T, t, depth, self.depth_scale, self.method)
+        res.ms["total"] = 1e3 * (time.perf_counter() - t1)
+        res.ms["load"] = load_ms
+        res.association = how
+        res.image = str(path)
+        self.results.append(res)
+        self.index += 1
+        return res
+
+    def run(self, progress: ProgressFn = no_progress, cancelled: CancelFn | None = None):
+        while not self.done:
+            check_cancel(cancelled)
+            res = self.step()
+            state = "flagged" if res.flagged else "refined"
+            progress(self.index, self.total, f"{Path(res.image).name}: {state}")
+        return self.refined_trajectory(), self.report()
+
+    def refined_trajectory(self) -> Trajectory:
+        ts = self.rough.timestamps
+        poses = self.rough.poses.copy()
+        own = set()
+        for r in self.results:
+            if r.association == "nearest":
+                i = int(np.argmin(np.abs(ts - r.timestamp)))
+                poses[i] = r.T_refined
+                own.add(i)
+        for r in self.results:
+            if r.association == "interpolated":
+                correction = r.T_refined @ invert(r.T_rough)
+                i = int(np.searchsorted(ts, r.timestamp))
+                for j in (i - 1, i):
+                    if 0 <= j < len(ts) and j not in own:
+                        poses[j] = correction @ self.rough.poses[j]
+        return Trajectory(ts.copy(), poses)
+
+    def report(self) -> dict:
+        frames = [{**r.report(), "image": r.image, "association": r.association} for r in self.results]
+        ok = [f for f in frames if not f["flagged"]]
+
+        def mean(key):
+            vals = [f[key] for f in ok if f[key] is not None]
+            return float(np.mean(vals)) if vals else None
+
+        def reduction(before, after):
+            b, a = mean(before), mean(after)
+            return None if not b else 100.0 * (1.0 - a / b)
+
+        totals = [f["ms"]["total"] for f in frames]
+        summary = {"method": self.method, "n_keyframes": len(self.items) + len(self.skipped),
+                   "n_refined": len(ok), "n_flagged": len(frames) - len(ok), "n_skipped": len(self.skipped),
+                   "skipped": self.skipped,
+                   "flag_reasons": sorted({f["reason"] for f in frames if f["flagged"]}),
+                   "mean_delta_d_px_before": mean("delta_d_px_before"),
+                   "mean_delta_d_px_after": mean("delta_d_px_after"),
+                   "delta_d_reduction_pct": reduction("delta_d_px_before", "delta_d_px_after"),
+                   "mean_delta_theta_deg_before": mean("delta_theta_deg_before"),
+                   "mean_delta_theta_deg_after": mean("delta_theta_deg_after"),
+                   "delta_theta_reduction_pct": reduction("delta_theta_deg_before", "delta_theta_deg_after"),
+                   "mean_delta_vp_deg_before": mean("delta_vp_deg_before"),
+                   "mean_delta_vp_deg_after": mean("delta_vp_deg_after"),
+                   "delta_vp_reduction_pct": reduction("delta_vp_deg_before", "delta_vp_deg_after"),
+                   "median_ms_per_keyframe": float(np.median(totals)) if totals else None}
+        return {"frames": frames, "summary": summary}
+
+
+def prepare(model_path, frames_dir, poses_path, intrinsics_path, method: str = "direct", depth_dir=None,
+            depth_scale: float = 1000.0, progress: ProgressFn = no_progress,
+            cancelled: CancelFn | None = None,
+            refiner: Refiner | None = None) -> RefineRun:
+    """Load the model (unless a ``refiner`` is given), the intrinsics, rough poses and keyframes."""
+    from ..bim.model import load_model
+    from ..formats.intrinsics import read_intrinsics
+
+    intr = read_intrinsics(intrinsics_path)
+    rough = read_tum(poses_path)
+    frames = list_frames(frames_dir)
+    depth = depth_for(frames, depth_dir) if depth_dir else None
+    if depth_dir and not depth:
+        raise InputError(f"{depth_dir}: no depth images match the keyframes (depth.txt or same file names)")
+    if refiner is None:
+        model = load_model(model_path, progress=progress, cancelled=cancelled)
+        refiner = Refiner.from_model(model, intr)
+    return RefineRun(refiner, frames, rough, method, depth, depth_scale)
+
+
+def write_outputs(run: RefineRun, out_path, report_path=None, colmap_dir=None) -> tuple[Trajectory, dict]:
+    from ..fileio import write_json
+
+    traj, report = run.refined_trajectory(), run.report()
+    write_tum(out_path, traj, header=f"refined by bimloc refine --method {run.method}")
+    if report_path:
+        write_json(report_path, report)
+    if colmap_dir:
+        from ..formats.colmap import write_colmap
+
+        write_colmap(colmap_dir, run.refiner.intr, [(Path(r.image).name, r.T_refined) for r in run.results])
+    return traj, report

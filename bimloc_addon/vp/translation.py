@@ -1,0 +1,232 @@
+"""Camera translation with the rotation held: from a keyframe's line segments against the BIM's projected
+edges, and from a depth image by point-to-plane ICP against the BIM mesh.
+
+Frames: poses are camera-to-world ``T_wc`` (OpenCV axes), metres; image coordinates are pixels of the
+pinhole camera of the segments (``Segments.intr``), pixel (0, 0)'s centre at (0, 0).
+
+Edges: every visible BIM edge sample X (world) whose 3D edge runs along Manhattan direction k is matched
+to the nearest keyframe pixel on a segment assigned to k (a distance transform per direction, so a
+vertical door jamb never pulls towards a horizontal skirting line); the residual is the signed distance
+of π(X) to that segment's infinite line. Gauss-Newton (Huber weights, gate shrinking per stage) on the
+three translation parameters; the direction along which no edge constrains the camera (the information
+matrix's weak eigenvector) is left unchanged.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..camera import Intrinsics
+from ..render.edges import ProjectedEdges
+from .segments import Segments
+
+
+@dataclass
+class LineMaps:
+    """Per Manhattan direction: for every pixel, the nearest keyframe segment (index, -1 none) and the
+    distance to its raster (px)."""
+
+    nearest: list[np.ndarray]  # 3 x (H, W) int32 segment index
+    distance: list[np.ndarray]  # 3 x (H, W) float32 px
+    normals: np.ndarray  # (S, 2) unit image normals of the segments' lines
+    offsets: np.ndarray  # (S,) line offsets: normal . p = offset on the line
+
+
+def line_maps(segs: Segments, assignment: np.ndarray) -> LineMaps:
+    """Rasterise the keyframe's segments per assigned direction and distance-transform each raster."""
+    import cv2
+
+    w, h = segs.intr.width, segs.intr.height
+    p = segs.px_pinhole
+    d = p[:, 2:] - p[:, :2]
+    d = d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-12)
+    normals = np.column_stack([-d[:, 1], d[:, 0]])
+    offsets = np.einsum("ij,ij->i", normals, p[:, :2])
+    nearest, distance = [], []
+    for k in range(3):
+        ids = np.flatnonzero(assignment == k)
+        raster = np.full((h, w), -1, dtype=np.int32)
+        for i in ids:
+            x1, y1, x2, y2 = np.round(p[i]).astype(np.int64)
+            cv2.line(raster, (int(x1), int(y1)), (int(x2), int(y2)), int(i), 1)
+        free = (raster < 0).astype(np.uint8)
+        if free.all():
+            nearest.append(np.full((h, w), -1, dtype=np.int32))
+            distance.append(np.full((h, w), np.inf, dtype=np.float32))
+            continue
+        dist, labels = cv2.distanceTransformWithLabels(free, cv2.DIST_L2, 3, labelType=cv2.DIST_LABEL_PIXEL)
+        zero_idx = np.flatnonzero(free.ravel() == 0)  # labels number the zero pixels in scan order
+        nearest.append(raster.ravel()[zero_idx[labels.ravel() - 1]].reshape(h, w))
+        distance.append(dist)
+    return LineMaps(nearest, distance, normals, offsets)
+
+
+def edge_axes(edges_world: np.ndarray, M_world: np.ndarray, max_angle_deg: float = 5.0) -> np.ndarray:
+    """Manhattan direction (column of ``M_world``) each 3D edge runs along, -1 for oblique edges."""
+    d = edges_world[:, 1] - edges_world[:, 0]
+    d = d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-12)
+    c = np.abs(d @ M_world)
+    k = np.argmax(c, axis=1)
+    return np.where(c[np.arange(len(k)), k] >= np.cos(np.radians(max_angle_deg)), k, -1)
+
+
+@dataclass
+class EdgeFit:
+    T_wc: np.ndarray
+    cost_before: float  # mean truncated point-to-line distance (px) at the start
+    cost_after: float
+    n_matched: int
+    iterations: int
+    weak_direction: np.ndarray | None  # world unit direction no edge constrained (left as it was)
+
+
+def edge_cost(maps: LineMaps, axes: np.ndarray, pe: ProjectedEdges, intr: Intrinsics, T_wc: np.ndarray,
+              truncate_px: float = 10.0) -> tuple[float, int]:
+    """Mean of min(distance to the nearest same-direction keyframe segment raster, ``truncate_px``) over
+    the samples, and how many are within the truncation."""
+    if not len(pe):
+        return truncate_px, 0
+    px, inside, _ = _project(intr, T_wc, pe.points_world)
+    dist = np.full(len(px), truncate_px)
+    k = axes[pe.edge_index]
+    ui, vi = np.round(px[:, 0]).astype(np.int64), np.round(px[:, 1]).astype(np.int64)
+    for a in range(3):
+        sel = inside & (k == a)
+        if sel.any():
+            dist[sel] = np.minimum(maps.distance[a][vi[sel], ui[sel]], truncate_px)
+    return float(dist.mean()), int((dist < truncate_px).sum())
+
+
+def _project(intr: Intrinsics, T_wc: np.ndarray, X: np.ndarray):
+    """Pinhole pixels of world points, whether each is in front (z > 5 cm) and inside, camera points."""
+    P = (X - T_wc[:3, 3]) @ T_wc[:3, :3]
+    z = np.maximum(P[:, 2], 1e-6)
+    px = np.column_stack([intr.fx * P[:, 0] / z + intr.cx, intr.fy * P[:, 1] / z + intr.cy])
+    inside = (P[:, 2] > 0.05) & (px[:, 0] >= 0) & (px[:, 0] <= intr.width - 1) & (px[:, 1] >= 0) & \
+        (px[:, 1] <= intr.height - 1)
+    return px, inside, P
+
+
+def align_edges(maps: LineMaps, axes: np.ndarray, pe: ProjectedEdges, intr: Intrinsics, T_wc: np.ndarray,
+                gates_px=(60.0, 25.0, 10.0, 4.0), iterations: int = 6,
+                min_eig_ratio: float = 1e-3) -> EdgeFit:
+    """Gauss-Newton on the translation of ``T_wc`` (rotation held) matching ``pe``'s samples to the
+    keyframe's lines of the same Manhattan direction (see the module docstring)."""
+    T = np.array(T_wc, dtype=np.float64)
+    R = T[:3, :3]
+    X = pe.points_world
+    k = axes[pe.edge_index] if len(pe) else np.zeros(0, dtype=np.int64)
+    cost0, _ = edge_cost(maps, axes, pe, intr, T)
+    it = 0
+    weak = None
+    n_used = 0
+    for gate in gates_px:
+        for _ in range(iterations):
+            it += 1
+            px, ok, P = _project(intr, T, X)
+            ui = np.round(np.where(ok, px[:, 0], 0)).astype(np.int64)
+            vi = np.round(np.where(ok, px[:, 1], 0)).astype(np.int64)
+            seg = np.full(len(X), -1, dtype=np.int64)
+            for a in range(3):
+                sel = ok & (k == a)
+                seg[sel] = maps.nearest[a][vi[sel], ui[sel]]
+            ok &= seg >= 0
+            if ok.sum() < 6:
+                break
+            s = seg[ok]
+            nrm = maps.normals[s]
+            r = np.einsum("ij,ij->i", nrm, px[ok]) - maps.offsets[s]
+            inl = np.abs(r) < gate
+            if inl.sum() < 6:
+                break
+            # d px / d t = d pi / d P * (-R^T)
+            Pz = P[ok][inl]
+            zz = Pz[:, 2]
+            Jp = np.zeros((len(zz), 2, 3))
+            Jp[:, 0, 0] = intr.fx / zz
+            Jp[:, 0, 2] = -intr.fx * Pz[:, 0] / zz**2
+            Jp[:, 1, 1] = intr.fy / zz
+            Jp[:, 1, 2] = -intr.fy * Pz[:, 1] / zz**2
+            J = np.einsum("ij,ijk->ik", nrm[inl], Jp) @ (-R.T)
+            ri = r[inl]
+            huber = np.minimum(1.0, (0.3 * gate) / np.maximum(np.abs(ri), 1e-9))
+            H = (J * huber[:, None]).T @ J
+            g = (J * huber[:, None]).T @ ri
+            ev, V = np.linalg.eigh(H)
+            keep = ev > min_eig_ratio * max(ev[-1], 1e-30)
+            step = -(V[:, keep] / ev[keep]) @ (V[:, keep].T @ g)
+            weak = V[:, 0] if not keep[0] else None
+            T[:3, 3] += step
+            n_used = int(inl.sum())
+            if np.linalg.norm(step) < 1e-4:
+                break
+    cost1, _ = edge_cost(maps, axes, pe, intr, T)
+    return EdgeFit(T, cost0, cost1, n_used, it, weak)
+
+
+@dataclass
+class DepthFit:
+    T_wc: np.ndarray
+    rms_before_m: float  # robust RMS point-to-plane distance at the start
+    rms_after_m: float
+    n_points: int
+    iterations: int
+
+
+def depth_points(depth: np.ndarray, intr: Intrinsics, depth_scale: float = 1000.0, step: int = 8,
+                 max_range_m: float = 10.0) -> np.ndarray:
+    """Camera-frame points (N, 3) from a 16-bit depth image (units of 1/``depth_scale`` m) on a grid
+    every ``step`` pixels; the image is of the (possibly distorted) camera ``intr``."""
+    d = np.asarray(depth)[::step, ::step].astype(np.float64) / depth_scale
+    v, u = np.mgrid[0:depth.shape[0]:step, 0:depth.shape[1]:step]
+    ok = (d > 0.1) & (d < max_range_m)
+    px = np.column_stack([u[ok], v[ok]]).astype(np.float64)
+    return intr.back_project(px, d[ok])
+
+
+def align_depth(scene, points_cam: np.ndarray, T_wc: np.ndarray, iterations: int = 12,
+                gates_m=(0.5, 0.2, 0.08)) -> DepthFit:
+    """Point-to-plane ICP on the translation (rotation held) of camera-frame depth points against the
+    BIM mesh (``MeshScene.closest_points``, exact on the triangles); faces are turned towards the
+    camera and points farther than the stage's gate from the mesh are left out."""
+    T = np.array(T_wc, dtype=np.float64)
+    Pc = np.asarray(points_cam, dtype=np.float64)
+
+    def residuals(T, gate):
+        Xw = Pc @ T[:3, :3].T + T[:3, 3]
+        Q, N = scene.closest_points(Xw)
+        N = np.where(np.einsum("ij,ij->i", N, T[:3, 3] - Q)[:, None] < 0, -N, N)
+        r = np.einsum("ij,ij->i", N, Xw - Q)
+        return N, r, np.linalg.norm(Xw - Q, axis=1) < gate
+
+    rms0 = depth_rms(scene, Pc, T, gates_m[-1])
+    it = 0
+    for gate in gates_m:
+        for _ in range(iterations // len(gates_m) + 1):
+            it += 1
+            N, r, ok = residuals(T, gate)
+            if ok.sum() < 10:
+                break
+            w = np.minimum(1.0, 0.3 * gate / np.maximum(np.abs(r[ok]), 1e-9))
+            J = N[ok]
+            H = (J * w[:, None]).T @ J
+            g = (J * w[:, None]).T @ r[ok]
+            ev, V = np.linalg.eigh(H)
+            keep = ev > 1e-3 * max(ev[-1], 1e-30)
+            step = -(V[:, keep] / ev[keep]) @ (V[:, keep].T @ g)
+            T[:3, 3] += step
+            if np.linalg.norm(step) < 1e-5:
+                break
+    return DepthFit(T, rms0, depth_rms(scene, Pc, T, gates_m[-1]), len(Pc), it)
+
+
+def depth_rms(scene, points_cam: np.ndarray, T_wc: np.ndarray, truncate_m: float = 0.08) -> float:
+    """RMS of the point-to-mesh distances of camera-frame points at ``T_wc``, each truncated at
+    ``truncate_m`` (inf without points)."""
+    if not len(points_cam):
+        return float("inf")
+    Xw = np.asarray(points_cam, dtype=np.float64) @ T_wc[:3, :3].T + T_wc[:3, 3]
+    Q, _ = scene.closest_points(Xw)
+    return float(np.sqrt(np.mean(np.minimum(np.sum((Xw - Q) ** 2, axis=1), truncate_m**2))))
