@@ -79,7 +79,7 @@ def run(args) -> int:
         "frames": log.n_frames,
         "rows": len(log.rows),
         "tracks": len(log.tracks()),
-        "skipped": len(log.skipped),
+        "n_skipped": len(log.skipped),
         **setup.report,
     }
     write_objects_json(out.with_suffix(".json"), log, summary)
