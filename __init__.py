@@ -15,6 +15,7 @@ _MODULES = (
     "operators.import_ifc",
     "operators.bim_map",
     "operators.look_through",
+    "operators.report",
     "panels.sidebar",
 )
 

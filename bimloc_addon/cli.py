@@ -15,6 +15,7 @@ from .errors import BimlocError
 # name -> (module relative to this package, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
     "demo": (".demo", "run the whole pipeline on the built-in synthetic scene"),
+    "run": (".project_cli", "run a batch project (TOML: inputs and steps); steps that are fresh are skipped"),
     "synth": (".synth.cli", "write a synthetic scene with ground truth (presets: corridor, cctv, large)"),
     "camera-info": (".camera_cli", "read intrinsics (JSON, OpenCV/ROS YAML, FOVs) and print them as JSON"),
     "evaluate": (".evaluate_cli", "ATE/RPE of a trajectory against a reference, as evo computes them"),

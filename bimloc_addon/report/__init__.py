@@ -1,0 +1,339 @@
+"""The HTML report: ``write_report(results_dir, out_dir)`` -> ``out_dir/report.html`` with PNG plots.
+
+It reads what the steps left under ``results_dir`` and writes a section for each kind of result found:
+
+- time per stage: ``PROJECT.json`` (the batch runner's steps and seconds) and any JSON with
+  ``"timings_s": {stage: seconds}``;
+- figures: top-level numbers (and ``{"rmse": …}`` entries) of every ``RESULT.json`` / ``REPORT.json``;
+- per-frame errors before/after: any JSON with ``"per_frame": [{"frame": i, "error_before_m": …,
+  "error_after_m": …, "rot_before_deg": …, "rot_after_deg": …}, …]`` (any of the four);
+- trajectories from above: TUM files (``timestamp tx ty tz qx qy qz qw``) under ``results_dir``;
+- LiDAR error along the path: ``"per_scan": [{"position": [x, y, z], "error_m": …}, …]``;
+- the object error map: ``"objects": [{"position": [x, y, z], "error_m": …}, …]`` or OBJECTS.json
+  ``"tracks"`` (positions only);
+- photo over BIM per keyframe: ``"keyframes": [{"photo": path, "render": path, "name": …}, …]``.
+
+Plots are drawn with cv2 (report/plots.py), so the report needs no matplotlib.
+"""
+
+from __future__ import annotations
+
+import html
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ..fileio import atomic_path, write_text
+
+MAX_JSON_BYTES = 20_000_000
+MAX_TRAJECTORIES = 6
+MAX_COMPOSITES = 12
+
+
+def _json_files(root: Path, skip: Path) -> list[Path]:
+    out = []
+    for p in sorted(root.rglob("*.json")):
+        if skip in p.parents or p.name.startswith(".") or p.stat().st_size > MAX_JSON_BYTES:
+            continue
+        if len(p.relative_to(root).parts) > 5:
+            continue
+        out.append(p)
+    return out
+
+
+def _load(path: Path):
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+
+
+def _is_tum(path: Path) -> bool:
+    try:
+        with open(path, encoding="utf-8") as f:
+            for line in f:
+                line = line.strip()
+                if not line or line.startswith("#"):
+                    continue
+                parts = line.split()
+                return len(parts) == 8 and all(_is_number(p) for p in parts)
+    except (OSError, UnicodeDecodeError):
+        return False
+    return False
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
+def _save_png(path: Path, img) -> None:
+    import cv2
+
+    with atomic_path(path, suffix=".png") as tmp:
+        if not cv2.imwrite(str(tmp), img):
+            raise OSError(f"{path}: could not write PNG")
+
+
+class _Report:
+    def __init__(self, results_dir: Path, out_dir: Path):
+        self.root, self.out = results_dir, out_dir
+        self.plots = out_dir / "plots"
+        self.sections: list[tuple[str, str]] = []
+        self.jsons = [(p, d) for p in _json_files(results_dir, out_dir) if (d := _load(p)) is not None]
+
+    def rel(self, path: Path) -> str:
+        return html.escape(str(Path(path).relative_to(self.out)))
+
+    def image(self, name: str, img, caption: str) -> str:
+        path = self.plots / f"{name}.png"
+        _save_png(path, img)
+        return (
+            f'<figure><img src="{self.rel(path)}" alt="{html.escape(caption)}"><figcaption>'
+            f"{html.escape(caption)}</figcaption></figure>"
+        )
+
+    def add(self, title: str, body: str) -> None:
+        self.sections.append((title, body))
+
+    def source(self, path: Path) -> str:
+        return html.escape(str(path.relative_to(self.root)) if self.root in path.parents else str(path))
+
+
+def _timing(rep: _Report) -> None:
+    from .plots import bar_plot
+
+    labels, values = [], []
+    for path, data in rep.jsons:
+        if path.name == "PROJECT.json" and isinstance(data.get("steps"), list):
+            for s in data["steps"]:
+                if isinstance(s, dict) and isinstance(s.get("seconds"), int | float):
+                    labels.append(f"{s.get('label', s.get('command', '?'))} ({s.get('status', '')})")
+                    values.append(float(s["seconds"]))
+        timings = data.get("timings_s") if isinstance(data, dict) else None
+        if isinstance(timings, dict):
+            for stage, sec in timings.items():
+                if isinstance(sec, int | float):
+                    labels.append(f"{path.parent.name}/{stage}")
+                    values.append(float(sec))
+    if labels:
+        rep.add(
+            "Time per stage",
+            rep.image(
+                "time_per_stage",
+                bar_plot(labels, values, "Time per stage", "s"),
+                f"wall time per stage, total {sum(values):.1f} s",
+            ),
+        )
+
+
+def _flatten_figures(data: dict) -> dict:
+    out = {}
+    for key, value in data.items():
+        if isinstance(value, bool):
+            continue
+        if isinstance(value, int | float):
+            out[key] = value
+        elif isinstance(value, dict) and isinstance(value.get("rmse"), int | float):
+            out[f"{key} rmse"] = value["rmse"]
+    return out
+
+
+def _figures(rep: _Report) -> None:
+    rows = []
+    for path, data in rep.jsons:
+        if path.name in ("RESULT.json", "REPORT.json") and isinstance(data, dict):
+            for key, value in _flatten_figures(data).items():
+                rows.append(
+                    f"<tr><td>{rep.source(path)}</td><td>{html.escape(key)}</td><td>{value:.6g}</td></tr>"
+                )
+    if rows:
+        rep.add(
+            "Figures",
+            "<table><tr><th>file</th><th>figure</th><th>value</th></tr>" + "".join(rows) + "</table>",
+        )
+
+
+def _per_frame(rep: _Report) -> None:
+    from .plots import line_plot
+
+    body = []
+    for n, (path, data) in enumerate(rep.jsons):
+        frames = data.get("per_frame") if isinstance(data, dict) else None
+        if not isinstance(frames, list) or not frames:
+            continue
+        rows = [f for f in frames if isinstance(f, dict)]
+        x = np.array([f.get("frame", i) for i, f in enumerate(rows)], float)
+        for unit, keys in (
+            ("m", ("error_before_m", "error_after_m")),
+            ("deg", ("rot_before_deg", "rot_after_deg")),
+        ):
+            series = []
+            for key in keys:
+                y = np.array(
+                    [f.get(key, np.nan) if isinstance(f.get(key), int | float) else np.nan for f in rows]
+                )
+                if np.isfinite(y).any():
+                    series.append((key.split("_")[1], x, y))
+            if series:
+                what = "position" if unit == "m" else "rotation"
+                img = line_plot(series, f"Per-frame {what} error", "frame", unit)
+                body.append(
+                    rep.image(
+                        f"per_frame_{n}_{unit}",
+                        img,
+                        f"{what} error per frame before and after refinement ({rep.source(path)})",
+                    )
+                )
+    if body:
+        rep.add("Per-frame errors", "".join(body))
+
+
+def _trajectories(rep: _Report) -> None:
+    from ..formats.trajectory import read_tum
+    from .plots import xy_plot
+
+    series = []
+    for path in sorted(rep.root.rglob("*.txt")):
+        if rep.out in path.parents or len(series) >= MAX_TRAJECTORIES or not _is_tum(path):
+            continue
+        try:
+            traj = read_tum(path)
+        except Exception:  # a file that only looks like TUM: leave it out of the plot
+            continue
+        xy = np.array([T[:2, 3] for T in traj.poses])
+        if len(xy):
+            series.append((path.stem, xy))
+    if series:
+        rep.add(
+            "Trajectories from above",
+            rep.image(
+                "trajectories", xy_plot(series, "Trajectories (top view)"), ", ".join(s[0] for s in series)
+            ),
+        )
+
+
+def _positions_errors(items) -> tuple[np.ndarray, np.ndarray]:
+    pos, err = [], []
+    for item in items:
+        if isinstance(item, dict) and isinstance(item.get("position"), list) and len(item["position"]) >= 2:
+            pos.append([float(v) for v in item["position"][:2]])
+            err.append(float(item["error_m"]) if isinstance(item.get("error_m"), int | float) else np.nan)
+    return np.array(pos, float).reshape(-1, 2), np.array(err, float)
+
+
+def _error_maps(rep: _Report, good_m: float, bad_m: float) -> None:
+    from .plots import error_colours, line_plot, xy_plot
+
+    for key, title in (("per_scan", "LiDAR error along the path"), ("objects", "Object error map")):
+        body = []
+        for n, (path, data) in enumerate(rep.jsons):
+            items = data.get(key) if isinstance(data, dict) else None
+            if (
+                key == "objects"
+                and items is None
+                and isinstance(data, dict)
+                and isinstance(data.get("tracks"), dict)
+            ):
+                items = [
+                    {"position": np.asarray(t["positions"], float).mean(axis=0).tolist()}
+                    for t in data["tracks"].values()
+                    if isinstance(t, dict) and t.get("positions")
+                ]
+            if not isinstance(items, list) or not items:
+                continue
+            xy, err = _positions_errors(items)
+            if not len(xy):
+                continue
+            colours = error_colours(np.nan_to_num(err, nan=good_m), good_m, bad_m)
+            img = xy_plot([], title, point_series=[(key, xy, colours)])
+            body.append(
+                rep.image(
+                    f"{key}_{n}", img, f"{title}: green ≤ {good_m} m, red ≥ {bad_m} m ({rep.source(path)})"
+                )
+            )
+            if key == "per_scan" and np.isfinite(err).any():
+                dist = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(xy, axis=0), axis=1))])
+                body.append(
+                    rep.image(
+                        f"{key}_{n}_along",
+                        line_plot([("error", dist, err)], title, "distance along path (m)", "m"),
+                        f"{title} ({rep.source(path)})",
+                    )
+                )
+        if body:
+            rep.add(title, "".join(body))
+
+
+def _composites(rep: _Report) -> None:
+    import cv2
+
+    from .plots import composite
+
+    body = []
+    for path, data in rep.jsons:
+        frames = data.get("keyframes") if isinstance(data, dict) else None
+        if not isinstance(frames, list):
+            continue
+        for kf in frames:
+            if len(body) >= MAX_COMPOSITES or not isinstance(kf, dict):
+                break
+            photo_p, render_p = kf.get("photo"), kf.get("render")
+            if not (isinstance(photo_p, str) and isinstance(render_p, str)):
+                continue
+            photo = cv2.imread(str(path.parent / photo_p), cv2.IMREAD_COLOR)
+            render = cv2.imread(str(path.parent / render_p), cv2.IMREAD_COLOR)
+            if photo is None or render is None:
+                continue
+            name = str(kf.get("name", Path(photo_p).stem))
+            body.append(
+                rep.image(f"composite_{len(body):02d}", composite(photo, render), f"{name}: photo over BIM")
+            )
+    if body:
+        rep.add("Photo over BIM", '<div class="grid">' + "".join(body) + "</div>")
+
+
+STYLE = """body{font-family:sans-serif;margin:2em;max-width:1100px}img{max-width:100%;border:1px solid #ccc}
+table{border-collapse:collapse}td,th{border:1px solid #ccc;padding:2px 8px;text-align:left}
+.grid{display:grid;grid-template-columns:repeat(auto-fill,minmax(320px,1fr));gap:8px}
+figure{margin:0 0 1em 0}"""
+
+
+def write_report(
+    results_dir, out_dir=None, title: str = "BIMLoc report", good_m: float = 0.05, bad_m: float = 0.30
+) -> Path:
+    """Write ``out_dir/report.html`` (default ``results_dir/report``) and its plots; returns its path."""
+    results_dir = Path(results_dir).resolve()
+    out_dir = Path(out_dir).resolve() if out_dir is not None else results_dir / "report"
+    out_dir.mkdir(parents=True, exist_ok=True)
+    rep = _Report(results_dir, out_dir)
+    for section in (_timing, _figures, _per_frame, _trajectories, _composites):
+        section(rep)
+    _error_maps(rep, good_m, bad_m)
+    body = (
+        "".join(f"<h2>{html.escape(t)}</h2>{b}" for t, b in rep.sections)
+        or "<p>No results found yet: run some steps first.</p>"
+    )
+    page = (
+        f"<!doctype html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title>"
+        f"<style>{STYLE}</style></head><body><h1>{html.escape(title)}</h1>"
+        f"<p>Results in {html.escape(str(results_dir))}, written {time.strftime('%Y-%m-%d %H:%M:%S')}.</p>"
+        f"{body}</body></html>\n"
+    )
+    path = out_dir / "report.html"
+    write_text(path, page)
+    return path
+
+
+def section_titles(report_html) -> list[str]:
+    """The section headings of a written report (for tests and the panel)."""
+    import re
+
+    return [
+        html.unescape(t) for t in re.findall(r"<h2>(.*?)</h2>", Path(report_html).read_text(encoding="utf-8"))
+    ]
