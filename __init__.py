@@ -16,6 +16,8 @@ _MODULES = (
     "operators.bim_map",
     "operators.look_through",
     "operators.report",
+    "operators.objects",
+    "operators.live_objects",
     "panels.sidebar",
 )
 

@@ -152,7 +152,14 @@ class BIMLOC_PT_objects(_StepPanel, bpy.types.Panel):
     step = "objects"
 
     def draw_step(self, col, context, settings):
+        objects = getattr(context.scene, "bimloc_objects", None)
+        if objects is not None:
+            for name in ("camera_path", "frames_path", "detections", "ifc_path", "floor_z",
+                         "calibration_path", "classes_path", "asset", "smoothing", "output_path"):
+                col.prop(objects, name)
+        op_button(col, "bimloc.setup_fixed_camera", text="Set Up Fixed Camera", icon="CAMERA_DATA")
         op_button(col, "bimloc.map_objects", text="Map Detected Objects", icon="OBJECT_DATA")
+        op_button(col, "bimloc.live_objects", text="Live Objects", icon="PLAY")
 
 
 classes = (BIMLOC_PT_main, BIMLOC_PT_model, BIMLOC_PT_capture, BIMLOC_PT_align, BIMLOC_PT_keyframes,

@@ -1,0 +1,125 @@
+"""Blender: the fixed camera with its frame as background, batch-mapped tracks as keyframed objects, and
+the live operator's step moving objects in a running scene."""
+
+import math
+
+import cv2
+import numpy as np
+import pytest
+
+from bimloc_addon.camera import Intrinsics
+from bimloc_addon.formats.camera_file import FixedCamera, write_camera_file
+from bimloc_addon.formats.detections import DetectionSet, FrameDetections, write_coco
+from bimloc_addon.mapping.place import cylinder_boxes
+from bimloc_addon.transforms import pose_from_yaw_pitch_roll
+
+pytestmark = pytest.mark.blender
+
+N_FRAMES = 5
+
+
+@pytest.fixture
+def footage(tmp_path):
+    """A distorted CCTV camera, 5 frames of two walking people (COCO boxes) and the frames as images."""
+    intr = Intrinsics.from_fov(960, 540, 47.0, model="opencv", coeffs=(-0.15, 0.04, 0, 0, 0))
+    T = pose_from_yaw_pitch_roll([0.0, 0.0, 1.87], 0.0, math.radians(-22), 0.0)
+    write_camera_file(tmp_path / "camera.json", FixedCamera(intr, T, "cctv"))
+    (tmp_path / "frames").mkdir()
+    frames, truth = [], []
+    for f in range(N_FRAMES):
+        xy = np.array([[3.0 + 0.2 * f, -0.5], [5.0, 0.8 - 0.1 * f]])
+        truth.append(xy)
+        frames.append(
+            FrameDetections(
+                f, cylinder_boxes(intr, T, xy, 0.0, 0.25, 1.75), ["person", "person"], None, None, 0.1 * f
+            )
+        )
+        cv2.imwrite(str(tmp_path / "frames" / f"{f:04d}.png"), np.full((540, 960, 3), 30 * f, np.uint8))
+    write_coco(tmp_path / "det.json", DetectionSet(frames, 960, 540))
+    return tmp_path, T, np.array(truth)
+
+
+def _configure(scene, folder, **extra):
+    s = scene.bimloc_objects
+    s.camera_path = str(folder / "camera.json")
+    s.detections = str(folder / "det.json")
+    s.frames_path = str(folder / "frames")
+    s.smoothing = 1.0
+    s.output_path = str(folder / "objects.csv")
+    for k, v in extra.items():
+        setattr(s, k, v)
+    return s
+
+
+def test_setup_fixed_camera_with_frame_background(bpy_scene, addon, footage):
+    import bpy
+
+    folder, T, _ = footage
+    _configure(bpy_scene, folder)
+    assert bpy.ops.bimloc.setup_fixed_camera() == {"FINISHED"}
+    cam = bpy_scene.camera
+    assert cam.name == "cctv" and bpy_scene.render.resolution_x == 960
+    pose = addon.operators.convert.pose_from_blender_matrix(cam.matrix_world, bpy_scene)
+    assert np.abs(pose - T).max() < 1e-5
+    bg = cam.data.background_images[0]
+    assert bg.image is not None and bg.image.filepath.endswith("0000.png")
+
+
+def test_map_objects_keyframes_every_track(bpy_scene, footage):
+    import bpy
+
+    folder, _, truth = footage
+    _configure(bpy_scene, folder)
+    n_before = len(bpy.data.objects)
+    assert bpy.ops.bimloc.map_objects() == {"FINISHED"}
+    objs = [o for o in bpy.data.collections["Detected Objects"].objects]
+    assert len(objs) == 2 and len(bpy.data.objects) == n_before + 2
+    assert all(o.animation_data is not None and o.animation_data.action is not None for o in objs)
+    start = bpy_scene.frame_start
+    for f in range(N_FRAMES):  # the keyframes replay every frame's positions
+        bpy_scene.frame_set(start + f)
+        got = sorted(tuple(o.matrix_world.translation)[:2] for o in objs)
+        want = sorted(map(tuple, truth[f]))
+        assert np.abs(np.array(got) - np.array(want)).max() < 0.01
+    assert (folder / "objects.csv").read_text().startswith("frame,timestamp,track_id,class,x,y,z,error_m")
+
+
+def test_map_objects_bad_input_leaves_scene_unchanged(bpy_scene, footage):
+    import bpy
+
+    folder, _, _ = footage
+    _configure(bpy_scene, folder, detections=str(folder / "missing.json"))
+    n = len(bpy.data.objects)
+    with pytest.raises(RuntimeError, match="missing.json"):
+        bpy.ops.bimloc.map_objects()
+    assert len(bpy.data.objects) == n and "Detected Objects" not in bpy_scene.collection.children
+
+
+def test_live_step_updates_objects_in_a_running_scene(bpy_scene, addon, footage):
+    import bpy
+
+    folder, _, truth = footage
+    _configure(bpy_scene, folder)
+    assert bpy.ops.bimloc.live_objects() == {"FINISHED"}  # no window: the session waits for steps
+    live = addon.operators.live_objects.live_session(bpy_scene)
+    assert live is not None
+    assert live.step()  # frame 0 arrives: two objects appear at their places
+    objs = list(bpy.data.collections["Detected Objects"].objects)
+    assert len(objs) == 2
+    first = {o["bimloc_track_id"]: np.array(o.location) for o in objs}
+    assert bpy.ops.bimloc.live_objects_step() == {"FINISHED"}  # frame 1 through the operator
+    moved = {o["bimloc_track_id"]: np.array(o.location) for o in objs}
+    step = np.linalg.norm(np.array([moved[k] - first[k] for k in first])[:, :2], axis=1)
+    assert np.allclose(sorted(step), [0.1, 0.2], atol=0.01)  # one walks 0.2 m per frame, the other 0.1 m
+    assert bpy_scene.frame_current == bpy_scene.frame_start + 1
+    while live.step():
+        pass
+    assert live_session_gone(addon, bpy_scene)
+    got = sorted(tuple(np.array(o.location)[:2]) for o in objs)
+    assert np.abs(np.array(got) - np.array(sorted(map(tuple, truth[-1])))).max() < 0.01
+    assert (folder / "objects.csv").is_file()
+    assert bpy_scene.bimloc_steps.objects.state == "DONE"
+
+
+def live_session_gone(addon, scene) -> bool:
+    return addon.operators.live_objects.live_session(scene) is None
