@@ -144,7 +144,9 @@ def vp_pixel(d: np.ndarray, intr: Intrinsics) -> np.ndarray | None:
 
 def vanishing_line(d_k: np.ndarray, intr: Intrinsics, axes: tuple[int, int]) -> VanishingLine:
     """The image line of the plane orthogonal to ``d_k`` (through the VPs of the two other axes)."""
-    l = np.linalg.inv(intr.K).T @ np.asarray(d_k, dtype=np.float64)
+    d = np.asarray(d_k, dtype=np.float64)
+    # K^-T d for K = [[fx, 0, cx], [0, fy, cy], [0, 0, 1]]
+    l = np.array([d[0] / intr.fx, d[1] / intr.fy, d[2] - d[0] * intr.cx / intr.fx - d[1] * intr.cy / intr.fy])
     norm = np.hypot(l[0], l[1])
     if norm < 1e-12 * abs(l[2]):  # d_k along the optical axis: the line at infinity
         return VanishingLine(axes, 0.0, 0.0, 1.0)
@@ -169,89 +171,133 @@ def _assign(normals: np.ndarray, R: np.ndarray, c: float):
     return k, r, ok
 
 
+def _weighted_median(x: np.ndarray, w: np.ndarray) -> float:
+    order = np.argsort(x)
+    cw = np.cumsum(w[order])
+    return float(x[order][np.searchsorted(cw, 0.5 * cw[-1])])
+
+
+def _pixel_scale(segs: Segments, d: np.ndarray, sel) -> np.ndarray:
+    """Factor turning r = n·d into e = (L/2)·r/sin φ (px): about the distance of a segment's endpoints
+    from the line through its midpoint and the VP (φ: angle between the midpoint's ray and d, floored at
+    3°). Endpoint noise makes e homoscedastic, unlike r."""
+    pin = segs.intr
+    mid = segs.midpoints_pinhole[sel]
+    m = np.column_stack([(mid[:, 0] - pin.cx) / pin.fx, (mid[:, 1] - pin.cy) / pin.fy, np.ones(len(mid))])
+    m /= np.linalg.norm(m, axis=1, keepdims=True)
+    sin_phi = np.maximum(np.linalg.norm(np.cross(m, d), axis=1), np.sin(np.radians(3.0)))
+    return 0.5 * segs.lengths[sel] / sin_phi
+
+
+def _tukey(e: np.ndarray, w0: np.ndarray, floor: float) -> np.ndarray:
+    """Tukey weights at scale max(floor, 4.685 σ̂), σ̂ = 1.4826 · weighted median |e| (95% efficiency)."""
+    c = max(floor, 4.685 * 1.4826 * _weighted_median(np.abs(e), w0))
+    u = np.clip(e / c, -1.0, 1.0)
+    return w0 * (1.0 - u * u) ** 2
+
+
+def _gn_step(J: np.ndarray, e: np.ndarray, w: np.ndarray) -> np.ndarray:
+    H = (J * w[:, None]).T @ J
+    return -np.linalg.solve(H + 1e-9 * max(np.trace(H), 1e-30) * np.eye(J.shape[1]), (J * w[:, None]).T @ e)
+
+
+def _sigma_deg(J: np.ndarray, e: np.ndarray, w: np.ndarray) -> float:
+    """Worst-axis 1-sigma (degrees) of a weighted least-squares fit: s² (JᵀWJ)⁻¹, s² = Σwe²/(n − p)."""
+    p = J.shape[1]
+    n = int((w > 0).sum())
+    if n <= p:
+        return float("inf")
+    H = (J * w[:, None]).T @ J
+    ev = np.linalg.eigvalsh(H)
+    if ev[0] <= 1e-12 * max(ev[-1], 1e-300):
+        return float("inf")
+    s2 = float((w * e * e).sum()) / (n - p)
+    return float(np.degrees(np.sqrt(s2 / ev[0])))
+
+
 def refine_rotation(segs: Segments, R0: np.ndarray, stages_deg=(6.0, 3.0, 1.5, 0.8), iterations: int = 6,
                     weights: np.ndarray | None = None):
-    """Robust Gauss-Newton on SO(3): Σ w ρ_Tukey(nᵢ·R e_k(i)), reassigning at each iteration.
+    """Robust Gauss-Newton on SO(3) (R ← exp([ω]×) R), reassigning segments at each iteration.
 
-    ``stages_deg``: Tukey scales (angle between a direction and a segment's plane) from coarse to fine;
-    the coarse ones widen the basin for priors off by several degrees. Returns (R, assignment, residual,
-    information matrix H (3x3, in the final stage), iterations).
+    Angular stages minimise Σ w ρ_Tukey(nᵢ·R e_k(i)) with Tukey scales ``stages_deg`` (the angle between a
+    direction and a segment's plane) from coarse to fine: the coarse ones widen the basin for priors off
+    by several degrees; a stage never narrows the scale below 4.685 times the robust sigma of the
+    residuals of the stage before, so noisy lines are not cut away. A last stage minimises the pixel
+    residual of ``_pixel_scale`` (Tukey at max(1 px, 4.685 σ̂)). Weights w = segment length (px).
+    Returns (R, assignment (-1 = none), residual n·d per segment (NaN if none), worst-axis 1-sigma of
+    the rotation in degrees, iterations).
     """
     n = segs.normals
     w0 = segs.lengths if weights is None else np.asarray(weights, dtype=np.float64)
     R = np.array(R0, dtype=np.float64)
-    H = np.zeros((3, 3))
     total = 0
-    k = np.full(len(n), -1)
     r = np.zeros(len(n))
     ok = np.zeros(len(n), dtype=bool)
+    c = np.sin(np.radians(stages_deg[0]))
     for stage_deg in stages_deg:
-        c = np.sin(np.radians(stage_deg))
+        if ok.sum() >= 10:
+            noise = 4.685 * 1.4826 * _weighted_median(np.abs(r[ok]), w0[ok])
+            c = min(c, max(np.sin(np.radians(stage_deg)), noise))
+        else:
+            c = np.sin(np.radians(stage_deg))
         for _ in range(iterations):
             total += 1
             k, r, ok = _assign(n, R, c)
             if ok.sum() < 3:
                 break
-            cols = R[:, k[ok]].T
-            J = np.cross(cols, n[ok])  # d r / d omega for R <- exp(omega) R
             u = r[ok] / c
-            w = w0[ok] * (1.0 - u * u) ** 2
-            H = (J * w[:, None]).T @ J
-            g = (J * w[:, None]).T @ r[ok]
-            damp = 1e-9 * max(np.trace(H), 1e-30)
-            step = -np.linalg.solve(H + damp * np.eye(3), g)
+            step = _gn_step(np.cross(R[:, k[ok]].T, n[ok]), r[ok], w0[ok] * (1.0 - u * u) ** 2)
             R = rotvec_to_matrix(step) @ R
             if np.linalg.norm(step) < 1e-9:
                 break
-    k, r, ok = _assign(n, R, np.sin(np.radians(stages_deg[-1])))
-    assignment = np.where(ok, k, -1)
-    residual = np.where(ok, r, np.nan)
-    return R, assignment, residual, H, total
+    sigma = float("inf")
+    for _ in range(iterations):
+        total += 1
+        k, r, ok = _assign(n, R, c)
+        if ok.sum() < 3:
+            break
+        d = R[:, k[ok]].T
+        scale = _pixel_scale(segs, d, ok)
+        e, J = r[ok] * scale, np.cross(d, n[ok]) * scale[:, None]
+        w = _tukey(e, w0[ok], 1.0)
+        sigma = _sigma_deg(J, e, w)
+        step = _gn_step(J, e, w)
+        R = rotvec_to_matrix(step) @ R
+        if np.linalg.norm(step) < 1e-9:
+            break
+    k, r, ok = _assign(n, R, c)
+    return R, np.where(ok, k, -1), np.where(ok, r, np.nan), sigma, total
 
 
 def _vp_stats(segs: Segments, R: np.ndarray, assignment: np.ndarray, residual: np.ndarray, axis: int):
+    """Count, support (px) and 1-sigma (deg, worst tangent axis) of one direction, from its segments'
+    pixel residuals."""
     sel = assignment == axis
     count = int(sel.sum())
     support = float(segs.lengths[sel].sum())
+    if count < 3:
+        return count, support, float("inf")
     d = R[:, axis]
-    sigma = float("inf")
-    if count >= 2:
-        # tangent basis at d; cov = s^2 (J^T W J)^-1 with weights = lengths
-        t1 = np.cross(d, [1.0, 0.0, 0.0] if abs(d[0]) < 0.9 else [0.0, 1.0, 0.0])
-        t1 /= np.linalg.norm(t1)
-        t2 = np.cross(d, t1)
-        nn = segs.normals[sel]
-        J = np.column_stack([nn @ t1, nn @ t2])
-        w = segs.lengths[sel] / segs.lengths[sel].mean()
-        Hd = (J * w[:, None]).T @ J
-        dof = max(count - 2, 1)
-        s2 = max(float((w * residual[sel] ** 2).sum()) / dof, np.sin(np.radians(0.05)) ** 2)
-        ev = np.linalg.eigvalsh(Hd)
-        if ev[0] > 1e-12 * max(ev[1], 1e-30):
-            sigma = float(np.degrees(np.sqrt(s2 / ev[0])))
-    return count, support, sigma
+    t1 = np.cross(d, [1.0, 0.0, 0.0] if abs(d[0]) < 0.9 else [0.0, 1.0, 0.0])
+    t1 /= np.linalg.norm(t1)
+    t2 = np.cross(d, t1)
+    nn = segs.normals[sel]
+    scale = _pixel_scale(segs, np.broadcast_to(d, (count, 3)), sel)
+    e = residual[sel] * scale
+    J = np.column_stack([nn @ t1, nn @ t2]) * scale[:, None]
+    return count, support, _sigma_deg(J, e, _tukey(e, segs.lengths[sel], 1.0))
 
 
-def _result(segs: Segments, R: np.ndarray, assignment, residual, H, iterations, th: Thresholds,
+def _result(segs: Segments, R: np.ndarray, assignment, residual, rot_sigma, iterations, th: Thresholds,
             prior: np.ndarray | None) -> ManhattanResult:
     intr = segs.intr
     vps = []
     for axis in range(3):
         count, support, sigma = _vp_stats(segs, R, assignment, residual, axis)
         d = R[:, axis] * (1.0 if R[2, axis] >= 0 else -1.0)
-        conf = support / (support + 200.0) / (1.0 + (min(sigma, 1e6) / 1.0) ** 2)
+        conf = support / (support + 200.0) / (1.0 + min(sigma, 1e6) ** 2)
         vps.append(VanishingPoint(axis, d, vp_pixel(d, intr), float(conf), count, support, sigma))
     vls = [vanishing_line(R[:, k], intr, tuple(a for a in range(3) if a != k)) for k in range(3)]
-    # rotation uncertainty: s^2 H^-1 with H from the last stage (length weights)
-    n_in = int((assignment >= 0).sum())
-    rot_sigma = float("inf")
-    if n_in > 3 and np.all(np.isfinite(H)):
-        wsum = float(segs.lengths[assignment >= 0].mean()) if n_in else 1.0
-        s2 = max(float(np.nansum(segs.lengths * np.nan_to_num(residual) ** 2)) / wsum / (n_in - 3),
-                 np.sin(np.radians(0.05)) ** 2)
-        ev = np.linalg.eigvalsh(H / wsum)
-        if ev[0] > 1e-12 * max(ev[-1], 1e-30):
-            rot_sigma = float(np.degrees(np.sqrt(s2 / ev[0])))
     res = ManhattanResult(R, vps, vls, assignment, residual, len(segs), iterations=iterations,
                           rotation_sigma_deg=rot_sigma)
     if prior is not None:
@@ -306,8 +352,8 @@ def estimate_with_prior(segs: Segments, R_cam_from_manhattan_prior: np.ndarray,
     Tukey scale (6°) covers priors a few degrees off; the assignment is redone at every iteration.
     """
     R0 = np.asarray(R_cam_from_manhattan_prior, dtype=np.float64)
-    R, a, r, H, it = refine_rotation(segs, R0, stages_deg)
-    return _result(segs, R, a, r, H, it, thresholds, R0)
+    R, a, r, sigma, it = refine_rotation(segs, R0, stages_deg)
+    return _result(segs, R, a, r, sigma, it, thresholds, R0)
 
 
 def estimate_from_pose(segs: Segments, R_wc_prior: np.ndarray, M_world: np.ndarray | None = None,
@@ -353,8 +399,9 @@ def ransac_rotation(segs: Segments, n_hypotheses: int = 2000, inlier_deg: float 
     chunk = 256
     for s in range(0, len(v1), chunk):
         V = np.stack([v1[s:s + chunk], v2[s:s + chunk], v3[s:s + chunk]], axis=2)  # (h, 3, 3) columns
-        r = np.abs(np.einsum("nc,hck->hnk", n, V)).min(axis=2)  # (h, N)
-        score = (np.clip(1.0 - (r / tau) ** 2, 0.0, None) * L).sum(axis=1)
+        h = len(V)
+        r = np.abs(n @ V.transpose(1, 0, 2).reshape(3, 3 * h)).reshape(len(n), h, 3).min(axis=2)  # (N, h)
+        score = L @ np.clip(1.0 - (r / tau) ** 2, 0.0, None)
         i = int(np.argmax(score))
         if score[i] > best_score:
             best_score, best = float(score[i]), V[i]
@@ -367,15 +414,15 @@ def estimate_prior_free(segs: Segments, thresholds: Thresholds = Thresholds(), n
                         seed: int = 0) -> ManhattanResult:
     """RANSAC (``ransac_rotation``) then the robust refinement; axes ordered by ``_canonical``."""
     if len(segs) < 3:
-        res = _result(segs, np.eye(3), np.full(len(segs), -1), np.full(len(segs), np.nan), np.zeros((3, 3)),
+        res = _result(segs, np.eye(3), np.full(len(segs), -1), np.full(len(segs), np.nan), float("inf"),
                       0, thresholds, None)
         return res
     R0, score = ransac_rotation(segs, n_hypotheses, rng=np.random.default_rng(seed))
-    R, a, r, H, it = refine_rotation(segs, R0, stages_deg=(1.5, 0.8))
+    R, a, r, sigma, it = refine_rotation(segs, R0, stages_deg=(1.5, 0.8))
     Rc = _canonical(R)
     # re-express the assignment in the canonical axis order
     perm = [int(np.argmax(np.abs(Rc.T @ R[:, i]))) for i in range(3)]
     a = np.where(a >= 0, np.take(perm, np.maximum(a, 0)), -1)
-    res = _result(segs, Rc, a, r, H, it, thresholds, None)
+    res = _result(segs, Rc, a, r, sigma, it, thresholds, None)
     res.info["ransac_score"] = score
     return res
