@@ -18,6 +18,9 @@ _MODULES = (
     "operators.report",
     "operators.objects",
     "operators.live_objects",
+    "operators.import_cloud",
+    "operators.import_trajectory",
+    "operators.align",
     "panels.sidebar",
 )
 

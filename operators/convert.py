@@ -187,3 +187,119 @@ def new_material(name: str, rgba):
     if rgba[3] < 1.0 and hasattr(mat, "surface_render_method"):
         mat.surface_render_method = "BLENDED"
     return mat
+
+
+# --- point clouds, trajectories, similarities (issue 5) ---------------------------------------------
+POINTS_NODE_GROUP = "BIMLoc points"
+POINTS_MATERIAL = "BIMLoc point colours"
+POINT_COLOR_ATTRIBUTE = "Col"
+
+
+def similarity_to_blender(T: np.ndarray, scene) -> Matrix:
+    """Object matrix that applies the BIM-frame similarity ``T`` to data built at the false origin:
+    ``Trans(-origin) @ T @ Trans(origin)``."""
+    o = false_origin(scene)
+    A = np.array(T, dtype=np.float64)
+    A[:3, 3] += A[:3, :3] @ o - o
+    return Matrix(A.tolist())
+
+
+def _points_node_group(radius_m: float):
+    """The shared geometry-nodes group that shows mesh vertices as points with their colour material."""
+    ng = bpy.data.node_groups.get(POINTS_NODE_GROUP)
+    if ng is not None:
+        return ng
+    ng = bpy.data.node_groups.new(POINTS_NODE_GROUP, "GeometryNodeTree")
+    ng.interface.new_socket("Geometry", in_out="INPUT", socket_type="NodeSocketGeometry")
+    radius = ng.interface.new_socket("Radius", in_out="INPUT", socket_type="NodeSocketFloat")
+    radius.default_value = radius_m
+    ng.interface.new_socket("Geometry", in_out="OUTPUT", socket_type="NodeSocketGeometry")
+    gin, gout = ng.nodes.new("NodeGroupInput"), ng.nodes.new("NodeGroupOutput")
+    to_points = ng.nodes.new("GeometryNodeMeshToPoints")
+    set_mat = ng.nodes.new("GeometryNodeSetMaterial")
+    set_mat.inputs["Material"].default_value = _points_material()
+    ng.links.new(gin.outputs["Geometry"], to_points.inputs["Mesh"])
+    ng.links.new(gin.outputs["Radius"], to_points.inputs["Radius"])
+    ng.links.new(to_points.outputs["Points"], set_mat.inputs["Geometry"])
+    ng.links.new(set_mat.outputs["Geometry"], gout.inputs["Geometry"])
+    return ng
+
+
+def _points_material():
+    mat = bpy.data.materials.get(POINTS_MATERIAL)
+    if mat is not None:
+        return mat
+    mat = bpy.data.materials.new(POINTS_MATERIAL)
+    if mat.node_tree is None:  # Blender < 5.0
+        mat.use_nodes = True
+    nt = mat.node_tree
+    for node in list(nt.nodes):
+        if node.type != "OUTPUT_MATERIAL":
+            nt.nodes.remove(node)
+    out = next(n for n in nt.nodes if n.type == "OUTPUT_MATERIAL")
+    attr = nt.nodes.new("ShaderNodeAttribute")
+    attr.attribute_name = POINT_COLOR_ATTRIBUTE
+    emit = nt.nodes.new("ShaderNodeEmission")  # scanned colours are already lit
+    nt.links.new(attr.outputs["Color"], emit.inputs["Color"])
+    nt.links.new(emit.outputs["Emission"], out.inputs["Surface"])
+    return mat
+
+
+def new_points_object(name: str, points: np.ndarray, colors: np.ndarray | None, scene,
+                      radius_m: float = 0.01):
+    """An (unlinked) object showing BIM-frame ``points`` (minus the false origin) as points with their
+    colours: a vertex-only mesh with a POINT colour attribute and a Mesh-to-Points geometry-nodes modifier
+    (points render in Cycles and show in every viewport mode)."""
+    v = np.asarray(points, dtype=np.float64) - false_origin(scene)
+    mesh = bpy.data.meshes.new(name)
+    mesh.vertices.add(len(v))
+    mesh.vertices.foreach_set("co", v.astype(np.float32).ravel())
+    if colors is not None:
+        rgba = np.ones((len(v), 4), dtype=np.float32)
+        rgba[:, :3] = colors
+        attr = mesh.color_attributes.new(POINT_COLOR_ATTRIBUTE, "BYTE_COLOR", "POINT")
+        attr.data.foreach_set("color_srgb", rgba.ravel())
+        mesh.color_attributes.active_color = attr
+    mesh.update()
+    obj = bpy.data.objects.new(name, mesh)
+    mod = obj.modifiers.new("BIMLoc points", "NODES")
+    mod.node_group = _points_node_group(radius_m)
+    return obj
+
+
+def new_path_curve(name: str, positions: np.ndarray, scene):
+    """An (unlinked) poly-line curve object through BIM-frame ``positions``."""
+    p = np.asarray(positions, dtype=np.float64) - false_origin(scene)
+    curve = bpy.data.curves.new(name, "CURVE")
+    curve.dimensions = "3D"
+    spline = curve.splines.new("POLY")
+    spline.points.add(len(p) - 1)
+    co = np.ones((len(p), 4), dtype=np.float32)
+    co[:, :3] = p
+    spline.points.foreach_set("co", co.ravel())
+    return bpy.data.objects.new(name, curve)
+
+
+def animate_camera(obj, frames, poses: np.ndarray, scene) -> None:
+    """Keyframe ``obj`` (a camera) at each pose (OpenCV camera-to-world, BIM frame) on ``frames``."""
+    obj.rotation_mode = "QUATERNION"
+    prev = None
+    for f, T in zip(frames, poses, strict=True):
+        M = blender_matrix_from_pose(T, scene)
+        q = M.to_quaternion()
+        if prev is not None:
+            q.make_compatible(prev)
+        prev = q
+        obj.location = M.translation
+        obj.rotation_quaternion = q
+        obj.keyframe_insert("location", frame=float(f))
+        obj.keyframe_insert("rotation_quaternion", frame=float(f))
+
+
+def mesh_world_triangles(obj, scene=None) -> tuple[np.ndarray, np.ndarray]:
+    """(vertices in the BIM frame, float64; triangles (M, 3)) of a mesh object."""
+    me = obj.data
+    me.calc_loop_triangles()
+    tris = np.empty(3 * len(me.loop_triangles), dtype=np.int32)
+    me.loop_triangles.foreach_get("vertices", tris)
+    return mesh_world_vertices(obj, scene), tris.reshape(-1, 3)
