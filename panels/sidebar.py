@@ -27,6 +27,31 @@ def op_button(layout, idname: str, text: str | None = None, icon: str = "NONE"):
     return None
 
 
+def draw_alignment_readout(col, scene):
+    """The last alignment (scale, RMSE, residual per pair) and trajectory evaluation (ATE/RPE)."""
+    import json
+
+    if scene.get("bimloc_alignment"):
+        a = json.loads(scene["bimloc_alignment"])
+        box = col.box().column(align=True)
+        box.label(text=f"{a['method']}: rmse {a['rmse_m'] * 100:.2f} cm, scale {a['scale']:.4f}",
+                  icon="SNAP_ON")
+        if a.get("fitness") is not None:
+            box.label(text=f"fitness {a['fitness']:.3f}")
+        for k, r in enumerate(a.get("residuals_m") or []):
+            box.label(text=f"pair {k + 1}: {r * 100:.1f} cm",
+                      icon="ERROR" if r > 3 * a["rmse_m"] else "BLANK1")
+    if scene.get("bimloc_evaluation"):
+        e = json.loads(scene["bimloc_evaluation"])
+        box = col.box().column(align=True)
+        box.label(text=f"{e['pairs']} poses, align {e['align']['mode']}", icon="GRAPH")
+        for key, unit in (("ate_trans_m", "m"), ("ate_rot_deg", "°"), ("rpe_trans_m", "m"),
+                          ("rpe_rot_deg", "°")):
+            s = e[key]
+            box.label(text=f"{key[:3].upper()} {unit}: rmse {s['rmse']:.4f} mean {s['mean']:.4f} "
+                           f"max {s['max']:.4f}")
+
+
 class BIMLOC_PT_main(bpy.types.Panel):
     bl_label = "BIMLoc"
     bl_idname = "BIMLOC_PT_main"
@@ -104,6 +129,7 @@ class BIMLOC_PT_align(_StepPanel, bpy.types.Panel):
         op_button(row, "bimloc.align_pairs", text="Align by Pairs", icon="SNAP_ON")
         op_button(row, "bimloc.align_icp", text="Refine by ICP", icon="SNAP_FACE")
         op_button(col, "bimloc.evaluate_trajectory", text="Evaluate Trajectory", icon="GRAPH")
+        draw_alignment_readout(col, context.scene)
 
 
 class BIMLOC_PT_keyframes(_StepPanel, bpy.types.Panel):
