@@ -377,7 +377,7 @@ def _canonical(R: np.ndarray) -> np.ndarray:
     return np.column_stack([d0, d1, d2])
 
 
-def ransac_rotation(segs: Segments, n_hypotheses: int = 2000, inlier_deg: float = 1.5,
+def ransac_rotation(segs: Segments, n_hypotheses: int = 500, inlier_deg: float = 1.5,
                     rng: np.random.Generator | None = None) -> tuple[np.ndarray, float]:
     """Prior-free Manhattan frame by RANSAC on minimal sets: two segments give VP1 = n₁ × n₂, a third
     gives VP2 = VP1 × n₃ (on its great circle and orthogonal to VP1), VP3 = VP1 × VP2. Segments are
@@ -410,7 +410,7 @@ def ransac_rotation(segs: Segments, n_hypotheses: int = 2000, inlier_deg: float 
     return best, best_score
 
 
-def estimate_prior_free(segs: Segments, thresholds: Thresholds = Thresholds(), n_hypotheses: int = 2000,
+def estimate_prior_free(segs: Segments, thresholds: Thresholds = Thresholds(), n_hypotheses: int = 500,
                         seed: int = 0) -> ManhattanResult:
     """RANSAC (``ransac_rotation``) then the robust refinement; axes ordered by ``_canonical``."""
     if len(segs) < 3:
