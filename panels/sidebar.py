@@ -190,14 +190,7 @@ class BIMLOC_PT_objects(_StepPanel, bpy.types.Panel):
                          "calibration_path", "classes_path", "asset", "smoothing", "output_path"):
                 col.prop(objects, name)
         op_button(col, "bimloc.setup_fixed_camera", text="Set Up Fixed Camera", icon="CAMERA_DATA")
-        objects = getattr(context.scene, "bimloc_objects", None)
-        if objects is not None:
-            for name in ("camera_path", "detections", "frames_path", "ifc_path", "floor_z"):
-                if name in objects.bl_rna.properties:
-                    col.prop(objects, name)
-        op_button(col, "bimloc.setup_fixed_camera", text="Set Up Fixed Camera", icon="VIEW_CAMERA")
         op_button(col, "bimloc.map_objects", text="Map Detected Objects", icon="OBJECT_DATA")
-        op_button(col, "bimloc.live_objects", text="Live Capture", icon="REC")
         op_button(col, "bimloc.live_objects", text="Live Objects", icon="PLAY")
 
 
