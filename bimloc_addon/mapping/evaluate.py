@@ -55,3 +55,108 @@ def table_markdown(tables: dict[str, dict]) -> str:
                 f"{r['std_x']:.4f} | {r['mean_y']:.4f} | {r['std_y']:.4f} |"
             )
     return "\n".join(lines)
+
+
+def read_truth(path) -> dict[int, np.ndarray]:
+    """objects_gt.csv -> frame -> (K, 2) true floor positions (columns ``frame``, ``x``, ``y``; others
+    ignored)."""
+    import csv
+    from pathlib import Path
+
+    from ..errors import InputError
+
+    path = Path(path)
+    out: dict[int, list] = {}
+    with path.open(newline="", encoding="utf-8") as fh:
+        reader = csv.DictReader(fh)
+        for lineno, r in enumerate(reader, 2):
+            try:
+                out.setdefault(int(float(r["frame"])), []).append([float(r["x"]), float(r["y"])])
+            except (KeyError, TypeError, ValueError):
+                raise InputError(f"{path}:{lineno}: expected numbers in columns frame, x, y") from None
+    return {k: np.array(v) for k, v in out.items()}
+
+
+def match_to_truth(est_xy: np.ndarray, true_xy: np.ndarray, gate_m: float = 1.0) -> list[tuple[int, int]]:
+    """(estimate, truth) index pairs of one frame with the least total distance, each within ``gate_m``."""
+    from .tracking import linear_assignment
+
+    ok = np.flatnonzero(np.isfinite(est_xy).all(axis=1))
+    if not len(ok) or not len(true_xy):
+        return []
+    d = np.linalg.norm(est_xy[ok, None, :2] - true_xy[None, :, :2], axis=2)
+    return [(int(ok[i]), j) for i, j in linear_assignment(d) if d[i, j] < gate_m]
+
+
+def evaluate_scene(folder) -> dict:
+    """Error tables of a CCTV scene folder (camera.json, detections_coco.json, objects_gt.csv,
+    floor_points.csv, optional model.ifc): the paper's method (pinhole, box bottom centre, no footprint)
+    and ours, each without and with the paper's linear regression (fitted on objects of even frames,
+    scored on odd frames), and ours with the correction chosen on the surveyed floor points."""
+    from pathlib import Path
+
+    from ..formats.camera_file import read_camera_file
+    from ..formats.detections import read_detections
+    from .calibration import read_points
+    from .correction import fit_correction, select_correction
+    from .floor import PlaneFloor, load_floor
+    from .footprints import Footprints
+    from .place import ObjectMapper
+
+    folder = Path(folder)
+    cam = read_camera_file(folder / "camera.json")
+    intr, T = cam.intrinsics, cam.T_wc
+    dets = read_detections(folder / "detections_coco.json", intr.width, intr.height)
+    truth = read_truth(folder / "objects_gt.csv")
+    model = folder / "model.ifc"
+    floor = load_floor(model, T[:3, 3]) if model.is_file() else PlaneFloor(0.0)
+    ours = ObjectMapper(intr, T, floor)
+    paper = ObjectMapper(intr.pinhole(), T, floor, Footprints({}), refine=False)
+    rows: dict[str, list] = {"paper": [], "ours": []}
+    for f in dets.frames:
+        g = truth.get(f.frame)
+        if g is None:
+            continue
+        for label, pos in (
+            ("ours", ours.place(f.boxes, f.classes).positions),
+            ("paper", paper.place(f.boxes, f.classes).front),
+        ):
+            for i, j in match_to_truth(pos, g):
+                rows[label].append((f.frame, *pos[i, :2], *g[j], np.hypot(*(g[j] - T[:2, 3]))))
+    arr = {k: np.array(v).reshape(-1, 6) for k, v in rows.items()}
+    if not len(arr["ours"]):
+        from ..errors import InputError
+
+        raise InputError(f"{folder}: no detection matched a true object position")
+    edges = zone_edges(arr["ours"][:, 5])
+    tables, fits = {}, {}
+    for label in ("paper", "ours"):
+        a = arr[label]
+        tables[f"{label}, no correction"] = error_table(a[:, 1:3], a[:, 3:5], a[:, 5], edges)
+        train, test = a[a[:, 0] % 2 == 0], a[a[:, 0] % 2 == 1]
+        lin = fit_correction("linear", train[:, 1:3], train[:, 3:5])
+        fits[label] = lin.params
+        tables[f"{label} + linear regression"] = error_table(
+            lin.apply(test[:, 1:3]), test[:, 3:5], test[:, 5], edges
+        )
+    chosen = None
+    if (folder / "floor_points.csv").is_file():
+        pts = read_points(folder / "floor_points.csv")
+        est = ours.floor_points(pts.pixels)[:, :2]
+        good = np.isfinite(est).all(axis=1)
+        chosen = select_correction(est[good], pts.world[good, :2])
+        a = arr["ours"]
+        tables[f"ours + surveyed-point correction ({chosen.model})"] = error_table(
+            chosen.apply(a[:, 1:3]), a[:, 3:5], a[:, 5], edges
+        )
+    return {
+        "tables": tables,
+        "linear_fits": fits,
+        "chosen": chosen.to_dict() if chosen else None,
+        "edges_m": edges,
+        "floor": floor.description,
+        "intrinsics": intr,
+        "T_wc": T,
+        "mapper": ours,
+        "detections": dets,
+    }
