@@ -24,8 +24,16 @@ def step_camera(ctx) -> dict:
             "DFOV implied by HFOV 47° (stated 61°)": f"{rep['fov_deg_from_first']['dfov']:.2f}°"}
 
 
+def step_objects(ctx) -> dict:
+    """Detections of the CCTV scene placed on the BIM floor; the error table's totals."""
+    from .mapping.demo_step import step_objects as run_step
+
+    return run_step(ctx)
+
+
 STEPS = [
     ("camera model", step_camera),
+    ("objects from a fixed camera", step_objects),
 ]
 
 
