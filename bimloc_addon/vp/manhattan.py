@@ -52,8 +52,10 @@ class Thresholds:
     - a direction is *supported* when it has ≥ ``min_vp_segments`` = 3 segments totalling
       ≥ ``min_vp_length_px`` = 120 px and its direction is known to ``max_vp_sigma_deg`` = 2°
       (1-sigma from the fit's covariance); two supported directions fix a rotation.
-    - ``max_outlier_fraction`` = 0.85: when more than 85% of the segment length fits none of the three
-      directions, the frame is clutter (or not Manhattan) and the fit is not trusted.
+    - ``max_outlier_fraction`` = 0.7: when more than 70% of the segment length fits none of the three
+      directions, the frame is clutter (or not Manhattan) and the fit is not trusted. Measured: the best
+      frame through 150 random segments holds 8-22% of their length by chance (20 trials, with and
+      without a prior); the York Urban photos hold 53-93%.
     - ``max_prior_change_deg`` = 15°: with a prior, a correction larger than this means the segments
       locked onto another structure (rough poses are off by a few degrees, not tens).
     - ``max_rotation_sigma_deg`` = 1°: the worst-determined axis of the rotation (1-sigma from the
@@ -65,7 +67,7 @@ class Thresholds:
     min_vp_segments: int = 3
     min_vp_length_px: float = 120.0
     max_vp_sigma_deg: float = 2.0
-    max_outlier_fraction: float = 0.85
+    max_outlier_fraction: float = 0.7
     max_prior_change_deg: float = 15.0
     max_rotation_sigma_deg: float = 1.0
 
@@ -216,14 +218,16 @@ def _sigma_deg(J: np.ndarray, e: np.ndarray, w: np.ndarray) -> float:
 
 
 def refine_rotation(segs: Segments, R0: np.ndarray, stages_deg=(6.0, 3.0, 1.5, 0.8), iterations: int = 6,
-                    weights: np.ndarray | None = None):
+                    weights: np.ndarray | None = None, max_noise_deg: float = 2.0):
     """Robust Gauss-Newton on SO(3) (R ← exp([ω]×) R), reassigning segments at each iteration.
 
     Angular stages minimise Σ w ρ_Tukey(nᵢ·R e_k(i)) with Tukey scales ``stages_deg`` (the angle between a
     direction and a segment's plane) from coarse to fine: the coarse ones widen the basin for priors off
     by several degrees; a stage never narrows the scale below 4.685 times the robust sigma of the
-    residuals of the stage before, so noisy lines are not cut away. A last stage minimises the pixel
-    residual of ``_pixel_scale`` (Tukey at max(1 px, 4.685 σ̂)). Weights w = segment length (px).
+    residuals of the stage before (nor keeps it above ``max_noise_deg`` for that reason: LSD lines hold
+    their VP to ~1-2°, wider would let clutter in), so noisy lines are not cut away. A last stage
+    minimises the pixel residual of ``_pixel_scale`` (Tukey at max(1 px, 4.685 σ̂)). Weights w =
+    segment length (px).
     Returns (R, assignment (-1 = none), residual n·d per segment (NaN if none), worst-axis 1-sigma of
     the rotation in degrees, iterations).
     """
@@ -237,7 +241,7 @@ def refine_rotation(segs: Segments, R0: np.ndarray, stages_deg=(6.0, 3.0, 1.5, 0
     for stage_deg in stages_deg:
         if ok.sum() >= 10:
             noise = 4.685 * 1.4826 * _weighted_median(np.abs(r[ok]), w0[ok])
-            c = min(c, max(np.sin(np.radians(stage_deg)), noise))
+            c = min(c, max(np.sin(np.radians(stage_deg)), min(noise, np.sin(np.radians(max_noise_deg)))))
         else:
             c = np.sin(np.radians(stage_deg))
         for _ in range(iterations):
