@@ -33,7 +33,8 @@ def nice_ticks(lo: float, hi: float, count: int = 6) -> np.ndarray:
     raw = (hi - lo) / max(count - 1, 1)
     mag = 10 ** math.floor(math.log10(raw))
     step = next(m * mag for m in (1, 2, 5, 10) if m * mag >= raw)
-    return np.arange(math.floor(lo / step) * step, hi + 0.5 * step, step)
+    first, last = math.floor(lo / step + 1e-9), math.ceil(hi / step - 1e-9)
+    return np.arange(first, max(last, first + 1) + 1) * step
 
 
 def _label(v: float) -> str:
@@ -117,11 +118,19 @@ class Axes:
             self._legend.append((label, tuple(int(k) for k in colours[0]) if len(colours) else (0, 0, 0)))
 
     def render(self) -> np.ndarray:
+        if self._legend:
+            cv2.rectangle(self.img, (self.px1 - 155, self.py1 + 2), (self.px1 - 2, self.py1 + 6 + 16 *
+                          len(self._legend)), (255, 255, 255), -1)
         for i, (label, colour) in enumerate(self._legend):
             y = self.py1 + 14 + 16 * i
             cv2.line(self.img, (self.px1 - 150, y - 4), (self.px1 - 130, y - 4), colour, 3)
             cv2.putText(self.img, label[:22], (self.px1 - 125, y), FONT, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
         return self.img
+
+
+def _padded(lim: tuple[float, float], fraction: float = 0.05) -> tuple[float, float]:
+    pad = fraction * max(lim[1] - lim[0], 1e-9)
+    return lim[0] - pad, lim[1] + pad
 
 
 def _limits(arrays) -> tuple[float, float]:
@@ -164,7 +173,7 @@ def xy_plot(series, title="", size=(800, 600), point_series=()) -> np.ndarray:
     ``point_series`` of (label, Nx2, BGR colours) as dots."""
     xs = [s[1][:, 0] for s in series] + [p[1][:, 0] for p in point_series]
     ys = [s[1][:, 1] for s in series] + [p[1][:, 1] for p in point_series]
-    ax = Axes(_limits(xs), _limits(ys), size, title, "x (m)", "y (m)", equal=True)
+    ax = Axes(_padded(_limits(xs)), _padded(_limits(ys)), size, title, "x (m)", "y (m)", equal=True)
     for i, (label, xy) in enumerate(series):
         ax.line(xy[:, 0], xy[:, 1], PALETTE[i % len(PALETTE)], label)
     for label, xy, colours in point_series:
