@@ -57,7 +57,7 @@ class ObjectMapper:
         footprint_sigma: float = 0.2,
         refine: bool = True,
         samples: int = 16,
-        iterations: int = 3,
+        iterations: int = 2,
     ):
         self.intr = intr
         self.T_wc = np.asarray(T_wc, dtype=np.float64)
@@ -147,9 +147,10 @@ class ObjectMapper:
 
     def _predict(self, xy, z, r, h):
         u, v = _cylinder_pixels(self.intr, self.T_wc, xy, z, r, h, self._cos, self._sin)
-        return np.column_stack(
-            [0.5 * (_extreme(u).max(axis=1) - _extreme(-u).max(axis=1)), _extreme(v[:, 0])]
-        )
+        m, k = len(xy), len(self._cos)
+        ext = _extreme(np.concatenate([u.reshape(-1, k), -u.reshape(-1, k), v[:, 0]]))  # one pass, 5M rows
+        u_max, u_min = ext[: 2 * m].reshape(m, 2).max(axis=1), -ext[2 * m : 4 * m].reshape(m, 2).max(axis=1)
+        return np.column_stack([0.5 * (u_min + u_max), ext[4 * m :]])
 
 
 def _inv2(J: np.ndarray) -> np.ndarray:

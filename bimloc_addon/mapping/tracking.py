@@ -66,30 +66,34 @@ def iou_matrix(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def gated_assignment(iou: np.ndarray, iou_min: float) -> list[tuple[int, int]]:
-    """Maximum-IoU matching restricted to pairs with IoU >= ``iou_min``, solved per connected component."""
-    gate = iou >= iou_min
-    n, m = gate.shape
-    seen_r, seen_c, pairs = np.zeros(n, bool), np.zeros(m, bool), []
-    for r0 in range(n):
-        if seen_r[r0] or not gate[r0].any():
+    """Maximum-IoU matching restricted to pairs with IoU >= ``iou_min``, solved per connected component
+    of the gate graph (union-find over its edges)."""
+    n, m = iou.shape
+    rows, cols = np.nonzero(iou >= iou_min)
+    parent = list(range(n + m))  # rows are nodes 0..n-1, columns n..n+m-1
+
+    def root(a: int) -> int:
+        while parent[a] != a:
+            parent[a] = parent[parent[a]]
+            a = parent[a]
+        return a
+
+    for r, c in zip(rows.tolist(), cols.tolist(), strict=True):
+        parent[root(r)] = root(n + c)
+    groups: dict[int, tuple[list, list]] = {}
+    for r in sorted(set(rows.tolist())):
+        groups.setdefault(root(r), ([], []))[0].append(r)
+    for c in sorted(set(cols.tolist())):
+        groups.setdefault(root(n + c), ([], []))[1].append(c)
+    pairs = []
+    for rs, cs in groups.values():
+        if len(rs) == 1 and len(cs) == 1:
+            pairs.append((rs[0], cs[0]))
             continue
-        rows, cols = {r0}, set()
-        frontier = [r0]
-        while frontier:  # flood the bipartite component
-            cs = set(np.flatnonzero(gate[frontier].any(axis=0))) - cols
-            cols |= cs
-            rs = set(np.flatnonzero(gate[:, sorted(cs)].any(axis=1))) - rows if cs else set()
-            rows |= rs
-            frontier = sorted(rs)
-        rows_l, cols_l = sorted(rows), sorted(cols)
-        seen_r[rows_l], seen_c[cols_l] = True, True
-        sub = iou[np.ix_(rows_l, cols_l)]
-        if sub.shape == (1, 1):
-            pairs.append((rows_l[0], cols_l[0]))
-            continue
+        sub = iou[np.ix_(rs, cs)]
         for i, j in linear_assignment(np.where(sub >= iou_min, 1.0 - sub, 2.0)):
             if sub[i, j] >= iou_min:
-                pairs.append((rows_l[i], cols_l[j]))
+                pairs.append((rs[i], cs[j]))
     return pairs
 
 
@@ -142,7 +146,10 @@ class IouTracker:
         cand = [t for t in live if t not in matched.values() and t.track_id not in set(source_ids[by_source])]
         if rest and cand:
             iou = iou_matrix(np.array([t.box for t in cand]), boxes[rest])
-            same = np.array([[t.cls == classes[i] for i in rest] for t in cand])
+            same = (
+                np.array([t.cls for t in cand], dtype=object)[:, None]
+                == np.array([classes[i] for i in rest], dtype=object)[None, :]
+            )
             for ti, di in gated_assignment(np.where(same, iou, 0.0), self.iou_min):
                 matched[rest[di]] = cand[ti]
         for i in rest:
@@ -184,6 +191,9 @@ class IouTracker:
 
     def _smooth(self, t: Track, pos, timestamp: float) -> None:
         if t.hits == 0:  # first measurement
+            t.xy, t.z = np.array(pos[:2], dtype=np.float64), float(pos[2])
+            return
+        if self.alpha >= 1.0 and self.beta == 0.0:  # no smoothing: the measurement as it is
             t.xy, t.z = np.array(pos[:2], dtype=np.float64), float(pos[2])
             return
         dt = max(float(timestamp) - t.last_time, 1e-6)
