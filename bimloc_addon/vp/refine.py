@@ -46,6 +46,8 @@ class FrameResult:
     agreement_after: dict = field(default_factory=dict)
     n_segments: int = 0
     steps: int = 0  # correction steps (seed)
+    segments: Segments | None = None  # the keyframe's segments and their VP axis (-1 none), for overlays
+    assignment: np.ndarray | None = None
 
     def report(self) -> dict:
         b, a = self.agreement_before, self.agreement_after
@@ -152,7 +154,8 @@ class Refiner:
 
             return seed_refine(self, image, T_rough, timestamp)
         segs, key, ms = self.detect(image, T_rough)
-        res = FrameResult(timestamp, T_rough.copy(), T_rough.copy(), ms=ms, n_segments=len(segs))
+        res = FrameResult(timestamp, T_rough.copy(), T_rough.copy(), ms=ms, n_segments=len(segs),
+                          segments=segs, assignment=key.assignment)
         res.agreement_before = agreement(key, T_rough, self.M, self.pin)
         if key.flagged:
             res.flagged, res.reason = True, key.flag_reason

@@ -60,7 +60,8 @@ def seed_refine(refiner, image, T_rough: np.ndarray, timestamp: float = 0.0, ren
         def render_gray(T):
             return shaded_image(refiner.scene.render(pin, T, outputs=("normal",)))
     segs, key, ms = refiner.detect(image, T_rough)
-    res = FrameResult(timestamp, T_rough.copy(), T_rough.copy(), ms=ms, n_segments=len(segs))
+    res = FrameResult(timestamp, T_rough.copy(), T_rough.copy(), ms=ms, n_segments=len(segs),
+                      segments=segs, assignment=key.assignment)
     res.agreement_before = agreement(key, T_rough, refiner.M, pin)
     if key.flagged:
         res.flagged, res.reason = True, key.flag_reason

@@ -109,8 +109,36 @@ def _project(intr: Intrinsics, T_wc: np.ndarray, X: np.ndarray):
     return px, inside, P
 
 
+def grid_search(maps: LineMaps, axes: np.ndarray, pe: ProjectedEdges, intr: Intrinsics, T_wc: np.ndarray,
+                radius_m: float = 0.3, step_m: float = 0.1, truncate_px: float = 15.0, max_points: int = 400,
+                rng_seed: int = 0, top: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    """The translation offset (world, m) on a cubic grid of ±``radius_m`` that minimises the truncated
+    same-direction edge distance of up to ``max_points`` samples: a start for Gauss-Newton outside the
+    local minima that repeated structure (door jambs, tiles) makes. Returns the ``top`` offsets (K, 3)
+    and their costs (px), best first."""
+    if len(pe) == 0:
+        return np.zeros((1, 3)), np.array([truncate_px])
+    idx = np.random.default_rng(rng_seed).choice(len(pe), size=min(max_points, len(pe)), replace=False)
+    X, k = pe.points_world[idx], axes[pe.edge_index[idx]]
+    g = np.arange(-radius_m, radius_m + 1e-9, step_m)
+    offsets = np.stack(np.meshgrid(g, g, g, indexing="ij"), axis=-1).reshape(-1, 3)
+    P = (X[None] - T_wc[:3, 3] - offsets[:, None]) @ T_wc[:3, :3]  # (K, N, 3) camera frame
+    z = np.maximum(P[..., 2], 1e-6)
+    u = np.round(intr.fx * P[..., 0] / z + intr.cx).astype(np.int64)
+    v = np.round(intr.fy * P[..., 1] / z + intr.cy).astype(np.int64)
+    inside = (P[..., 2] > 0.05) & (u >= 0) & (u < intr.width) & (v >= 0) & (v < intr.height)
+    u, v = np.where(inside, u, 0), np.where(inside, v, 0)
+    dist = np.full(P.shape[:2], truncate_px)
+    for a in range(3):
+        sel = inside & (k[None] == a)
+        dist[sel] = np.minimum(maps.distance[a][v[sel], u[sel]], truncate_px)
+    cost = dist.mean(axis=1)
+    order = np.argsort(cost)[:top]
+    return offsets[order], cost[order]
+
+
 def align_edges(maps: LineMaps, axes: np.ndarray, pe: ProjectedEdges, intr: Intrinsics, T_wc: np.ndarray,
-                gates_px=(60.0, 25.0, 10.0, 4.0), iterations: int = 6,
+                gates_px=(25.0, 10.0, 4.0), iterations: int = 6,
                 min_eig_ratio: float = 1e-3) -> EdgeFit:
     """Gauss-Newton on the translation of ``T_wc`` (rotation held) matching ``pe``'s samples to the
     keyframe's lines of the same Manhattan direction (see the module docstring)."""
@@ -119,6 +147,10 @@ def align_edges(maps: LineMaps, axes: np.ndarray, pe: ProjectedEdges, intr: Intr
     X = pe.points_world
     k = axes[pe.edge_index] if len(pe) else np.zeros(0, dtype=np.int64)
     cost0, _ = edge_cost(maps, axes, pe, intr, T)
+    # coarse-to-fine grid for the start: ±30 cm every 10 cm, then ±10 cm every 3.3 cm around the best
+    for radius, step in ((0.3, 0.1), (0.1, 0.1 / 3)):
+        offsets, _ = grid_search(maps, axes, pe, intr, T, radius, step, truncate_px=4 * gates_px[-1] + 4)
+        T[:3, 3] += offsets[0]
     it = 0
     weak = None
     n_used = 0

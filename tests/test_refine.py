@@ -1,0 +1,136 @@
+"""Pose refinement on a box corridor with ground truth: keyframes are shaded raycast views at the true
+pose, rough poses are 2-5 deg / 0.1-0.3 m off (several seeds), degenerate views are built on purpose."""
+
+import numpy as np
+import pytest
+
+from bimloc_addon.camera import Intrinsics
+from bimloc_addon.render.raycast import MeshScene
+from bimloc_addon.render.shade import shaded_image
+from bimloc_addon.transforms import pose_from_yaw_pitch_roll, rotation_error_rad, rotvec_to_matrix
+from bimloc_addon.vp.refine import Refiner
+from bimloc_addon.vp.translation import depth_points
+
+INTR = Intrinsics(640, 480, 525.0, 525.0, 319.5, 239.5)
+
+
+def box(lo, hi):
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    v = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+    f = np.array([[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1],
+                  [2, 3, 7], [2, 7, 6], [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]])
+    return v, f
+
+
+def corridor_scene() -> MeshScene:
+    """A 30 m corridor (2.4 m wide, 2.6 m high) with door frames on both sides, skirting and an end wall."""
+    boxes = [([-1, -1.2, -0.2], [30, 1.2, 0]), ([-1, -1.2, 2.6], [30, 1.2, 2.8]),
+             ([-1, -1.4, 0], [30, -1.2, 2.6]), ([-1, 1.2, 0], [30, 1.4, 2.6]), ([30, -1.4, 0], [30.2, 1.4, 2.6]),
+             ([-1, -1.2, 0], [30, -1.17, 0.1]), ([-1, 1.17, 0], [30, 1.2, 0.1])]
+    for x in np.arange(2, 28, 3.1):
+        for y0, y1, dx in ((-1.2, -1.1, 0.0), (1.1, 1.2, 1.3)):
+            boxes += [([x + dx, y0, 0], [x + dx + 0.08, y1, 2.1]), ([x + dx + 0.9, y0, 0], [x + dx + 0.98, y1, 2.1]),
+                      ([x + dx, y0, 2.02], [x + dx + 0.98, y1, 2.1])]
+    V, F, E = [], [], []
+    for i, (lo, hi) in enumerate(boxes):
+        v, f = box(lo, hi)
+        V.append(v)
+        F.append(f + 8 * i)
+        E.append(np.full(12, i))
+    return MeshScene(np.vstack(V), np.vstack(F), np.concatenate(E))
+
+
+@pytest.fixture(scope="module")
+def refiner():
+    return Refiner(corridor_scene(), INTR)
+
+
+def perturb(T_gt, rng):
+    axis = rng.normal(size=3)
+    axis /= np.linalg.norm(axis)
+    T = T_gt.copy()
+    T[:3, :3] = rotvec_to_matrix(axis * np.radians(rng.uniform(2, 5))) @ T_gt[:3, :3]
+    dt = rng.normal(size=3)
+    T[:3, 3] += dt / np.linalg.norm(dt) * rng.uniform(0.1, 0.3)
+    return T
+
+
+def corridor_pose(i, rng):
+    return pose_from_yaw_pitch_roll([1 + 1.7 * i, rng.uniform(-0.6, 0.6), rng.uniform(1.3, 1.7)],
+                                    np.radians(rng.uniform(-35, 35)), np.radians(rng.uniform(-10, 5)),
+                                    np.radians(rng.uniform(-3, 3)))
+
+
+def errors(T_gt, T):
+    return np.degrees(rotation_error_rad(T_gt[:3, :3], T[:3, :3])), float(np.linalg.norm(T_gt[:3, 3] - T[:3, 3]))
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_direct_reaches_ground_truth_from_rough_poses(refiner, seed):
+    rng = np.random.default_rng(seed)
+    rot, tr, dd, dth = [], [], [], []
+    for i in range(8):
+        T_gt = corridor_pose(i, rng)
+        img = shaded_image(refiner.scene.render(INTR, T_gt))
+        T_r = perturb(T_gt, rng)
+        res = refiner.refine(img, T_r, float(i))
+        assert not res.flagged, res.reason
+        r, t = errors(T_gt, res.T_refined)
+        r0, t0 = errors(T_gt, T_r)
+        rot.append(r)
+        tr.append(t)
+        b, a = res.agreement_before, res.agreement_after
+        dd.append((b["delta_d_px"], a["delta_d_px"]))
+        dth.append((b["delta_theta_deg"], a["delta_theta_deg"]))
+        assert r < r0 and t < t0 + 0.02  # never worse than rough (translation within 2 cm)
+    # synthetic keyframes are exact: rotation to ~0.1 deg, translation to centimetres
+    assert np.median(rot) < 0.2 and np.median(tr) < 0.03, (rot, tr)
+    # the along-view direction is weakly fixed by edges: some frames keep most of that component
+    assert np.percentile(rot, 90) < 0.4 and np.percentile(tr, 90) < 0.3, (rot, tr)
+    d = np.array([x for x in dd if None not in x])
+    assert 1 - d[:, 1].mean() / d[:, 0].mean() > 0.9
+    th = np.array([x for x in dth if None not in x])
+    assert 1 - th[:, 1].mean() / th[:, 0].mean() > 0.9
+
+
+def test_depth_icp_recovers_translation(refiner):
+    rng = np.random.default_rng(7)
+    T_gt = corridor_pose(3, rng)
+    view = refiner.scene.render(INTR, T_gt)
+    depth_mm = np.round(view.depth * 1000).astype(np.uint16)
+    assert len(depth_points(depth_mm, INTR)) > 1000
+    T_r = perturb(T_gt, rng)
+    res = refiner.refine(shaded_image(view), T_r, depth=depth_mm)
+    assert res.stages["depth_icp"]["accepted"]
+    assert errors(T_gt, res.T_refined)[1] < 0.03
+
+
+@pytest.mark.parametrize("what", ["blank wall", "black frame"])
+def test_degenerate_frames_are_flagged_and_kept(refiner, what):
+    rng = np.random.default_rng(11)
+    if what == "blank wall":  # 0.4 m from the side wall between doors, looking at it
+        T_gt = pose_from_yaw_pitch_roll([3.5, 0.8, 1.5], np.radians(90), 0.0, 0.0)
+        img = shaded_image(refiner.scene.render(INTR, T_gt))
+    else:
+        T_gt = corridor_pose(2, rng)
+        img = np.zeros((480, 640), np.uint8)
+    T_r = perturb(T_gt, rng)
+    res = refiner.refine(img, T_r)
+    assert res.flagged and res.reason
+    assert np.array_equal(res.T_refined, T_r)
+
+
+def test_seed_method_reduces_vp_errors(refiner):
+    rng = np.random.default_rng(5)
+    before, after = [], []
+    for i in range(3):
+        T_gt = corridor_pose(i + 2, rng)
+        img = shaded_image(refiner.scene.render(INTR, T_gt))
+        T_r = perturb(T_gt, rng)
+        res = refiner.refine(img, T_r, method="seed")
+        assert res.steps >= 1
+        before.append(res.agreement_before["delta_vp_deg"])
+        after.append(res.agreement_after["delta_vp_deg"])
+    # the paper stops once the VPs agree to 3% of the image width (~2.1 deg at fx = 525 px)
+    tol_deg = np.degrees(np.arctan(0.03 * INTR.width / INTR.fx))
+    assert np.mean(after) < np.mean(before) and max(after) < tol_deg + 0.5, (before, after)
