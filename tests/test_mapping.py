@@ -388,3 +388,83 @@ def test_place_objects_cli_writes_objects_csv(tmp_path):
         timeout=120,
     )
     assert out.returncode == 1 and "no camera pose" in out.stderr and "Traceback" not in out.stderr
+
+
+def test_scene_evaluation_paper_vs_ours_on_the_geometric_cctv_scene(tmp_path):
+    from bimloc_addon.mapping.evaluate import evaluate_scene
+    from bimloc_addon.mapping.geometric_scene import write_geometric_cctv
+
+    write_geometric_cctv(tmp_path, seed=3, n_frames=12)
+    ev = evaluate_scene(tmp_path)
+    t = ev["tables"]
+    ours, paper = t["ours, no correction"], t["paper, no correction"]
+    assert ours["total"]["n"] == 72 and all(ours[z]["n"] > 0 for z in ("near", "medium", "far"))
+    assert ours["total"]["mean_x"] < 0.02 and ours["total"]["mean_y"] < 0.02
+    # The paper's method is a quarter metre short along the view (the camera looks along +X here) and its
+    # linear regression absorbs most of that offset, as in the paper.
+    assert paper["total"]["mean_x"] > 0.2
+    assert t["paper + linear regression"]["total"]["mean_x"] < 0.05
+    assert ev["chosen"]["model"] in ("none", "linear", "homography") and "none" in ev["chosen"]["cv_error_m"]
+
+
+def test_synthetic_cctv_scene_meets_the_table_thresholds(request):
+    """The rendered synth scene (fixture from the synth helper), when it is available."""
+    try:
+        folder = Path(request.getfixturevalue("synth_cctv_small"))
+    except pytest.FixtureLookupError:
+        pytest.skip("the synth_cctv_small fixture is not available in this checkout")
+    from bimloc_addon.mapping.evaluate import evaluate_scene
+
+    total = evaluate_scene(folder)["tables"]["ours, no correction"]["total"]
+    assert total["n"] > 0 and total["mean_x"] < 0.02 and total["mean_y"] < 0.02
+
+
+def test_place_objects_with_the_hog_detector_on_frames(tmp_path):
+    import cv2
+
+    intr, T = cctv_camera(False)
+    write_camera_file(tmp_path / "camera.json", FixedCamera(intr.scaled(1 / 3), T))
+    (tmp_path / "frames").mkdir()
+    for k in range(3):
+        cv2.imwrite(str(tmp_path / "frames" / f"{k:03d}.png"), np.full((360, 640, 3), 90, np.uint8))
+    out = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "bimloc_addon",
+            "place-objects",
+            "--camera",
+            str(tmp_path / "camera.json"),
+            "--detections",
+            "hog",
+            "--video",
+            str(tmp_path / "frames"),
+            "--out",
+            str(tmp_path / "o.csv"),
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert out.returncode == 0, out.stderr
+    assert json.loads((tmp_path / "o.json").read_text())["n_frames"] == 3
+    out = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "bimloc_addon",
+            "place-objects",
+            "--camera",
+            str(tmp_path / "camera.json"),
+            "--detections",
+            "hog",
+            "--out",
+            str(tmp_path / "o.csv"),
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert out.returncode == 1 and "--video" in out.stderr
