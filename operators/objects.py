@@ -186,16 +186,38 @@ def write_log(settings, log, report) -> str | None:
     return str(out)
 
 
-def _background_source(s) -> str | None:
-    """The image (first frame of a folder, or the video itself) to show behind the camera."""
+def _background_source(s) -> tuple[str, int, int] | None:
+    """(file, frame count, first file number) of the footage to show behind the camera: a folder's
+    first image (a numbered sequence when its names are numbers) or the video itself; None for a device."""
     from ..bimloc_addon.mapping.frames import folder_frames
 
     if not s.frames_path or s.frames_path.strip().isdigit():
         return None
     p = Path(bpy.path.abspath(s.frames_path))
     if p.is_dir():
-        return str(folder_frames(p)[0][2])
-    return str(p) if p.is_file() else None
+        items = folder_frames(p)
+        first = items[0][2]
+        return str(first), len(items), int(first.stem) if first.stem.isdigit() else -1
+    return (str(p), 0, 0) if p.is_file() else None
+
+
+def add_footage_background(cam_data, scene, source: tuple[str, int, int], alpha: float):
+    """The footage behind the camera, following the scene frame (frame_start shows the first frame)."""
+    path, count, first_number = source
+    image = convert.load_image(path)
+    still = Path(path).suffix.lower() in (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
+    if not still:
+        image.source = "MOVIE"
+    elif count > 1 and first_number >= 0:
+        image.source = "SEQUENCE"
+    bg = convert.add_camera_background(cam_data, image, alpha)
+    if image.source in ("MOVIE", "SEQUENCE"):
+        iu = bg.image_user
+        iu.frame_duration = count or image.frame_duration
+        iu.frame_start = scene.frame_start
+        iu.frame_offset = first_number - 1 if image.source == "SEQUENCE" else 0
+        iu.use_auto_refresh = True
+    return bg
 
 
 class BIMLOC_OT_setup_fixed_camera(bpy.types.Operator):
@@ -222,10 +244,7 @@ class BIMLOC_OT_setup_fixed_camera(bpy.types.Operator):
         cam = setup.camera
         obj = convert.new_camera_object(cam.name, cam.intrinsics, cam.T_wc, scene)
         if bg is not None:
-            image = convert.load_image(bg)
-            if Path(bg).suffix.lower() not in (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff"):
-                image.source = "MOVIE"
-            convert.add_camera_background(obj.data, image, scene.bimloc.background_alpha)
+            add_footage_background(obj.data, scene, bg, scene.bimloc.background_alpha)
         obj["bimloc_fixed_camera"] = str(bpy.path.abspath(s.camera_path))
         coll = convert.ensure_collection(CAMERA_COLLECTION)
         coll.objects.link(obj)

@@ -63,6 +63,9 @@ def test_setup_fixed_camera_with_frame_background(bpy_scene, addon, footage):
     assert np.abs(pose - T).max() < 1e-5
     bg = cam.data.background_images[0]
     assert bg.image is not None and bg.image.filepath.endswith("0000.png")
+    # The numbered frames play as a sequence that follows the scene frame.
+    assert bg.image.source == "SEQUENCE" and bg.image_user.frame_duration == N_FRAMES
+    assert bg.image_user.frame_start == bpy_scene.frame_start
 
 
 def test_map_objects_keyframes_every_track(bpy_scene, footage):
