@@ -300,76 +300,101 @@ def _run_command(step: Step, log_path: Path) -> int:
             return int(module.run(args) or 0)
 
 
-def run_project(path, force: bool = False, only: list[str] | None = None, echo=print) -> dict:
-    """Run the project's steps in order (skipping fresh ones), then the .blend and the report.
+class ProjectRun:
+    """A project run, one step at a time: ``next_step()`` runs (or skips) the next step and returns its
+    PROJECT.json entry, None when all are done; ``finish()`` writes the .blend and the report.
 
-    Returns the PROJECT.json summary. A step that fails stops the run; the summary records it and the
-    error is raised again (InputError etc. with its message).
+    The CLI loops over it (``run_project``); the sidebar's modal operator calls one step per timer tick
+    so it can show progress and stop between steps on Esc.
     """
-    project = load_project(path)
-    project.out.mkdir(parents=True, exist_ok=True)
-    state_path = project.out / STATE_FILE
-    previous = {}
-    if state_path.exists():
-        with contextlib.suppress(json.JSONDecodeError, OSError):
-            previous = {s["label"]: s for s in json.loads(state_path.read_text()).get("steps", [])}
-    summary = {
-        "project": str(project.path),
-        "name": project.name,
-        "out": str(project.out),
-        "started_at": time.time(),
-        "steps": [],
-    }
-    for step in project.steps:
-        prepare(project, step)
+
+    def __init__(self, path, force: bool = False, only: list[str] | None = None, echo=print):
+        self.project = load_project(path)
+        self.force, self.only, self.echo = force, only, echo
+        self.project.out.mkdir(parents=True, exist_ok=True)
+        self.state_path = self.project.out / STATE_FILE
+        self.previous = {}
+        if self.state_path.exists():
+            with contextlib.suppress(json.JSONDecodeError, OSError, KeyError, TypeError):
+                self.previous = {s["label"]: s for s in json.loads(self.state_path.read_text())["steps"]}
+        self.summary = {
+            "project": str(self.project.path),
+            "name": self.project.name,
+            "out": str(self.project.out),
+            "started_at": time.time(),
+            "steps": [],
+        }
+        self.done = 0
+
+    @property
+    def total(self) -> int:
+        return len(self.project.steps)
+
+    def next_step(self) -> dict | None:
+        """Run or skip the next step; raises its error (recorded in PROJECT.json) when it fails."""
+        if self.done >= self.total:
+            return None
+        step = self.project.steps[self.done]
+        self.done += 1
+        prepare(self.project, step)
         entry = {
             "label": step.label,
             "command": step.command,
             "argv": step.argv,
             "digest": step_digest(step),
             "outputs": [str(p) for p in step.outputs],
-            "log": str(project.out / "logs" / f"{step.label}.log"),
+            "log": str(self.project.out / "logs" / f"{step.label}.log"),
         }
-        wanted = only is None or step.command in only or step.label in only
-        if not wanted or (not force and is_fresh(step, previous.get(step.label))):
-            old = previous.get(step.label, {})
+        self.summary["steps"].append(entry)
+        wanted = self.only is None or step.command in self.only or step.label in self.only
+        if not wanted or (not self.force and is_fresh(step, self.previous.get(step.label))):
+            old = self.previous.get(step.label, {})
             entry.update(status="skipped", seconds=old.get("seconds", 0.0), ran_at=old.get("ran_at"))
-            echo(f"== {step.label}: up to date, skipped")
-            summary["steps"].append(entry)
-            continue
-        echo(f"== {step.label}: bimloc {step.command} {' '.join(step.argv)}")
+            self.echo(f"== {step.label}: up to date, skipped")
+            return entry
+        self.echo(f"== {step.label}: bimloc {step.command} {' '.join(step.argv)}")
         t0 = time.perf_counter()
         try:
             rc = _run_command(step, Path(entry["log"]))
         except BimlocError as exc:
             entry.update(status="failed", seconds=time.perf_counter() - t0, error=str(exc))
-            summary["steps"].append(entry)
-            write_json(state_path, summary)
+            write_json(self.state_path, self.summary)
             raise
-        entry.update(
-            status="ran" if rc == 0 else "failed",
-            seconds=time.perf_counter() - t0,
-            ran_at=time.time(),
-            returncode=rc,
-        )
-        summary["steps"].append(entry)
-        write_json(state_path, summary)
+        entry.update(status="ran" if rc == 0 else "failed", seconds=time.perf_counter() - t0,
+                     ran_at=time.time(), returncode=rc)
+        write_json(self.state_path, self.summary)
         if rc != 0:
-            raise InputError(
-                f"step[{step.index}] ({step.command}) exited with status {rc}; see {entry['log']}"
-            )
-    summary["finished_at"] = time.time()
-    write_json(state_path, summary)
-    if project.blend:
-        summary["blend"] = str(write_blend(project, summary))
-        echo(f"== blend: {summary['blend']}")
-    if project.report:
-        from .report import write_report
+            raise InputError(f"step[{step.index}] ({step.command}) exited with status {rc}; "
+                             f"see {entry['log']}")
+        return entry
 
-        summary["report"] = str(write_report(project.out, project.out / "report"))
-        echo(f"== report: {summary['report']}")
-    write_json(state_path, summary)
-    return summary
+    def finish(self) -> dict:
+        """After the last step: PROJECT.json, the .blend and the report; returns the summary."""
+        project, summary = self.project, self.summary
+        summary["finished_at"] = time.time()
+        write_json(self.state_path, summary)
+        if project.blend:
+            summary["blend"] = str(write_blend(project, summary))
+            self.echo(f"== blend: {summary['blend']}")
+        if project.report:
+            from .report import write_report
+
+            summary["report"] = str(write_report(project.out, project.out / "report"))
+            self.echo(f"== report: {summary['report']}")
+        write_json(self.state_path, summary)
+        return summary
+
+
+def run_project(path, force: bool = False, only: list[str] | None = None, echo=print) -> dict:
+    """Run the project's steps in order (skipping fresh ones), then the .blend and the report.
+
+    Returns the PROJECT.json summary. A step that fails stops the run; the summary records it and the
+    error is raised again (InputError etc. with its message).
+    """
+    run = ProjectRun(path, force, only, echo)
+    while run.next_step() is not None:
+        pass
+    return run.finish()
 
 
 def write_blend(project: Project, summary: dict) -> Path:

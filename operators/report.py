@@ -114,17 +114,20 @@ class BIMLOC_OT_write_report(bpy.types.Operator):
         return {"FINISHED"}
 
 
-def run_project_step(context, path: str, force: bool = False) -> dict:
-    """Run a project file in this process and record its step states in the scene."""
-    from ..bimloc_addon.project import WORKFLOW_STEP, run_project
+def run_project_step(context, run) -> bool:
+    """Run the next step of a ``ProjectRun``; at the end write its .blend/report and record the step
+    states in the scene. Returns True while steps remain."""
+    from ..bimloc_addon.project import WORKFLOW_STEP
 
-    summary = run_project(path, force=force)
-    record_project_states(context.scene, summary, WORKFLOW_STEP)
-    return summary
+    if run.next_step() is not None:
+        return True
+    record_project_states(context.scene, run.finish(), WORKFLOW_STEP)
+    return False
 
 
 class BIMLOC_OT_run_project(bpy.types.Operator):
-    """Run the scene's project file (steps that are up to date are skipped), then write its report"""
+    """Run the scene's project file (steps that are up to date are skipped), then write its report.
+    From the sidebar it runs one step per timer tick with progress; Esc stops after the current step"""
 
     bl_idname = "bimloc.run_project"
     bl_label = "Run Project"
@@ -132,21 +135,68 @@ class BIMLOC_OT_run_project(bpy.types.Operator):
 
     force: BoolProperty(name="Force", default=False, description="Run every step, even up-to-date ones")
 
-    def execute(self, context):
+    def _start(self, context):
+        from ..bimloc_addon.project import ProjectRun
+
         path = context.scene.bimloc.project_path
         if not path:
-            self.report({"ERROR"}, "no project file: set Project in the BIMLoc panel")
-            return {"CANCELLED"}
+            raise BimlocError("no project file: set Project in the BIMLoc panel")
+        self._run = ProjectRun(bpy.path.abspath(path), self.force)
+
+    def _finished(self, context) -> set:
+        summary = self._run.summary
+        ran = sum(s["status"] == "ran" for s in summary["steps"])
+        self.report({"INFO"}, f"project {summary['name']}: {ran} steps ran, "
+                              f"{len(summary['steps']) - ran} up to date")
+        return {"FINISHED"}
+
+    def execute(self, context):
         try:
-            summary = run_project_step(context, bpy.path.abspath(path), self.force)
+            self._start(context)
+            while run_project_step(context, self._run):
+                pass
         except BimlocError as exc:
             self.report({"ERROR"}, str(exc))
             return {"CANCELLED"}
-        ran = sum(s["status"] == "ran" for s in summary["steps"])
-        self.report(
-            {"INFO"}, f"project {summary['name']}: {ran} steps ran, {len(summary['steps']) - ran} up to date"
-        )
-        return {"FINISHED"}
+        return self._finished(context)
+
+    def invoke(self, context, event):
+        try:
+            self._start(context)
+        except BimlocError as exc:
+            self.report({"ERROR"}, str(exc))
+            return {"CANCELLED"}
+        wm = context.window_manager
+        self._timer = wm.event_timer_add(0.1, window=context.window)
+        wm.progress_begin(0, self._run.total)
+        wm.modal_handler_add(self)
+        return {"RUNNING_MODAL"}
+
+    def _end(self, context):
+        wm = context.window_manager
+        wm.event_timer_remove(self._timer)
+        wm.progress_end()
+        context.workspace.status_text_set(None)
+
+    def modal(self, context, event):
+        if event.type == "ESC":
+            self._end(context)
+            self.report({"WARNING"}, f"project stopped after {self._run.done} of {self._run.total} steps")
+            return {"CANCELLED"}
+        if event.type != "TIMER":
+            return {"PASS_THROUGH"}
+        try:
+            more = run_project_step(context, self._run)
+        except BimlocError as exc:
+            self._end(context)
+            self.report({"ERROR"}, str(exc))
+            return {"CANCELLED"}
+        context.window_manager.progress_update(self._run.done)
+        context.workspace.status_text_set(f"BIMLoc project: step {self._run.done}/{self._run.total}")
+        if more:
+            return {"RUNNING_MODAL"}
+        self._end(context)
+        return self._finished(context)
 
 
 classes = (BIMLOC_OT_write_report, BIMLOC_OT_run_project)

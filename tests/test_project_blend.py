@@ -63,3 +63,24 @@ def test_panel_buttons_run_project_and_write_report(bpy_scene, tmp_path):
     bpy_scene.bimloc.project_path = ""
     with pytest.raises(RuntimeError, match="no results folder"):
         bpy.ops.bimloc.write_report()
+
+
+def test_modal_step_function_runs_one_step_per_call(bpy_scene, addon, tmp_path):
+    import bpy
+
+    from bimloc_addon.project import ProjectRun
+
+    path = tmp_path / "p.toml"
+    two = PROJECT.replace('blend = "cams.blend"', "report = false") + (
+        '\n[[step]]\nrun = "camera-info"\nfile = "{out}/K.json"\nout = "K2.json"\n'
+    )
+    path.write_text(textwrap.dedent(two))
+    run = ProjectRun(path)
+    step = addon.operators.report.run_project_step
+    assert step(bpy.context, run) is True
+    assert run.done == 1 and not (tmp_path / "out" / "K2.json").exists()
+    assert step(bpy.context, run) is True and (tmp_path / "out" / "K2.json").is_file()
+    assert step(bpy.context, run) is False  # finished: states recorded
+    assert addon.panels.state.get_step_state(bpy_scene, "capture")[0] == "done"
+    for s in addon.panels.state.STEP_IDS:
+        addon.panels.state.set_step_state(bpy_scene, s, "not_run", {})
