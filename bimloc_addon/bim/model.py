@@ -147,12 +147,17 @@ def open_ifc(path):
         raise InputError(f"{path}: not a file")
     with path.open("rb") as fh:
         head = fh.read(64)
+        fh.seek(max(0, path.stat().st_size - 256))
+        tail = fh.read()
     if not head.lstrip().startswith(b"ISO-10303-21"):
         raise InputError(f"{path}: not an IFC (STEP) file: it does not start with 'ISO-10303-21'")
+    if b"END-ISO-10303-21" not in tail:
+        raise InputError(f"{path}: truncated: it does not end with 'END-ISO-10303-21;' as STEP files do")
     try:
         f = ifcopenshell.open(str(path))
     except Exception as exc:  # ifcopenshell raises plain Exceptions for parse errors
-        raise InputError(f"{path}: cannot be read as IFC ({type(exc).__name__}: {exc})") from None
+        what = "unknown IFC schema" if "schema" in str(exc).lower() else "cannot be read as IFC"
+        raise InputError(f"{path}: {what} ({type(exc).__name__}: {exc})") from None
     if f.schema_identifier.upper() not in SUPPORTED_SCHEMAS and f.schema not in SUPPORTED_SCHEMAS:
         raise InputError(f"{path}: unsupported IFC schema {f.schema_identifier!r} "
                          "(expected IFC2X3, IFC4 or IFC4X3)")
