@@ -15,6 +15,8 @@ _MODULES = (
     "operators.import_ifc",
     "operators.bim_map",
     "operators.look_through",
+    "operators.render_keyframes",
+    "operators.refine_poses",
     "operators.report",
     "operators.objects",
     "operators.live_objects",

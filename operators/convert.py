@@ -172,6 +172,18 @@ def load_image(path: str, check_existing: bool = True):
     return bpy.data.images.load(str(path), check_existing=check_existing)
 
 
+def add_camera_background(cam_data, image, alpha: float = 0.6, slot: str = "bimloc_photo"):
+    """Show ``image`` over the scene when looking through the camera (tagged with ``slot``)."""
+    image["bimloc_slot"] = slot
+    bg = cam_data.background_images.new()
+    bg.image = image
+    bg.display_depth = "FRONT"
+    bg.frame_method = "STRETCH"
+    bg.alpha = alpha
+    cam_data.show_background_images = True
+    return bg
+
+
 # --- materials --------------------------------------------------------------------------------------
 def new_material(name: str, rgba):
     """A material showing ``rgba`` (linear 0..1) in the viewport (diffuse colour) and in renders."""
