@@ -18,6 +18,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "run": (".project_cli", "run a batch project (TOML: inputs and steps); steps that are fresh are skipped"),
     "synth": (".synth.cli", "write a synthetic scene with ground truth (presets: corridor, cctv, large)"),
     "camera-info": (".camera_cli", "read intrinsics (JSON, OpenCV/ROS YAML, FOVs) and print them as JSON"),
+    "import-ifc": (".bim.import_cli", "IFC into a .blend: an object per product, collections by storey"),
+    "bim-map": (".bim.map_cli", "sample an IFC into a localization map (points, normals, element per point)"),
     "evaluate": (".evaluate_cli", "ATE/RPE of a trajectory against a reference, as evo computes them"),
     "align": (".align_cli", "align a cloud to a BIM map: point pairs, ICP, global registration"),
     "detect-vps": (".vp.detect_cli", "line segments and the three Manhattan vanishing points of an image"),
