@@ -286,6 +286,7 @@ class BIMLOC_OT_map_objects(bpy.types.Operator):
             out = write_log(s, log, setup.report)
         except BimlocError as exc:
             self.report({"ERROR"}, str(exc))
+            set_step_state(scene, "objects", "failed", message=str(exc))
             return {"CANCELLED"}
         tracks.link()
         set_step_state(
