@@ -277,3 +277,38 @@ def test_detect_vps_command(shared_data, tmp_path):
     m_file.write_text("[[1, 0], [0, 1]]")
     assert cli_main(["detect-vps", str(img), "--intrinsics", str(k), "--prior-pose", pose,
                      "--prior-manhattan", str(m_file), "--out", str(out2)]) == 1
+
+
+def test_vps_from_a_rendered_bim_view_match_the_analytic_ones():
+    """A corridor turned 23° about Z, raycast and shaded: the detector on the BIM view agrees with
+    VP = K R d from the directions estimated from the same mesh."""
+    from bimloc_addon.render.raycast import MeshScene
+    from bimloc_addon.render.shade import shaded_image
+    from bimloc_addon.transforms import make_pose
+
+    quad = np.array([[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1], [2, 3, 7], [2, 7, 6],
+                     [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]])
+    boxes = [((-1, -2, -0.2), (30, 2, 0)), ((-1, -2, 3), (30, 2, 3.2)), ((-1, -2.2, 0), (30, -2, 3)),
+             ((-1, 2, 0), (30, 2.2, 3)), ((30, -2, 0), (30.2, 2, 3))]
+    boxes += [((x, -2, 0), (x + 0.3, -1.7, 3)) for x in range(2, 30, 4)]  # pilasters
+    boxes += [((x, 1.7, 2.2), (x + 1.0, 2.0, 2.4)) for x in range(3, 30, 5)]  # lintels
+    verts = np.vstack([np.array(list(itertools.product(*zip(lo, hi, strict=True))), float)
+                       for lo, hi in boxes])
+    faces = np.vstack([quad + 8 * i for i in range(len(boxes))])
+    turn = axis_rotation("z", np.radians(23.0))
+    scene = MeshScene(verts @ turn.T, faces, np.repeat(np.arange(len(boxes)), 12))
+    M = dominant_directions(scene.vertices, scene.faces)
+    assert np.degrees(rotation_error_rad(M, turn)) < 0.05
+    rng = np.random.default_rng(3)
+    errors = []
+    for i in range(3):
+        yaw, pitch, roll = np.radians([rng.uniform(-30, 30), rng.uniform(-8, 2), rng.uniform(-4, 4)])
+        R_wc = turn @ rotation_from_yaw_pitch_roll(yaw, pitch, roll)
+        T_wc = make_pose(R_wc, turn @ np.array([1.0 + 3 * i, rng.uniform(-0.8, 0.8), 1.5]))
+        img = shaded_image(scene.render(INTR, T_wc, outputs=("normal",)))
+        res = estimate_from_pose(detect_segments(img, INTR), perturb(R_wc, rng), M)
+        assert not res.flagged, res.flag_reason
+        vps, _ = predicted_vps(R_wc, M, INTR)
+        errors += [np.degrees(np.arccos(min(1.0, abs(a.dir_cam @ b.dir_cam))))
+                   for a, b in zip(res.vps, vps, strict=True)]
+    assert np.median(errors) < 0.1 and max(errors) < 0.3, errors
