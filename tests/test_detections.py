@@ -124,7 +124,7 @@ def test_bad_mot_and_coco_name_file_and_line(tmp_path):
 def test_coco_results_list_uses_coco80_names(tmp_path):
     (tmp_path / "r.json").write_text(
         json.dumps(
-            [{"image_id": 3, "category_id": 9, "bbox": [1, 2, 3, 4], "score": 0.7, "notes": "ignored"}]
+            [{"image_id": 3, "category_id": 10, "bbox": [1, 2, 3, 4], "score": 0.7, "notes": "ignored"}]
         )
     )
     d = read_coco(tmp_path / "r.json")

@@ -30,6 +30,20 @@ COCO80 = (
     "hair_drier toothbrush"
 ).split(" ")
 COCO80 = tuple(n.replace("_", " ") for n in COCO80)
+# COCO's own category ids of those 80 classes (1..90 with gaps), as COCO JSON results use them.
+COCO_CATEGORY_IDS = (
+    *range(1, 12),
+    *range(13, 26),
+    27,
+    28,
+    *range(31, 45),
+    *range(46, 66),
+    67,
+    70,
+    *range(72, 83),
+    *range(84, 91),
+)
+_COCO_NAME_BY_ID = dict(zip(COCO_CATEGORY_IDS, COCO80, strict=True))
 
 
 @dataclass
@@ -107,7 +121,8 @@ def _group(rows, source: str) -> list[FrameDetections]:
 # --- COCO JSON --------------------------------------------------------------------------------------
 def read_coco(path) -> DetectionSet:
     """COCO JSON: a dataset (``images``, ``annotations``, ``categories``) or a results list of
-    ``{"image_id", "category_id", "bbox": [x, y, w, h], "score"}`` (class names then from COCO-80 ids).
+    ``{"image_id", "category_id", "bbox": [x, y, w, h], "score"}`` (class names then from COCO's category
+    ids, 1 = person … 90 = toothbrush).
 
     The frame of an image is its ``frame_index`` / ``frame_id`` / ``frame`` key, else its ``id``;
     ``timestamp`` is read when present; ``track_id`` / ``instance_id`` on annotations give identities.
@@ -147,7 +162,7 @@ def read_coco(path) -> DetectionSet:
         if images and iid not in images:
             raise InputError(f"{where}: image_id {iid} is not in 'images'")
         frame, ts, fname = images.get(iid, (iid, None, None))
-        cls = names.get(cid) or (COCO80[cid] if 0 <= cid < len(COCO80) and not names else str(cid))
+        cls = names.get(cid) or (_COCO_NAME_BY_ID.get(cid, str(cid)) if not names else str(cid))
         track = a.get("track_id", a.get("instance_id", -1))
         rows.append(
             (
