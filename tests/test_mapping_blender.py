@@ -126,3 +126,16 @@ def test_live_step_updates_objects_in_a_running_scene(bpy_scene, addon, footage)
 
 def live_session_gone(addon, scene) -> bool:
     return addon.operators.live_objects.live_session(scene) is None
+
+
+def test_tracks_show_the_asset_the_user_picked(bpy_scene, addon, footage):
+    import bpy
+
+    folder, _, _ = footage
+    v, f = addon.operators.objects.cylinder_arrays(0.3, 1.0, 8)
+    asset = bpy.data.objects.new("Mannequin", addon.operators.convert.mesh_from_arrays("mannequin", v, f))
+    _configure(bpy_scene, folder, asset=asset, output_path="")
+    assert bpy.ops.bimloc.map_objects() == {"FINISHED"}
+    objs = list(bpy.data.collections["Detected Objects"].objects)
+    assert len(objs) == 2 and all(o.data == asset.data for o in objs)
+    assert {o["bimloc_class"] for o in objs} == {"person"} and not (folder / "objects.csv").exists()
