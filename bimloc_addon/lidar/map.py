@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import GeometryError, InputError
+from ..fileio import atomic_path
 
 
 @dataclass
@@ -252,3 +253,37 @@ def map_from_model(path, density_pts_m2: float = 100.0, storey: str | None = Non
     v, f, fe = model.combined(storey)
     elements = {e.index: ElementInfo(e.index, e.guid, e.ifc_class, e.storey, e.name) for e in model.elements}
     return map_from_mesh(v, f, fe, elements, density_pts_m2, source=str(path))
+
+
+def write_map(path, bim_map: BimMap) -> None:
+    """MAP.ply (x y z nx ny nz element), MAP.elements.json and, with a mesh, MAP.mesh.ply (binary)."""
+    from ..fileio import write_json
+
+    path = Path(path)
+    n = len(bim_map.points)
+    rec = np.zeros(n, dtype=[("x", "<f8"), ("y", "<f8"), ("z", "<f8"), ("nx", "<f4"), ("ny", "<f4"),
+                             ("nz", "<f4"), ("element", "<i4")])
+    for k, name in enumerate(("x", "y", "z")):
+        rec[name] = bim_map.points[:, k]
+        rec["n" + name] = bim_map.normals[:, k]
+    rec["element"] = bim_map.element
+    header = ("ply\nformat binary_little_endian 1.0\n"
+              f"element vertex {n}\nproperty double x\nproperty double y\nproperty double z\n"
+              "property float nx\nproperty float ny\nproperty float nz\nproperty int element\nend_header\n")
+    with atomic_path(path, suffix=".ply") as tmp:
+        tmp.write_bytes(header.encode("ascii") + rec.tobytes())
+    stem = path.with_suffix("")
+    write_json(stem.with_name(stem.name + ".elements.json"),
+               {str(i): {"guid": e.guid, "ifc_class": e.ifc_class, "storey": e.storey, "name": e.name}
+                for i, e in bim_map.elements.items()})
+    if bim_map.mesh is not None:
+        v, f, fe = bim_map.mesh
+        vrec = np.asarray(v, dtype="<f8")
+        frec = np.zeros(len(f), dtype=[("n", "u1"), ("v", "<i4", (3,)), ("element", "<i4")])
+        frec["n"], frec["v"], frec["element"] = 3, f, fe
+        header = ("ply\nformat binary_little_endian 1.0\n"
+                  f"element vertex {len(v)}\nproperty double x\nproperty double y\nproperty double z\n"
+                  f"element face {len(f)}\nproperty list uchar int vertex_indices\nproperty int element\n"
+                  "end_header\n")
+        with atomic_path(stem.with_name(stem.name + ".mesh.ply"), suffix=".ply") as tmp:
+            tmp.write_bytes(header.encode("ascii") + vrec.tobytes() + frec.tobytes())

@@ -209,18 +209,22 @@ def pointcloud2_arrays(msg, source: str):
 
 def bag_topics(path) -> dict[str, str]:
     """Topic -> message type of a ROS1 bag or ROS2 bag folder."""
-    with _open_bag(path) as reader:
+    reader = _open_bag(path)
+    try:
         return {c.topic: c.msgtype for c in reader.connections}
+    finally:
+        reader.close()
 
 
 def _open_bag(path):
     from rosbags.highlevel import AnyReader
+    from rosbags.typesys import Stores, get_typestore
 
     path = Path(path)
     if not path.exists():
         raise InputError(f"{path}: bag does not exist")
-    try:
-        reader = AnyReader([path])
+    try:  # ROS2 bags without message definitions fall back to the Humble types
+        reader = AnyReader([path], default_typestore=get_typestore(Stores.ROS2_HUMBLE))
         reader.open()
     except Exception as exc:  # rosbags raises its own reader errors for malformed bags
         raise InputError(f"{path}: cannot be read as a ROS1 bag or ROS2 bag folder "
@@ -265,3 +269,36 @@ def open_scans(scans=None, bag=None, topic=None, rate_hz=None) -> Iterator[Scan]
     if (scans is None) == (bag is None):
         raise InputError("give exactly one of a scan folder or a bag")
     return iter_bag(bag, topic) if bag is not None else iter_scan_folder(scans, rate_hz)
+
+
+def write_scan_folder(folder, scans, fmt: str = "pcd") -> None:
+    """Scans as ``<index>.pcd`` (binary; field ``time`` when they carry times) or KITTI ``.bin`` files
+    plus ``scans.txt``."""
+    from ..fileio import atomic_path, write_text
+
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    lines = ["# timestamp filename"]
+    for k, scan in enumerate(scans):
+        name = f"{k:06d}.{fmt}"
+        if fmt == "bin":
+            data = np.zeros((len(scan.points), 4), dtype=np.float32)
+            data[:, :3] = scan.points
+            with atomic_path(folder / name) as tmp:
+                data.tofile(tmp)
+        else:
+            fields = [("x", "<f4"), ("y", "<f4"), ("z", "<f4")]
+            fields += [("time", "<f4")] if scan.times is not None else []
+            rec = np.zeros(len(scan.points), dtype=fields)
+            rec["x"], rec["y"], rec["z"] = scan.points.T
+            if scan.times is not None:
+                rec["time"] = scan.times
+            names = " ".join(f[0] for f in fields)
+            header = (f"# .PCD v0.7\nVERSION 0.7\nFIELDS {names}\nSIZE {' '.join('4' * len(fields))}\n"
+                      f"TYPE {' '.join('F' * len(fields))}\nCOUNT {' '.join('1' * len(fields))}\n"
+                      f"WIDTH {len(rec)}\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS {len(rec)}\n"
+                      "DATA binary\n")
+            with atomic_path(folder / name) as tmp:
+                tmp.write_bytes(header.encode("ascii") + rec.tobytes())
+        lines.append(f"{scan.timestamp:.6f} {name}")
+    write_text(folder / "scans.txt", "\n".join(lines) + "\n")

@@ -52,3 +52,81 @@ def simulate_scan(scene: MeshScene, T_ws: np.ndarray, rng: np.random.Generator, 
     ok = (face >= 0) & (t > min_range_m) & (t < max_range_m)
     points = dirs[ok] * r[ok, None]
     return points, times[ok], face[ok]
+
+
+# --- a small box building with one moved element and clutter (tests, benchmark, demo) --------------
+CORRIDOR_LENGTH_M = 24.0
+MOVED_COLUMN = "Column 0"
+MOVED_OFFSET = np.array([0.7, 0.0, 0.0])
+
+
+def _box(lo, hi):
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    v = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+    f = np.array([[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1],
+                  [2, 3, 7], [2, 7, 6], [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]])
+    return v, f
+
+
+def box_corridor(as_built: bool, length_m: float = CORRIDOR_LENGTH_M):
+    """A corridor (y in [0, 2], clear height 3 m) with door gaps every 4 m into rooms, two columns and,
+    ``as_built``, column 0 moved by MOVED_OFFSET and a 0.8 x 0.6 x 1 m crate of clutter. Outward-facing
+    boxes, 0.2 m walls and slabs. Returns (vertices, faces, face_element, elements) with ``elements``
+    {index: (name, ifc_class, guid)}; clutter faces have element -1."""
+    parts = [("Floor slab", "IfcSlab", _box((-1, -3.4, -0.2), (length_m + 1, 5.4, 0))),
+             ("Ceiling slab", "IfcSlab", _box((-1, -3.4, 3.0), (length_m + 1, 5.4, 3.2)))]
+    for side, y0 in (("south", -0.2), ("north", 2.0)):
+        for k in range(int(length_m // 4)):
+            wall = _box((4.0 * k, y0, 0), (4.0 * k + 3.0, y0 + 0.2, 3.0))
+            parts.append((f"Wall {side} {k}", "IfcWall", wall))
+    parts += [("Wall west", "IfcWall", _box((-0.2, -3.2, 0), (0, 5.2, 3))),
+              ("Wall east", "IfcWall", _box((length_m, -3.2, 0), (length_m + 0.2, 5.2, 3))),
+              ("Wall rooms south", "IfcWall", _box((0, -3.2, 0), (length_m, -3.0, 3))),
+              ("Wall rooms north", "IfcWall", _box((0, 5.0, 0), (length_m, 5.2, 3)))]
+    for k, x in enumerate((6.0, 14.0)):
+        dx = MOVED_OFFSET if (as_built and k == 0) else np.zeros(3)
+        column = _box(np.array((x, 1.6, 0)) + dx, np.array((x + 0.3, 2.0, 3.0)) + dx)
+        parts.append((f"Column {k}", "IfcColumn", column))
+    if as_built:
+        parts.append(("clutter", None, _box((10.0, 0.2, 0), (10.8, 0.8, 1.0))))
+    verts, faces, owner, elements, n = [], [], [], {}, 0
+    for i, (name, ifc_class, (v, f)) in enumerate(parts):
+        e = -1 if ifc_class is None else i
+        if ifc_class is not None:
+            elements[i] = (name, ifc_class, f"BOXCORRIDOR{i:010d}")
+        verts.append(v)
+        faces.append(f + n)
+        owner.append(np.full(len(f), e, dtype=np.int32))
+        n += len(v)
+    return np.vstack(verts), np.vstack(faces), np.concatenate(owner), elements
+
+
+def corridor_walk(n: int, rate_hz: float = 10.0, speed_m_s: float = 1.0, start_x: float = 1.0):
+    """(timestamps, sensor-to-world poses) of a hand-held walk along the corridor: sway, heading and
+    tilt oscillations, sensor at about 1.2 m."""
+    from ..transforms import make_pose, rotvec_to_matrix
+
+    ts = np.arange(n) / rate_hz
+    poses = [make_pose(rotvec_to_matrix([0.02 * np.sin(t), 0.01, 0.1 * np.cos(0.5 * t)]),
+                       [start_x + speed_m_s * t, 1.0 + 0.2 * np.sin(0.5 * t), 1.2 + 0.02 * np.sin(2 * t)])
+             for t in ts]
+    return ts, np.array(poses)
+
+
+def simulate_sequence(scene: MeshScene, timestamps, poses, seed: int = 0, motion: bool = False, **kwargs):
+    """Scans (lidar.scans.Scan) from poses; with ``motion`` each sweep moves from its pose towards the
+    next one and carries per-point times."""
+    from ..transforms import invert, matrix_to_rotvec
+    from .scans import Scan
+
+    rng = np.random.default_rng(seed)
+    out = []
+    for k, (t, T) in enumerate(zip(timestamps, poses, strict=True)):
+        twist = None
+        if motion and k + 1 < len(poses):
+            dt = timestamps[k + 1] - t
+            D = invert(T) @ poses[k + 1]
+            twist = (matrix_to_rotvec(D[:3, :3]) / dt, D[:3, 3] / dt)
+        pts, times, _ = simulate_scan(scene, T, rng, motion=twist, **kwargs)
+        out.append(Scan(float(t), pts, f"sim#{k}", times if motion else None))
+    return out
