@@ -100,7 +100,6 @@ def evaluate_scene(folder) -> dict:
     from .calibration import read_points
     from .correction import fit_correction, select_correction
     from .floor import PlaneFloor, load_floor
-    from .footprints import Footprints
     from .place import ObjectMapper
 
     folder = Path(folder)
@@ -111,7 +110,7 @@ def evaluate_scene(folder) -> dict:
     model = folder / "model.ifc"
     floor = load_floor(model, T[:3, 3]) if model.is_file() else PlaneFloor(0.0)
     ours = ObjectMapper(intr, T, floor)
-    paper = ObjectMapper(intr.pinhole(), T, floor, Footprints({}), refine=False)
+    paper = ObjectMapper(intr.pinhole(), T, floor, refine=False)  # its .front: the box bottom on the floor
     rows: dict[str, list] = {"paper": [], "ours": []}
     for f in dets.frames:
         g = truth.get(f.frame)
