@@ -213,23 +213,36 @@ def orient_normals_towards(points: np.ndarray, normals: np.ndarray, sensor_xyz) 
 
 def compatible_neighbours(map_points: np.ndarray, map_normals: np.ndarray, points: np.ndarray,
                           normals: np.ndarray, max_distance_m: float,
-                          max_angle_deg: float = DEFAULT_MAX_NORMAL_ANGLE_DEG, k: int = 8,
-                          tree=None) -> np.ndarray:
+                          max_angle_deg: float = DEFAULT_MAX_NORMAL_ANGLE_DEG, tree=None,
+                          max_candidates: int = 4096) -> np.ndarray:
     """For each query point (normal oriented towards its sensor), the index of the nearest map point
     within ``max_distance_m`` whose normal is within ``max_angle_deg``; -1 where there is none.
 
     This is the correspondence rule for ICP against a BIM map: it never pairs a point with the far face
-    of a thin element (opposite normal). Pass a scipy ``cKDTree`` of ``map_points`` to reuse it."""
+    of a thin element (opposite normal) even when that face is nearer. Candidates are searched nearest
+    first, 8 then 8× more for the points still unmatched, up to ``max_candidates``. Pass a scipy
+    ``cKDTree`` of ``map_points`` to reuse it."""
     from scipy.spatial import cKDTree
 
     tree = tree if tree is not None else cKDTree(map_points)
-    k = min(k, len(map_points))
-    dist, idx = tree.query(points, k=k, distance_upper_bound=max_distance_m)
-    dist, idx = dist.reshape(len(points), k), idx.reshape(len(points), k)
-    valid = idx < len(map_points)
-    safe = np.where(valid, idx, 0)
-    cos = np.einsum("ijk,ik->ij", map_normals[safe], normals)
-    ok = valid & (cos >= np.cos(np.radians(max_angle_deg)))
-    first = np.argmax(ok, axis=1)
-    rows = np.arange(len(points))
-    return np.where(ok[rows, first], idx[rows, first], -1)
+    cos_min = np.cos(np.radians(max_angle_deg))
+    out = np.full(len(points), -1, dtype=np.int64)
+    todo = np.arange(len(points))
+    k = 8
+    while len(todo):
+        k = min(k, len(map_points))
+        dist, idx = tree.query(points[todo], k=k, distance_upper_bound=max_distance_m)
+        dist, idx = dist.reshape(len(todo), k), idx.reshape(len(todo), k)
+        valid = idx < len(map_points)
+        safe = np.where(valid, idx, 0)
+        ok = valid & (np.einsum("ijk,ik->ij", map_normals[safe], normals[todo]) >= cos_min)
+        first = np.argmax(ok, axis=1)
+        rows = np.arange(len(todo))
+        hit = ok[rows, first]
+        out[todo[hit]] = idx[rows[hit], first[hit]]
+        # Unmatched rows whose k-th neighbour is still within range may find a compatible one further out.
+        more = ~hit & valid[:, -1]
+        if k >= min(max_candidates, len(map_points)) or not more.any():
+            break
+        todo, k = todo[more], k * 8
+    return out
