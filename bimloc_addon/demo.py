@@ -31,9 +31,17 @@ def step_objects(ctx) -> dict:
     return run_step(ctx)
 
 
+def step_align(ctx) -> dict:
+    """A SLAM cloud and its rough trajectory aligned to the BIM (point pairs + ICP), evaluated (ATE)."""
+    from .align_demo import step_align as run_step
+
+    return run_step(ctx)
+
+
 STEPS = [
     ("camera model", step_camera),
     ("objects from a fixed camera", step_objects),
+    ("align a SLAM session to the BIM", step_align),
 ]
 
 
