@@ -38,11 +38,11 @@ class LiveObjects:
         result = self.session.step()
         if result is None or (self.max_frames and self.session.log.n_frames >= self.max_frames):
             if result is not None:
-                self.tracks.apply(result)
+                self.tracks.apply(result, self.session.first_frame)
             self.finish(scene)
             return False
-        self.tracks.apply(result)
-        scene.frame_set(scene.frame_start + result.frame)
+        self.tracks.apply(result, self.session.first_frame)
+        scene.frame_set(scene.frame_start + result.frame - self.session.first_frame)
         return True
 
     def finish(self, scene) -> None:

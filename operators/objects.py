@@ -158,10 +158,11 @@ class TrackObjects:
         self.objects[track_id] = obj
         return obj
 
-    def apply(self, result, keyframe: bool = True) -> int:
-        """Move (and keyframe) the objects of one frame's rows; returns how many moved."""
+    def apply(self, result, first_frame: int = 0, keyframe: bool = True) -> int:
+        """Move (and keyframe) the objects of one frame's rows; returns how many moved. The footage's
+        first frame (number ``first_frame`` in the detections) is the scene's frame_start."""
         origin = convert.false_origin(self.scene)
-        frame = self.scene.frame_start + result.frame
+        frame = self.scene.frame_start + result.frame - first_frame
         for row in result.rows:
             obj = self.object_for(row.track_id, row.cls)
             obj.location = [float(c) for c in np.asarray(row.xyz) - origin]
@@ -282,7 +283,7 @@ class BIMLOC_OT_map_objects(bpy.types.Operator):
             log = session.log
             tracks = TrackObjects(scene, setup.placer.mapper.footprints, s.asset)
             for row_frame in _by_frame(log):
-                tracks.apply(row_frame)
+                tracks.apply(row_frame, session.first_frame)
             out = write_log(s, log, setup.report)
         except BimlocError as exc:
             self.report({"ERROR"}, str(exc))

@@ -468,3 +468,26 @@ def test_place_objects_with_the_hog_detector_on_frames(tmp_path):
         timeout=120,
     )
     assert out.returncode == 1 and "--video" in out.stderr
+
+
+def test_mot_frame_one_is_the_first_video_frame(tmp_path):
+    import cv2
+
+    from bimloc_addon.formats.detections import read_mot, write_mot
+    from bimloc_addon.mapping.frames import open_frames
+    from bimloc_addon.mapping.session import LiveSession
+
+    intr, T = cctv_camera(False)
+    xy = floor_grid(T)[:2]
+    boxes = cylinder_boxes(intr, T, xy, 0.0, 0.25, 1.75)
+    frames = [FrameDetections(f, boxes, ["person"] * 2, None, np.array([7, 8]), None) for f in (1, 2, 3)]
+    write_mot(tmp_path / "gt.txt", DetectionSet(frames))
+    (tmp_path / "frames").mkdir()
+    for k in range(3):
+        cv2.imwrite(str(tmp_path / "frames" / f"{k:04d}.png"), np.zeros((108, 192, 3), np.uint8))
+    session = LiveSession(
+        ObjectPlacer(ObjectMapper(intr, T)), open_frames(tmp_path / "frames"), read_mot(tmp_path / "gt.txt")
+    )
+    log = session.run()
+    assert session.first_frame == 1 and log.n_frames == 3
+    assert [r.frame for r in log.rows] == [1, 1, 2, 2, 3, 3] and {r.track_id for r in log.rows} == {7, 8}

@@ -81,6 +81,7 @@ class DetectionSet:
     frames: list[FrameDetections] = field(default_factory=list)
     width: int | None = None
     height: int | None = None
+    first_frame: int = 0  # the number of a video's first frame in this file's numbering (MOT: 1)
 
     def by_frame(self) -> dict[int, FrameDetections]:
         return {f.frame: f for f in self.frames}
@@ -296,7 +297,7 @@ def read_mot(path, class_name: str = "person") -> DetectionSet:
             ) from None
         x0, y0 = left - 1.0, top - 1.0
         rows.append((frame, (x0, y0, x0 + w, y0 + h), class_name, conf, tid, None, None))
-    return DetectionSet(_group(rows, str(path)))
+    return DetectionSet(_group(rows, str(path)), first_frame=1)
 
 
 def write_mot(path, dets: DetectionSet) -> None:

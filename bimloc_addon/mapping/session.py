@@ -90,6 +90,7 @@ class LiveSession:
             raise InputError("give detections or a detector with frames")
         self.placer, self.frames, self.detector = placer, frames, detector
         self._by_frame = detections.by_frame() if detections is not None else {}
+        self.first_frame = detections.first_frame if detections is not None else 0
         self._order = iter(sorted(self._by_frame)) if frames is None else None
         self.log = PlacementLog()
         self.last_image: np.ndarray | None = None
@@ -105,7 +106,8 @@ class LiveSession:
             if self.detector is not None:
                 dets = self.detector(image, index, ts)
             else:
-                dets = self._by_frame.get(index) or FrameDetections(index, np.zeros((0, 4)), [], None, None)
+                frame = index + self.first_frame  # the detection file's number of this frame
+                dets = self._by_frame.get(frame) or FrameDetections(frame, np.zeros((0, 4)), [], None, None)
         else:
             index = next(self._order, None)
             if index is None:
