@@ -82,6 +82,11 @@ class ProjectedEdges:
     def __len__(self) -> int:
         return len(self.px)
 
+    def subset(self, index) -> ProjectedEdges:
+        """These samples at ``index`` (the runs are kept)."""
+        return ProjectedEdges(self.points_world[index], self.px[index], self.edge_index[index],
+                              self.segments_px, self.segments_world)
+
     def raster(self, shape, thickness: int = 1) -> np.ndarray:
         """uint8 image (255 = edge) of the visible runs."""
         import cv2

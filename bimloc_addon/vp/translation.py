@@ -26,19 +26,26 @@ from .segments import Segments
 @dataclass
 class LineMaps:
     """Per Manhattan direction: for every pixel, the nearest keyframe segment (index, -1 none) and the
-    distance to its raster (px)."""
+    distance to its raster (px), computed on a grid ``scale`` times coarser than the image."""
 
     nearest: list[np.ndarray]  # 3 x (H, W) int32 segment index
     distance: list[np.ndarray]  # 3 x (H, W) float32 px
     normals: np.ndarray  # (S, 2) unit image normals of the segments' lines
     offsets: np.ndarray  # (S,) line offsets: normal . p = offset on the line
+    scale: int = 2
+
+    def lookup(self, axis: int, u: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Nearest segment and distance (px) at integer pixels inside the image."""
+        return self.nearest[axis][v, u], self.distance[axis][v, u]
 
 
-def line_maps(segs: Segments, assignment: np.ndarray) -> LineMaps:
-    """Rasterise the keyframe's segments per assigned direction and distance-transform each raster."""
+def line_maps(segs: Segments, assignment: np.ndarray, scale: int = 2) -> LineMaps:
+    """Rasterise the keyframe's segments per assigned direction at 1/``scale`` resolution and
+    distance-transform each raster (the residuals use the exact lines; the maps only pick them)."""
     import cv2
 
-    w, h = segs.intr.width, segs.intr.height
+    W, H = segs.intr.width, segs.intr.height
+    w, h = -(-W // scale), -(-H // scale)
     p = segs.px_pinhole
     d = p[:, 2:] - p[:, :2]
     d = d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-12)
@@ -49,18 +56,19 @@ def line_maps(segs: Segments, assignment: np.ndarray) -> LineMaps:
         ids = np.flatnonzero(assignment == k)
         raster = np.full((h, w), -1, dtype=np.int32)
         for i in ids:
-            x1, y1, x2, y2 = np.round(p[i]).astype(np.int64)
+            x1, y1, x2, y2 = np.round(p[i] / scale).astype(np.int64)
             cv2.line(raster, (int(x1), int(y1)), (int(x2), int(y2)), int(i), 1)
         free = (raster < 0).astype(np.uint8)
         if free.all():
-            nearest.append(np.full((h, w), -1, dtype=np.int32))
-            distance.append(np.full((h, w), np.inf, dtype=np.float32))
+            nearest.append(np.full((H, W), -1, dtype=np.int32))
+            distance.append(np.full((H, W), np.inf, dtype=np.float32))
             continue
         dist, labels = cv2.distanceTransformWithLabels(free, cv2.DIST_L2, 3, labelType=cv2.DIST_LABEL_PIXEL)
         zero_idx = np.flatnonzero(free.ravel() == 0)  # labels number the zero pixels in scan order
-        nearest.append(raster.ravel()[zero_idx[labels.ravel() - 1]].reshape(h, w))
-        distance.append(dist)
-    return LineMaps(nearest, distance, normals, offsets)
+        near = raster.ravel()[zero_idx[labels.ravel() - 1]].reshape(h, w)
+        nearest.append(cv2.resize(near, (W, H), interpolation=cv2.INTER_NEAREST))
+        distance.append(cv2.resize(dist * float(scale), (W, H), interpolation=cv2.INTER_NEAREST))
+    return LineMaps(nearest, distance, normals, offsets, scale)
 
 
 def edge_axes(edges_world: np.ndarray, M_world: np.ndarray, max_angle_deg: float = 5.0) -> np.ndarray:
@@ -95,7 +103,7 @@ def edge_cost(maps: LineMaps, axes: np.ndarray, pe: ProjectedEdges, intr: Intrin
     for a in range(3):
         sel = inside & (k == a)
         if sel.any():
-            dist[sel] = np.minimum(maps.distance[a][vi[sel], ui[sel]], truncate_px)
+            dist[sel] = np.minimum(maps.lookup(a, ui[sel], vi[sel])[1], truncate_px)
     return float(dist.mean()), int((dist < truncate_px).sum())
 
 
@@ -131,26 +139,44 @@ def grid_search(maps: LineMaps, axes: np.ndarray, pe: ProjectedEdges, intr: Intr
     dist = np.full(P.shape[:2], truncate_px)
     for a in range(3):
         sel = inside & (k[None] == a)
-        dist[sel] = np.minimum(maps.distance[a][v[sel], u[sel]], truncate_px)
+        dist[sel] = np.minimum(maps.lookup(a, u[sel], v[sel])[1], truncate_px)
     cost = dist.mean(axis=1)
     order = np.argsort(cost)[:top]
     return offsets[order], cost[order]
 
 
 def align_edges(maps: LineMaps, axes: np.ndarray, pe: ProjectedEdges, intr: Intrinsics, T_wc: np.ndarray,
-                gates_px=(25.0, 10.0, 4.0), iterations: int = 6,
-                min_eig_ratio: float = 1e-3) -> EdgeFit:
-    """Gauss-Newton on the translation of ``T_wc`` (rotation held) matching ``pe``'s samples to the
-    keyframe's lines of the same Manhattan direction (see the module docstring)."""
-    T = np.array(T_wc, dtype=np.float64)
+                gates_px=(25.0, 10.0, 4.0), iterations: int = 4, min_eig_ratio: float = 1e-3,
+                starts: int = 4, max_points: int = 800) -> EdgeFit:
+    """Translation of ``T_wc`` (rotation held) matching ``pe``'s samples to the keyframe's lines of the
+    same Manhattan direction (see the module docstring). Starts: the rough translation and the ``starts``
+    best cells of a ±30 cm grid (10 cm), each refined on a ±5 cm grid (5 cm) and by Gauss-Newton on up to
+    ``max_points`` samples; the result with the lowest truncated edge cost over all samples wins."""
+    T0 = np.array(T_wc, dtype=np.float64)
+    cost0, _ = edge_cost(maps, axes, pe, intr, T0)
+    trunc = 4 * gates_px[-1] + 4
+    coarse, _ = grid_search(maps, axes, pe, intr, T0, 0.3, 0.1, truncate_px=trunc, top=starts)
+    sub = pe.subset(np.random.default_rng(0).choice(len(pe), size=min(max_points, len(pe)), replace=False))
+    best = None
+    for offset in np.vstack([np.zeros(3), coarse]):
+        T = T0.copy()
+        T[:3, 3] += offset
+        fine, _ = grid_search(maps, axes, pe, intr, T, 0.05, 0.05, truncate_px=trunc)
+        T[:3, 3] += fine[0]
+        T, it, weak, n_used = _gauss_newton(maps, axes, sub, intr, T, gates_px, iterations, min_eig_ratio)
+        cost, _ = edge_cost(maps, axes, pe, intr, T)
+        if best is None or cost < best.cost_after:
+            best = EdgeFit(T, cost0, cost, n_used, it, weak)
+    return best
+
+
+def _gauss_newton(maps, axes, pe, intr, T, gates_px, iterations, min_eig_ratio):
+    """Gauss-Newton (Huber weights, shrinking gates) on the translation; returns (T, iterations, weak
+    direction or None, samples used)."""
+    T = np.array(T, dtype=np.float64)
     R = T[:3, :3]
     X = pe.points_world
     k = axes[pe.edge_index] if len(pe) else np.zeros(0, dtype=np.int64)
-    cost0, _ = edge_cost(maps, axes, pe, intr, T)
-    # coarse-to-fine grid for the start: ±30 cm every 10 cm, then ±10 cm every 3.3 cm around the best
-    for radius, step in ((0.3, 0.1), (0.1, 0.1 / 3)):
-        offsets, _ = grid_search(maps, axes, pe, intr, T, radius, step, truncate_px=4 * gates_px[-1] + 4)
-        T[:3, 3] += offsets[0]
     it = 0
     weak = None
     n_used = 0
@@ -163,7 +189,7 @@ def align_edges(maps: LineMaps, axes: np.ndarray, pe: ProjectedEdges, intr: Intr
             seg = np.full(len(X), -1, dtype=np.int64)
             for a in range(3):
                 sel = ok & (k == a)
-                seg[sel] = maps.nearest[a][vi[sel], ui[sel]]
+                seg[sel] = maps.lookup(a, ui[sel], vi[sel])[0]
             ok &= seg >= 0
             if ok.sum() < 6:
                 break
@@ -194,8 +220,7 @@ def align_edges(maps: LineMaps, axes: np.ndarray, pe: ProjectedEdges, intr: Intr
             n_used = int(inl.sum())
             if np.linalg.norm(step) < 1e-4:
                 break
-    cost1, _ = edge_cost(maps, axes, pe, intr, T)
-    return EdgeFit(T, cost0, cost1, n_used, it, weak)
+    return T, it, weak, n_used
 
 
 @dataclass
