@@ -104,21 +104,22 @@ def test_ignoring_distortion_costs_accuracy():
 def test_footprint_per_class_and_classes_file(tmp_path):
     intr, T = cctv_camera(True)
     xy = floor_grid(T)[:5]
-    boxes = cylinder_boxes(intr, T, xy, 0.0, 0.18, 0.7)
+    cones = cylinder_boxes(intr, T, xy, 0.0, 0.18, 0.7, top_radius=0.03)  # traffic cones: frustums
+    pl = ObjectMapper(intr, T).place(cones, ["traffic cone"] * 5)  # the built-in cone footprint
+    assert np.abs(pl.positions[:, :2] - xy).max() < 0.003
+    boxes = cylinder_boxes(intr, T, xy, 0.0, 0.4, 0.9)
     (tmp_path / "classes.json").write_text(
         json.dumps(
-            {
-                "cone": {"radius_m": 0.18, "height_m": 0.7, "colour": "red"},
-                "_note": "unknown keys are ignored",
-            }
+            {"bin": {"radius_m": 0.4, "height_m": 0.9, "colour": "red"}, "_note": "unknown keys ignored"}
         )
     )
     fp = read_classes(tmp_path / "classes.json")
-    pl = ObjectMapper(intr, T, footprints=fp).place(boxes, ["cone"] * 5)
+    assert fp["bin"].top_radius == 0.4 and fp["person"].radius_m == 0.25
+    pl = ObjectMapper(intr, T, footprints=fp).place(boxes, ["bin"] * 5)
     assert np.abs(pl.positions[:, :2] - xy).max() < 0.003
-    # A person-sized footprint for the same boxes puts the centres too far away along the view.
+    # The default footprint (r 0.2 m) for the same boxes puts the centres 0.2 m short along the view.
     wrong = ObjectMapper(intr, T, footprints=Footprints()).place(boxes, ["unknown"] * 5)
-    assert np.abs(wrong.positions[:, :2] - xy).max() > 0.01
+    assert np.abs(wrong.positions[:, :2] - xy).max() > 0.1
     (tmp_path / "bad.json").write_text(json.dumps({"cone": {"radius_m": "wide"}}))
     with pytest.raises(InputError, match=r"bad\.json: class 'cone'"):
         read_classes(tmp_path / "bad.json")

@@ -1,7 +1,9 @@
-"""Object footprints per class: a vertical cylinder of ``radius_m`` and ``height_m`` standing on the floor.
+"""Object footprints per class: an upright cylinder of ``radius_m`` and ``height_m`` standing on the floor
+(a cone frustum with ``top_radius_m``).
 
-CLASSES.json: ``{"person": {"radius_m": 0.25, "height_m": 1.75}, …}`` with class names as in the
-detections; unknown keys are ignored. Classes not listed get :data:`DEFAULT_FOOTPRINT`.
+CLASSES.json: ``{"person": {"radius_m": 0.25, "height_m": 1.75}, "cone": {"radius_m": 0.18, "height_m":
+0.7, "top_radius_m": 0.03}, …}`` with class names as in the detections; unknown keys are ignored.
+Classes not listed get :data:`DEFAULT_FOOTPRINT`.
 """
 
 from __future__ import annotations
@@ -17,14 +19,19 @@ from ..errors import InputError
 class Footprint:
     radius_m: float
     height_m: float
+    top_radius_m: float | None = None  # a cone frustum (traffic cone) when smaller than radius_m
+
+    @property
+    def top_radius(self) -> float:
+        return self.radius_m if self.top_radius_m is None else self.top_radius_m
 
 
 DEFAULT_FOOTPRINTS = {
     "person": Footprint(0.25, 1.75),
     "pedestrian": Footprint(0.25, 1.75),
-    "traffic cone": Footprint(0.18, 0.70),
-    "traffic_cone": Footprint(0.18, 0.70),
-    "cone": Footprint(0.18, 0.70),
+    "traffic cone": Footprint(0.18, 0.70, 0.03),
+    "traffic_cone": Footprint(0.18, 0.70, 0.03),
+    "cone": Footprint(0.18, 0.70, 0.03),
     "chair": Footprint(0.25, 0.90),
     "suitcase": Footprint(0.20, 0.65),
 }
@@ -41,7 +48,10 @@ class Footprints:
         return self.table.get(cls) or self.table.get(cls.lower()) or DEFAULT_FOOTPRINT
 
     def to_dict(self) -> dict:
-        return {k: {"radius_m": v.radius_m, "height_m": v.height_m} for k, v in self.table.items()}
+        return {
+            k: {"radius_m": v.radius_m, "height_m": v.height_m, "top_radius_m": v.top_radius}
+            for k, v in self.table.items()
+        }
 
 
 def read_classes(path) -> Footprints:
@@ -59,12 +69,15 @@ def read_classes(path) -> Footprints:
         if not isinstance(spec, dict):
             continue  # a note or comment entry
         try:
-            r, h = float(spec.get("radius_m", DEFAULT_FOOTPRINT.radius_m)), float(spec.get("height_m", 1.0))
+            r = float(spec.get("radius_m", DEFAULT_FOOTPRINT.radius_m))
+            h = float(spec.get("height_m", DEFAULT_FOOTPRINT.height_m))
+            top = spec.get("top_radius_m")
+            top = None if top is None else float(top)
         except (TypeError, ValueError):
             raise InputError(
-                f"{path}: class {name!r}: radius_m and height_m must be numbers (metres)"
+                f"{path}: class {name!r}: radius_m, height_m and top_radius_m must be numbers (metres)"
             ) from None
-        if r < 0 or h <= 0:
-            raise InputError(f"{path}: class {name!r}: radius_m must be >= 0 and height_m > 0")
-        table[str(name)] = Footprint(r, h)
+        if r < 0 or h <= 0 or (top is not None and top < 0):
+            raise InputError(f"{path}: class {name!r}: radii must be >= 0 and height_m > 0")
+        table[str(name)] = Footprint(r, h, top)
     return Footprints(table)

@@ -100,9 +100,10 @@ class ObjectMapper:
             idx, obs, d, P, normal = idx[hit], obs[hit], d[hit], P[hit], normal[hit]
             front[idx] = P
             fp = [self.footprints[classes[i]] for i in idx]
-            r = np.array([f.radius_m for f in fp])
-            h = np.array([f.height_m for f in fp])
-            centre, err = self._centre(obs, d, P, normal, r, h)
+            dims = np.array([(f.radius_m, f.height_m, f.top_radius) for f in fp], dtype=np.float64).reshape(
+                -1, 3
+            )
+            centre, err = self._centre(obs, d, P, normal, dims)
             positions[idx], error[idx] = centre, err
         dist = np.hypot(positions[:, 0] - self.C[0], positions[:, 1] - self.C[1])
         return Placement(positions, error, status, dist, front)
@@ -116,19 +117,21 @@ class ObjectMapper:
         return P
 
     # --- internals ----------------------------------------------------------------------------------
-    def _centre(self, obs, d, P, normal, r, h):
-        """Object centres (M, 3) and 1-sigma errors (M,) from the observed bottom centres (edge px)."""
+    def _centre(self, obs, d, P, normal, dims):
+        """Object centres (M, 3) and 1-sigma errors (M,) from the observed bottom centres (edge px);
+        ``dims`` (M, 3): base radius, height, top radius (m)."""
+        r = dims[:, 0]
         row_normal = np.cross(self.R[:, 0], d)  # normal of the image row's plane through the camera
         nh = row_normal - np.einsum("ij,ij->i", row_normal, normal)[:, None] * normal
         nh /= np.maximum(np.linalg.norm(nh, axis=1, keepdims=True), 1e-12)
         nh *= np.sign(np.einsum("ij,ij->i", nh, d) + 1e-30)[:, None]  # away from the camera
         xy, z = P[:, :2] + r[:, None] * nh[:, :2], P[:, 2]
         # Chord method: the Jacobian at the start point serves every iteration (it varies slowly).
-        g, J = self._predict_with_jacobian(xy, z, r, h, 1e-3)
+        g, J = self._predict_with_jacobian(xy, z, dims, 1e-3)
         Jinv = _inv2(J)
         for i in range(self.iterations if self.refine else 0):
             if i:
-                g = self._predict(xy, z, r, h)
+                g = self._predict(xy, z, dims)
             step = np.einsum("mij,mj->mi", Jinv, obs - g)
             step = np.clip(np.where(np.isfinite(step), step, 0.0), -1.0, 1.0)
             xy = xy + step
@@ -137,16 +140,16 @@ class ObjectMapper:
         var = self.pixel_sigma_px**2 * np.einsum("mij,mij->m", Jinv, Jinv) + (self.footprint_sigma * r) ** 2
         return np.column_stack([xy, z]), np.sqrt(var)
 
-    def _predict_with_jacobian(self, xy, z, r, h, eps):
+    def _predict_with_jacobian(self, xy, z, dims, eps):
         """Predicted box bottom centre (edge px) of cylinders at ``xy`` and its 2x2 Jacobian per object."""
         m = len(xy)
         pts = np.concatenate([xy, xy + [eps, 0.0], xy + [0.0, eps]])
-        g = self._predict(pts, np.tile(z, 3), np.tile(r, 3), np.tile(h, 3))
+        g = self._predict(pts, np.tile(z, 3), np.tile(dims, (3, 1)))
         g0, gx, gy = g[:m], g[m : 2 * m], g[2 * m :]
         return g0, np.stack([(gx - g0) / eps, (gy - g0) / eps], axis=2)
 
-    def _predict(self, xy, z, r, h):
-        u, v = _cylinder_pixels(self.intr, self.T_wc, xy, z, r, h, self._cos, self._sin)
+    def _predict(self, xy, z, dims):
+        u, v = _cylinder_pixels(self.intr, self.T_wc, xy, z, dims, self._cos, self._sin)
         m, k = len(xy), len(self._cos)
         ext = _extreme(np.concatenate([u.reshape(-1, k), -u.reshape(-1, k), v[:, 0]]))  # one pass, 5M rows
         u_max, u_min = ext[: 2 * m].reshape(m, 2).max(axis=1), -ext[2 * m : 4 * m].reshape(m, 2).max(axis=1)
@@ -175,30 +178,37 @@ def _extreme(f: np.ndarray) -> np.ndarray:
     return (f0 - 0.25 * (fm - fp) * off).reshape(shape)
 
 
-def _cylinder_pixels(intr, T_wc, xy, z, radius, height, cos, sin):
-    """Pixel-edge u, v (M, 2, K) of K samples on the base (index 0) and top (1) circles of cylinders."""
+def _cylinder_pixels(intr, T_wc, xy, z, dims, cos, sin):
+    """Pixel-edge u, v (M, 2, K) of K samples on the base (index 0) and top (1) circles of upright
+    (possibly tapered) cylinders; ``dims`` (M, 3): base radius, height, top radius (m)."""
     xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
-    m, k = len(xy), len(cos)
-    z, r, h = (np.broadcast_to(np.asarray(a, dtype=np.float64), (m,)) for a in (z, radius, height))
-    ring_x = xy[:, 0:1] + r[:, None] * cos
-    ring_y = xy[:, 1:2] + r[:, None] * sin
-    zb = np.broadcast_to(z[:, None], ring_x.shape)
-    pts = np.stack(
-        [np.hstack([ring_x, ring_x]), np.hstack([ring_y, ring_y]), np.hstack([zb, zb + h[:, None]])], axis=-1
+    m = len(xy)
+    z = np.broadcast_to(np.asarray(z, dtype=np.float64), (m,))
+    radii = np.concatenate([dims[:, 0:1], dims[:, 2:3]], axis=1)[:, :, None]  # (M, 2, 1)
+    ring_x = xy[:, 0, None, None] + radii * cos
+    ring_y = xy[:, 1, None, None] + radii * sin
+    ring_z = np.broadcast_to(
+        (z[:, None] + np.column_stack([np.zeros(m), dims[:, 1]]))[:, :, None], ring_x.shape
     )
+    pts = np.stack([ring_x, ring_y, ring_z], axis=-1)
     px, _ = intr.project_world(T_wc, pts.reshape(-1, 3))
-    px = px.reshape(m, 2, k, 2) + 0.5  # OpenCV pixel centres -> pixel-edge coordinates
+    px = px.reshape(m, 2, len(cos), 2) + 0.5  # OpenCV pixel centres -> pixel-edge coordinates
     return px[..., 0], px[..., 1]
 
 
 def cylinder_boxes(
-    intr: Intrinsics, T_wc: np.ndarray, xy, z, radius, height, samples: int = 720
+    intr: Intrinsics, T_wc: np.ndarray, xy, z, radius, height, samples: int = 720, top_radius=None
 ) -> np.ndarray:
-    """Pixel-edge boxes (M, 4) of upright cylinders (centre ``xy`` on the floor at height ``z``), as the
-    distorted camera sees them: extremes over ``samples`` points of the base and top circles, refined
-    between samples."""
+    """Pixel-edge boxes (M, 4) of upright cylinders (centre ``xy`` on the floor at height ``z``; a cone
+    frustum when ``top_radius`` differs from ``radius``), as the distorted camera sees them: extremes over
+    ``samples`` points of the base and top circles, refined between samples."""
     a = np.linspace(0.0, 2 * np.pi, samples, endpoint=False)
-    u, v = _cylinder_pixels(intr, T_wc, xy, z, radius, height, np.cos(a), np.sin(a))
+    m = len(np.asarray(xy).reshape(-1, 2))
+    top = radius if top_radius is None else top_radius
+    dims = np.column_stack(
+        [np.broadcast_to(np.asarray(v, dtype=np.float64), (m,)) for v in (radius, height, top)]
+    )
+    u, v = _cylinder_pixels(intr, T_wc, xy, z, dims, np.cos(a), np.sin(a))
     return np.column_stack(
         [
             -_extreme(-u).max(axis=1),
