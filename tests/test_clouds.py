@@ -59,6 +59,18 @@ def test_las_keeps_georeferenced_precision(tmp_path):
     assert np.array_equal(back.intensity, cloud.intensity)
 
 
+def test_missing_extras_are_named(tmp_path):
+    from bimloc_addon.formats.clouds import require_extra
+
+    with pytest.raises(InputError, match="optional package 'no_such_reader'.*pip install no_such_reader"):
+        require_extra("no_such_reader", ".e57")
+    laspy = pytest.importorskip("laspy")
+    if laspy.LazBackend.detect_available():
+        pytest.skip("a LAZ backend is installed")
+    with pytest.raises(InputError, match="c.laz: LAZ .* needs the optional package 'lazrs'"):
+        write_cloud(tmp_path / "c.laz", sample_cloud(10))
+
+
 def test_e57_roundtrip_with_scan_pose(tmp_path):
     pytest.importorskip("pye57")
     cloud = sample_cloud(100)

@@ -190,8 +190,15 @@ def _write_text(path: Path, cloud: PointCloud) -> None:
 
 
 # --- LAS / LAZ (laspy) ------------------------------------------------------------------------------------
+def _laz_backend(laspy, path: Path) -> None:
+    if path.suffix.lower() == ".laz" and not laspy.LazBackend.detect_available():
+        raise InputError(f"{path}: LAZ (compressed LAS) needs the optional package 'lazrs' (or 'laszip'): "
+                         "install it into Blender's Python (pip install lazrs)")
+
+
 def _read_las(path: Path) -> PointCloud:
     laspy = require_extra("laspy", path.suffix.lower())
+    _laz_backend(laspy, path)
     try:
         las = laspy.read(str(path))
     except Exception as exc:  # laspy raises its own errors for malformed files
@@ -206,6 +213,7 @@ def _read_las(path: Path) -> PointCloud:
 
 def _write_las(path: Path, cloud: PointCloud, scale_m: float = 1e-4) -> None:
     laspy = require_extra("laspy", path.suffix.lower())
+    _laz_backend(laspy, path)
     header = laspy.LasHeader(point_format=3 if cloud.colors is not None else 1, version="1.2")
     header.offsets = np.floor(cloud.points.min(axis=0))
     header.scales = np.full(3, scale_m)
