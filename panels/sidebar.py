@@ -116,6 +116,7 @@ class BIMLOC_PT_capture(_StepPanel, bpy.types.Panel):
         col.operator("bimloc.add_camera", icon="CAMERA_DATA")
         op_button(col, "bimloc.import_trajectory", text="Import Trajectory", icon="CURVE_PATH")
         op_button(col, "bimloc.import_cloud", text="Import Point Cloud", icon="OUTLINER_OB_POINTCLOUD")
+        op_button(col, "bimloc.import_keyframes", text="Keyframes from Video / Images", icon="FILE_MOVIE")
 
 
 class BIMLOC_PT_align(_StepPanel, bpy.types.Panel):
