@@ -19,6 +19,7 @@ from . import convert
 
 COLLECTION = "Detected Objects"
 CAMERA_COLLECTION = "Fixed Cameras"
+SURVEY_COLLECTION = "Survey Points"
 
 
 class BIMLOC_PG_objects(bpy.types.PropertyGroup):
@@ -78,6 +79,27 @@ def _abs(path: str) -> str | None:
     return bpy.path.abspath(path) if path else None
 
 
+def survey_points(scene):
+    """Surveyed points picked in the BIM: objects of the collection "Survey Points" that carry their
+    clicked pixel as custom properties ``u_px``, ``v_px`` (OpenCV pixel centres); None when there are none."""
+    from ..bimloc_addon.mapping.calibration import SurveyedPoints
+
+    coll = bpy.data.collections.get(SURVEY_COLLECTION)
+    objs = [o for o in (coll.all_objects if coll else ()) if "u_px" in o and "v_px" in o]
+    if not objs:
+        return None
+    origin = convert.false_origin(scene)
+    world = np.array([np.array(o.matrix_world.translation, dtype=np.float64) + origin for o in objs])
+    pixels = np.array([[float(o["u_px"]), float(o["v_px"])] for o in objs])
+    return SurveyedPoints(pixels, world, [o.name for o in objs])
+
+
+def calibration_of(scene):
+    """The surveyed points: the POINTS.csv of the settings, else the scene's picked Survey Points."""
+    s = settings_of(scene)
+    return _abs(s.calibration_path) if s.calibration_path else survey_points(scene)
+
+
 def build_session(scene):
     """The engine's placer and a LiveSession from the scene settings (raises BimlocError)."""
     from ..bimloc_addon.mapping.frames import open_frames
@@ -92,7 +114,7 @@ def build_session(scene):
         _abs(s.camera_path),
         _abs(s.ifc_path),
         s.floor_z,
-        _abs(s.calibration_path),
+        calibration_of(scene),
         _abs(s.classes_path),
         smoothing=s.smoothing,
     )
@@ -237,7 +259,7 @@ class BIMLOC_OT_setup_fixed_camera(bpy.types.Operator):
         try:
             if not s.camera_path:
                 raise InputError("set the camera file (CAMERA.json) first")
-            setup = build_placer(_abs(s.camera_path), None, s.floor_z, _abs(s.calibration_path))
+            setup = build_placer(_abs(s.camera_path), None, s.floor_z, calibration_of(scene))
             bg = _background_source(s)
         except BimlocError as exc:
             self.report({"ERROR"}, str(exc))

@@ -139,3 +139,31 @@ def test_tracks_show_the_asset_the_user_picked(bpy_scene, addon, footage):
     objs = list(bpy.data.collections["Detected Objects"].objects)
     assert len(objs) == 2 and all(o.data == asset.data for o in objs)
     assert {o["bimloc_class"] for o in objs} == {"person"} and not (folder / "objects.csv").exists()
+
+
+def test_fixed_camera_pose_from_points_picked_in_the_bim(bpy_scene, addon, footage):
+    """No pose in CAMERA.json: empties placed on surveyed BIM points, each with the pixel clicked in the
+    image (u_px, v_px), give it by solvePnP."""
+    import json
+
+    import bpy
+
+    folder, T, _ = footage
+    d = json.loads((folder / "camera.json").read_text())
+    del d["T_wc"], d["position"]
+    (folder / "camera.json").write_text(json.dumps(d))
+    from bimloc_addon.formats.camera_file import read_camera_file
+
+    intr = read_camera_file(folder / "camera.json").intrinsics
+    coll = bpy.data.collections.new("Survey Points")
+    bpy_scene.collection.children.link(coll)
+    for k, (x, y) in enumerate([(3, -1), (3, 1), (5, -1.2), (5, 1.2), (7, 0), (4, 0)]):
+        px, _ = intr.project_world(T, np.array([[x, y, 0.0]]))
+        empty = bpy.data.objects.new(f"P{k}", None)
+        empty.location = (x, y, 0.0)
+        empty["u_px"], empty["v_px"] = float(px[0, 0]), float(px[0, 1])
+        coll.objects.link(empty)
+    _configure(bpy_scene, folder)
+    assert bpy.ops.bimloc.setup_fixed_camera() == {"FINISHED"}
+    pose = addon.operators.convert.pose_from_blender_matrix(bpy_scene.camera.matrix_world, bpy_scene)
+    assert np.abs(pose[:3, 3] - T[:3, 3]).max() < 1e-3

@@ -44,9 +44,16 @@ def build_placer(
     smoothing: float = 1.0,
     pixel_sigma_px: float = 1.0,
 ) -> PlacerSetup:
+    """``calibration``: a POINTS.csv path or SurveyedPoints (solvePnP when the camera file has no pose,
+    else the correction is fitted on them)."""
     cam = read_camera_file(camera_path)
     report: dict = {"camera": str(camera_path)}
-    points: SurveyedPoints | None = read_points(calibration) if calibration else None
+    points = (
+        calibration
+        if isinstance(calibration, SurveyedPoints) or not calibration
+        else read_points(calibration)
+    )
+    points = points or None
     pose_from_points = cam.T_wc is None
     if pose_from_points:
         if points is None:
