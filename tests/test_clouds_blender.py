@@ -108,3 +108,34 @@ def test_kitti_with_times_and_extrinsics(bpy_scene, tmp_path):
     first = min(cams, key=lambda o: o["bimloc_timestamp"])
     expected = (traj.poses[0] @ make_pose(np.eye(3), [0, 0, 0.5]))[:3, 3]
     assert np.allclose(np.array(first.matrix_world.translation), expected, atol=1e-5)
+
+
+def test_points_render_with_their_colours(bpy_scene, tmp_path):
+    """Cycles draws the Mesh-to-Points output with the colour attribute (emission: scans are pre-lit)."""
+    import bpy
+    import cv2
+
+    rng = np.random.default_rng(1)
+    pts = np.column_stack([rng.uniform(-1, 1, (40000, 2)), np.zeros(40000)])
+    colors = np.tile([0.0, 0.0, 1.0], (40000, 1))
+    write_cloud(tmp_path / "blue.ply", PointCloud(pts, colors))
+    bpy.ops.bimloc.import_cloud(filepath=str(tmp_path / "blue.ply"), point_radius=0.02)
+    scene = bpy_scene
+    cam = bpy.data.objects.new("cam", bpy.data.cameras.new("cam"))
+    scene.collection.objects.link(cam)
+    cam.location = (0.0, 0.0, 3.0)  # looking down -Z at the points
+    r = scene.render
+    saved = (r.engine, r.resolution_x, r.resolution_y, r.resolution_percentage, r.filepath,
+             scene.view_settings.view_transform, scene.cycles.samples)
+    try:
+        scene.camera = cam
+        r.engine, scene.cycles.samples = "CYCLES", 1
+        r.resolution_x, r.resolution_y, r.resolution_percentage = 48, 32, 100
+        scene.view_settings.view_transform = "Standard"
+        r.filepath = str(tmp_path / "r.png")
+        bpy.ops.render.render(write_still=True)
+    finally:
+        (r.engine, r.resolution_x, r.resolution_y, r.resolution_percentage, r.filepath,
+         scene.view_settings.view_transform, scene.cycles.samples) = saved
+    bgr = cv2.imread(str(tmp_path / "r.png"))[12:20, 20:28].reshape(-1, 3).mean(axis=0)
+    assert bgr[0] > 200 and bgr[1] < 60 and bgr[2] < 60, bgr
