@@ -141,19 +141,54 @@ class ObjectMapper:
         return np.column_stack([xy, z]), np.sqrt(var)
 
     def _predict_with_jacobian(self, xy, z, dims, eps):
-        """Predicted box bottom centre (edge px) of cylinders at ``xy`` and its 2x2 Jacobian per object."""
-        m = len(xy)
-        pts = np.concatenate([xy, xy + [eps, 0.0], xy + [0.0, eps]])
-        g = self._predict(pts, np.tile(z, 3), np.tile(dims, (3, 1)))
-        g0, gx, gy = g[:m], g[m : 2 * m], g[2 * m :]
-        return g0, np.stack([(gx - g0) / eps, (gy - g0) / eps], axis=2)
+        """Predicted box bottom centre (edge px) of cylinders at ``xy`` and its 2x2 Jacobian per object.
 
-    def _predict(self, xy, z, dims):
+        Envelope theorem: an extreme of the projected circle moves, to first order, like the 3D point
+        that attains it, so the Jacobian is that of the three extreme points' projections (left, right,
+        bottom), by finite differences of ``eps`` metres.
+        """
+        g, extremes = self._predict(xy, z, dims, extreme_points=True)  # (M, 3, 3)
+        m = len(xy)
+        p = np.concatenate([extremes, extremes + [eps, 0.0, 0.0], extremes + [0.0, eps, 0.0]], axis=1)
+        px, _ = self.intr.project_world(self.T_wc, p.reshape(-1, 3))
+        px = px.reshape(m, 3, 3, 2)  # (object, offset, extreme, uv)
+        du = px[:, 1:, :, 0] - px[:, :1, :, 0]  # (M, 2 offsets, 3 extremes)
+        dv = px[:, 1:, 2, 1] - px[:, :1, 2, 1]  # (M, 2): the bottom point's v
+        J = np.stack([0.5 * (du[:, :, 0] + du[:, :, 1]), dv], axis=1) / eps
+        return g, J
+
+    def _predict(self, xy, z, dims, extreme_points: bool = False):
+        """Box bottom centres (M, 2, edge px); with ``extreme_points`` also the world points (M, 3, 3) that
+        give the box's right edge, left edge and bottom."""
         u, v = _cylinder_pixels(self.intr, self.T_wc, xy, z, dims, self._cos, self._sin)
         m, k = len(xy), len(self._cos)
-        ext = _extreme(np.concatenate([u.reshape(-1, k), -u.reshape(-1, k), v[:, 0]]))  # one pass, 5M rows
-        u_max, u_min = ext[: 2 * m].reshape(m, 2).max(axis=1), -ext[2 * m : 4 * m].reshape(m, 2).max(axis=1)
-        return np.column_stack([0.5 * (u_min + u_max), ext[4 * m :]])
+        ext, at = _extreme(np.concatenate([u.reshape(-1, k), -u.reshape(-1, k), v[:, 0]]), with_index=True)
+        right, left = ext[: 2 * m].reshape(m, 2), ext[2 * m : 4 * m].reshape(m, 2)
+        g = np.column_stack([0.5 * (right.max(axis=1) - left.max(axis=1)), ext[4 * m :]])
+        if not extreme_points:
+            return g
+        rows = np.arange(m)
+        c_right, c_left = right.argmax(axis=1), left.argmax(axis=1)  # which circle (0 base, 1 top)
+        circle = np.column_stack([c_right, c_left, np.zeros(m, dtype=np.int64)])
+        index = np.column_stack(
+            [
+                at[: 2 * m].reshape(m, 2)[rows, c_right],
+                at[2 * m : 4 * m].reshape(m, 2)[rows, c_left],
+                at[4 * m :],
+            ]
+        )
+        angle = index * (2 * np.pi / k)
+        radius = np.where(circle == 0, dims[:, 0:1], dims[:, 2:3])
+        height = np.where(circle == 0, 0.0, dims[:, 1:2])
+        pts = np.stack(
+            [
+                xy[:, 0:1] + radius * np.cos(angle),
+                xy[:, 1:2] + radius * np.sin(angle),
+                np.asarray(z)[:, None] + height,
+            ],
+            axis=-1,
+        )
+        return g, pts
 
 
 def _inv2(J: np.ndarray) -> np.ndarray:
@@ -164,9 +199,10 @@ def _inv2(J: np.ndarray) -> np.ndarray:
         return np.stack([np.stack([d, -b], 1), np.stack([-c, a], 1)], 1) / det[:, None, None]
 
 
-def _extreme(f: np.ndarray) -> np.ndarray:
+def _extreme(f: np.ndarray, with_index: bool = False):
     """Maximum over the last axis of samples of a smooth periodic function, refined by a parabola
-    through the best sample and its two neighbours (sampling a circle at 16 points then loses < 0.1 mm)."""
+    through the best sample and its two neighbours (sampling a circle at 16 points then loses < 0.1 mm);
+    with ``with_index`` also the fractional sample index where it is attained."""
     shape, k = f.shape[:-1], f.shape[-1]
     f = f.reshape(-1, k)
     rows = np.arange(len(f))
@@ -175,7 +211,8 @@ def _extreme(f: np.ndarray) -> np.ndarray:
     curv = fm - 2 * f0 + fp
     with np.errstate(divide="ignore", invalid="ignore"):
         off = np.where(curv < 0, 0.5 * (fm - fp) / curv, 0.0)
-    return (f0 - 0.25 * (fm - fp) * off).reshape(shape)
+    value = (f0 - 0.25 * (fm - fp) * off).reshape(shape)
+    return (value, (i + off).reshape(shape)) if with_index else value
 
 
 def _cylinder_pixels(intr, T_wc, xy, z, dims, cos, sin):
