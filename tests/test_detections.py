@@ -242,3 +242,13 @@ def test_frames_from_folder_rgb_txt_and_video(tmp_path):
     assert rest[-1][1] == pytest.approx(0.4, abs=1e-6)
     with pytest.raises(InputError, match="no such video file"):
         open_frames(tmp_path / "missing.mp4")
+
+
+def test_first_frame_of_the_footage_in_each_format(tmp_path):
+    d = _dets()
+    write_coco(tmp_path / "d.json", d)
+    write_mot(tmp_path / "m.txt", d)
+    assert read_coco(tmp_path / "d.json").first_frame == 0  # its lowest image
+    assert read_mot(tmp_path / "m.txt").first_frame == 1  # MOT counts frames from 1
+    write_yolo(tmp_path / "y", d, ["person", "chair", "traffic cone"])
+    assert read_yolo(tmp_path / "y", 640, 480).first_frame == 0

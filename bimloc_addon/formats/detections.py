@@ -176,7 +176,9 @@ def read_coco(path) -> DetectionSet:
                 fname,
             )
         )
-    return DetectionSet(_group(rows, str(path)), width, height)
+    # The lowest-numbered image is the footage's first frame (a COCO file lists every image, boxes or not).
+    first = min((f for f, _, _ in images.values()), default=0)
+    return DetectionSet(_group(rows, str(path)), width, height, first_frame=first)
 
 
 def write_coco(path, dets: DetectionSet) -> None:

@@ -40,6 +40,11 @@ def add_arguments(p):
         default=1.0,
         help="alpha of the track filter: 1 = raw positions (default), smaller = smoother",
     )
+    p.add_argument(
+        "--first-frame",
+        type=int,
+        help="the detections' number of the video's first frame (default: MOT 1, COCO its lowest, else 0)",
+    )
     p.add_argument("--max-frames", type=int, default=0, help="stop after this many frames (0 = all)")
 
 
@@ -61,6 +66,8 @@ def run(args) -> int:
     intr = setup.camera.intrinsics
     frames = open_frames(args.video) if args.video else None
     dets, detector = open_detections(args.detections, intr.width, intr.height, frames)
+    if dets is not None and args.first_frame is not None:
+        dets.first_frame = args.first_frame
     if detector is not None and frames is None:
         from ..errors import InputError
 
