@@ -220,6 +220,9 @@ def _points_node_group(radius_m: float):
     """The shared geometry-nodes group that shows mesh vertices as points with their colour material."""
     ng = bpy.data.node_groups.get(POINTS_NODE_GROUP)
     if ng is not None:
+        for node in ng.nodes:  # the material may have been deleted since
+            if node.bl_idname == "GeometryNodeSetMaterial" and node.inputs["Material"].default_value is None:
+                node.inputs["Material"].default_value = _points_material()
         return ng
     ng = bpy.data.node_groups.new(POINTS_NODE_GROUP, "GeometryNodeTree")
     ng.interface.new_socket("Geometry", in_out="INPUT", socket_type="NodeSocketGeometry")
@@ -276,6 +279,7 @@ def new_points_object(name: str, points: np.ndarray, colors: np.ndarray | None, 
     obj = bpy.data.objects.new(name, mesh)
     mod = obj.modifiers.new("BIMLoc points", "NODES")
     mod.node_group = _points_node_group(radius_m)
+    mod[mod.node_group.interface.items_tree["Radius"].identifier] = float(radius_m)
     return obj
 
 
