@@ -24,11 +24,17 @@ import numpy as np
 from ..camera import Intrinsics
 from ..render.edges import EdgeModel
 from ..render.raycast import MeshScene
-from ..transforms import make_pose
+from ..transforms import make_pose, rotvec_to_matrix
 from .bim_directions import dominant_directions, predicted_vps
-from .manhattan import ManhattanResult, VanishingLine, estimate_from_pose, rotation_wc_from_manhattan
+from .manhattan import (
+    ManhattanResult,
+    Thresholds,
+    VanishingLine,
+    estimate_from_pose,
+    rotation_wc_from_manhattan,
+)
 from .segments import Segments, detect_segments, to_gray
-from .translation import align_depth, align_edges, depth_points, edge_axes, edge_cost, line_maps
+from .translation import align_depth, align_edges, depth_points, depth_rms, edge_axes, edge_cost, line_maps
 
 METHODS = ("direct", "seed")
 
@@ -39,6 +45,7 @@ class FrameResult:
     T_rough: np.ndarray
     T_refined: np.ndarray
     flagged: bool = False
+    partial: bool = False  # only the one supported direction was aligned (two rotation DOF)
     reason: str | None = None
     stages: dict = field(default_factory=dict)  # stage -> {"accepted": bool, "why": str, ...}
     ms: dict = field(default_factory=dict)
@@ -51,7 +58,8 @@ class FrameResult:
 
     def report(self) -> dict:
         b, a = self.agreement_before, self.agreement_after
-        return {"timestamp": self.timestamp, "flagged": self.flagged, "reason": self.reason,
+        return {"timestamp": self.timestamp, "flagged": self.flagged, "partial": self.partial,
+                "reason": self.reason,
                 "vps_keyframe": b.get("vps_keyframe"), "vps_before": b.get("vps_bim"),
                 "vps_after": a.get("vps_bim"),
                 "delta_d_px_before": b.get("delta_d_px"), "delta_d_px_after": a.get("delta_d_px"),
@@ -157,16 +165,22 @@ class Refiner:
         res = FrameResult(timestamp, T_rough.copy(), T_rough.copy(), ms=ms, n_segments=len(segs),
                           segments=segs, assignment=key.assignment)
         res.agreement_before = agreement(key, T_rough, self.M, self.pin)
-        if key.flagged:
+        partial = self._one_direction(key, T_rough) if key.flagged else None
+        if key.flagged and partial is None:
             res.flagged, res.reason = True, key.flag_reason
             res.agreement_after = res.agreement_before
             return res
         # (1) rotation
         t0 = time.perf_counter()
-        R_new = rotation_wc_from_manhattan(key.R_cam_from_manhattan, self.M)
+        R_cmn = key.R_cam_from_manhattan if partial is None else partial
+        R_new = rotation_wc_from_manhattan(R_cmn, self.M)
         cost0 = _rotation_cost(segs, T_rough[:3, :3].T @ self.M)
-        cost1 = _rotation_cost(segs, key.R_cam_from_manhattan)
+        cost1 = _rotation_cost(segs, R_cmn)
         T = T_rough.copy()
+        if partial is not None:
+            res.partial = True
+            res.reason = (f"partial: {key.flag_reason}; only the supported direction is aligned (the "
+                          "rotation about it and the translation are kept)")
         if cost1 <= cost0:
             T = make_pose(R_new, T_rough[:3, 3])
             res.stages["rotation"] = {"accepted": True, "cost_before": cost0, "cost_after": cost1,
@@ -176,8 +190,8 @@ class Refiner:
                                       "why": f"segment cost would rise {cost0:.3f} -> {cost1:.3f}"}
         res.ms["rotation"] = 1e3 * (time.perf_counter() - t0)
         # (2a) translation from depth
-        depth_rms = None
-        if depth is not None:
+        icp_rms = None
+        if depth is not None and partial is None:
             t0 = time.perf_counter()
             pts = depth_points(depth, self.intr, depth_scale)
             fit = align_depth(self.scene, pts, T)
@@ -188,17 +202,40 @@ class Refiner:
                                               f"{fit.rms_after_m:.4f} m"}
             if ok:
                 T = fit.T_wc
-                depth_rms = fit.rms_after_m
+                icp_rms = fit.rms_after_m
             res.ms["depth_icp"] = 1e3 * (time.perf_counter() - t0)
-        # (2b) translation from edges
-        t0 = time.perf_counter()
-        T = self._edge_stage(segs, key, T, res, depth, depth_scale, depth_rms)
-        res.ms["edges"] = 1e3 * (time.perf_counter() - t0)
+        # (2b) translation from edges (needs the whole rotation)
+        if partial is None:
+            t0 = time.perf_counter()
+            T = self._edge_stage(segs, key, T, res, depth, depth_scale, icp_rms)
+            res.ms["edges"] = 1e3 * (time.perf_counter() - t0)
         res.T_refined = T
         res.agreement_after = agreement(key, T, self.M, self.pin)
         return res
 
-    def _edge_stage(self, segs, key, T, res, depth, depth_scale, depth_rms):
+    def _one_direction(self, key: ManhattanResult, T_rough: np.ndarray) -> np.ndarray | None:
+        """For a frame flagged because only one direction is supported: the prior's Manhattan frame
+        turned by the smallest rotation that aligns that direction with its fit (two of three rotation
+        degrees of freedom), or None when the flag has another cause."""
+        th = Thresholds()
+        fitted = key.info.get("rejected_R")
+        supported = [vp.axis for vp in key.vps if vp.n_segments >= th.min_vp_segments
+                     and vp.support_px >= th.min_vp_length_px and vp.sigma_deg <= th.max_vp_sigma_deg]
+        if fitted is None or len(supported) != 1 or not key.flag_reason.startswith("only 1 vanishing"):
+            return None
+        prior = T_rough[:3, :3].T @ self.M
+        k = supported[0]
+        a, b = prior[:, k], fitted[:, k] * np.sign(prior[:, k] @ fitted[:, k])
+        axis = np.cross(a, b)
+        s = np.linalg.norm(axis)
+        if s < 1e-12:
+            return prior
+        angle = np.arctan2(s, float(a @ b))
+        if np.degrees(angle) > th.max_prior_change_deg:
+            return None
+        return rotvec_to_matrix(axis / s * angle) @ prior
+
+    def _edge_stage(self, segs, key, T, res, depth, depth_scale, icp_rms):
         maps = line_maps(segs, key.assignment)
         view = self.scene.render(self.pin, T, outputs=())
         pe = self.edges.view_edges(self.pin, T, view, step_px=4.0)
@@ -208,10 +245,10 @@ class Refiner:
         after, n_after = edge_cost(maps, self.edge_axes, pe, self.pin, fit.T_wc)
         ok = after < before and n_after >= 0.5 * n_before
         why = f"edge cost {before:.2f} -> {after:.2f} px ({n_before} -> {n_after} matched samples)"
-        if ok and depth_rms is not None:
+        if ok and icp_rms is not None:
             rms = depth_rms(self.scene, depth_points(depth, self.intr, depth_scale), fit.T_wc)
-            if rms > 1.2 * depth_rms + 0.005:
-                ok, why = False, why + f"; depth RMS would rise {depth_rms:.4f} -> {rms:.4f} m"
+            if rms > 1.2 * icp_rms + 0.005:
+                ok, why = False, why + f"; depth RMS would rise {icp_rms:.4f} -> {rms:.4f} m"
         res.stages["edges"] = {"accepted": bool(ok), "cost_before_px": before, "cost_after_px": after,
                                "n_samples": len(pe), "why": why,
                                "free_direction": None if fit.weak_direction is None

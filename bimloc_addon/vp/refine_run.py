@@ -161,7 +161,7 @@ class RefineRun:
 
     def report(self) -> dict:
         frames = [{**r.report(), "image": r.image, "association": r.association} for r in self.results]
-        ok = [f for f in frames if not f["flagged"]]
+        ok = [f for f in frames if not f["flagged"] and not f["partial"]]  # the paper's figures: full fits
 
         def mean(key):
             vals = [f[key] for f in ok if f[key] is not None]
@@ -173,7 +173,8 @@ class RefineRun:
 
         totals = [f["ms"]["total"] for f in frames]
         summary = {"method": self.method, "n_keyframes": len(self.items) + len(self.skipped),
-                   "n_refined": len(ok), "n_flagged": len(frames) - len(ok), "n_skipped": len(self.skipped),
+                   "n_refined": len(ok), "n_partial": sum(f["partial"] for f in frames),
+                   "n_flagged": sum(f["flagged"] for f in frames), "n_skipped": len(self.skipped),
                    "skipped": self.skipped,
                    "flag_reasons": sorted({f["reason"] for f in frames if f["flagged"]}),
                    "mean_delta_d_px_before": mean("delta_d_px_before"),
