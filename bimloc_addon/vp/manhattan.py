@@ -164,13 +164,18 @@ def _assign(normals: np.ndarray, R: np.ndarray, c: float):
     """Nearest direction per segment, its residual, and whether it is unambiguous within ``c``."""
     C = normals @ R  # (N, 3): n_i · R e_k
     A = np.abs(C)
-    order = np.argsort(A, axis=1)
-    k = order[:, 0]
-    rows = np.arange(len(normals))
-    r = C[rows, k]
-    second = A[rows, order[:, 1]]
-    ok = (np.abs(r) < c) & (second >= c)
+    k = np.argmin(A, axis=1)
+    r = C[np.arange(len(normals)), k]
+    best = np.abs(r)
+    second = A.sum(axis=1) - A.max(axis=1) - best
+    ok = (best < c) & (second >= c)
     return k, r, ok
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise cross product of (N, 3) arrays (np.cross has a large per-call overhead)."""
+    return np.column_stack([a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1], a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2],
+                            a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]])
 
 
 def _weighted_median(x: np.ndarray, w: np.ndarray) -> float:
@@ -187,7 +192,7 @@ def _pixel_scale(segs: Segments, d: np.ndarray, sel) -> np.ndarray:
     mid = segs.midpoints_pinhole[sel]
     m = np.column_stack([(mid[:, 0] - pin.cx) / pin.fx, (mid[:, 1] - pin.cy) / pin.fy, np.ones(len(mid))])
     m /= np.linalg.norm(m, axis=1, keepdims=True)
-    sin_phi = np.maximum(np.linalg.norm(np.cross(m, d), axis=1), np.sin(np.radians(3.0)))
+    sin_phi = np.maximum(np.linalg.norm(_cross(m, d), axis=1), np.sin(np.radians(3.0)))
     return 0.5 * segs.lengths[sel] / sin_phi
 
 
@@ -250,9 +255,9 @@ def refine_rotation(segs: Segments, R0: np.ndarray, stages_deg=(6.0, 3.0, 1.5, 0
             if ok.sum() < 3:
                 break
             u = r[ok] / c
-            step = _gn_step(np.cross(R[:, k[ok]].T, n[ok]), r[ok], w0[ok] * (1.0 - u * u) ** 2)
+            step = _gn_step(_cross(R[:, k[ok]].T, n[ok]), r[ok], w0[ok] * (1.0 - u * u) ** 2)
             R = rotvec_to_matrix(step) @ R
-            if np.linalg.norm(step) < 1e-9:
+            if np.linalg.norm(step) < 1e-5:  # 0.0006°: the next stage goes on from here
                 break
     sigma = float("inf")
     for _ in range(iterations):
@@ -262,12 +267,12 @@ def refine_rotation(segs: Segments, R0: np.ndarray, stages_deg=(6.0, 3.0, 1.5, 0
             break
         d = R[:, k[ok]].T
         scale = _pixel_scale(segs, d, ok)
-        e, J = r[ok] * scale, np.cross(d, n[ok]) * scale[:, None]
+        e, J = r[ok] * scale, _cross(d, n[ok]) * scale[:, None]
         w = _tukey(e, w0[ok], 1.0)
         sigma = _sigma_deg(J, e, w)
         step = _gn_step(J, e, w)
         R = rotvec_to_matrix(step) @ R
-        if np.linalg.norm(step) < 1e-9:
+        if np.linalg.norm(step) < 1e-6:
             break
     k, r, ok = _assign(n, R, c)
     return R, np.where(ok, k, -1), np.where(ok, r, np.nan), sigma, total

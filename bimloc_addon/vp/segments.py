@@ -131,7 +131,7 @@ def segments_from_endpoints(px_pinhole, intr: Intrinsics, px=None) -> Segments:
 
 
 def detect_segments(image, intr: Intrinsics, min_length_px: float = 20.0, undistort: str = "auto",
-                    refine: str = "std", max_bend_px: float = 8.0) -> Segments:
+                    refine: str = "std", max_bend_px: float = 8.0, scale: float = 0.8) -> Segments:
     """LSD line segments of an image taken by the camera ``intr``, undistorted into ``intr.pinhole()``.
 
     ``min_length_px``: drop segments shorter than this in the pinhole image (short ones carry little
@@ -143,7 +143,8 @@ def detect_segments(image, intr: Intrinsics, min_length_px: float = 20.0, undist
     tiled rooms at 640x480, f = 500 px, rotation error from a 2-5° prior, median (max) of 8 views:
     k1 = -0.05 (4 px bend): both ~0.03-0.08° (≤ 0.22°); k1 = -0.28 (37 px bend): long edges 0.07° (0.23°)
     by points vs 0.03° (0.06°) by image, short tile edges 0.05° (0.13°) vs 0.13° (0.29°) — hence the
-    8 px default. ``refine``: LSD's ``"std"`` (fast) or ``"adv"`` (also gives NFA).
+    8 px default. ``refine``: LSD's ``"std"`` (fast) or ``"adv"`` (also gives NFA). ``scale``: LSD's
+    internal image scale (cv2's default 0.8; 0.5 halves the time).
     """
     import cv2
 
@@ -165,7 +166,7 @@ def detect_segments(image, intr: Intrinsics, min_length_px: float = 20.0, undist
     flag = {"std": cv2.LSD_REFINE_STD, "adv": cv2.LSD_REFINE_ADV}.get(refine)
     if flag is None:
         raise InputError(f"refine must be 'std' or 'adv', not {refine!r}")
-    lines, widths, _prec, nfa = cv2.createLineSegmentDetector(flag).detect(gray)
+    lines, widths, _prec, nfa = cv2.createLineSegmentDetector(flag, scale).detect(gray)
     if lines is None:
         return segments_from_endpoints(np.zeros((0, 4)), intr).subset(slice(0, 0))
     lines = lines.reshape(-1, 4).astype(np.float64)
