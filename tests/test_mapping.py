@@ -492,3 +492,55 @@ def test_mot_frame_one_is_the_first_video_frame(tmp_path):
     log = session.run()
     assert session.first_frame == 1 and log.n_frames == 3
     assert [r.frame for r in log.rows] == [1, 1, 2, 2, 3, 3] and {r.track_id for r in log.rows} == {7, 8}
+
+
+def _two_storey_ifc(path):
+    """An IFC4 model in metres: storeys at 0 m and 3 m, each with a 0.2 m floor slab (top at the storey)."""
+    import ifcopenshell.api.aggregate
+    import ifcopenshell.api.context
+    import ifcopenshell.api.geometry
+    import ifcopenshell.api.project
+    import ifcopenshell.api.root
+    import ifcopenshell.api.spatial
+    import ifcopenshell.api.unit
+
+    api = ifcopenshell.api
+    f = api.project.create_file(version="IFC4")
+    project = api.root.create_entity(f, ifc_class="IfcProject", name="Two storeys")
+    api.unit.assign_unit(f, units=[api.unit.add_si_unit(f, unit_type="LENGTHUNIT")])
+    model = api.context.add_context(f, context_type="Model")
+    body = api.context.add_context(
+        f, context_type="Model", context_identifier="Body", target_view="MODEL_VIEW", parent=model
+    )
+    site = api.root.create_entity(f, ifc_class="IfcSite", name="Site")
+    api.aggregate.assign_object(f, products=[site], relating_object=project)
+    building = api.root.create_entity(f, ifc_class="IfcBuilding", name="Building")
+    api.aggregate.assign_object(f, products=[building], relating_object=site)
+    for name, elevation in (("Ground", 0.0), ("First", 3.0)):
+        storey = api.root.create_entity(f, ifc_class="IfcBuildingStorey", name=name)
+        storey.Elevation = elevation
+        api.aggregate.assign_object(f, products=[storey], relating_object=building)
+        slab = api.root.create_entity(f, ifc_class="IfcSlab", name=f"{name} floor")
+        outline = [(-2.0, -5.0), (12.0, -5.0), (12.0, 5.0), (-2.0, 5.0)]
+        rep = api.geometry.add_slab_representation(f, context=body, depth=0.2, polyline=outline)
+        api.geometry.assign_representation(f, product=slab, representation=rep)
+        placement = np.eye(4)
+        placement[2, 3] = elevation - 0.2
+        api.geometry.edit_object_placement(f, product=slab, matrix=placement)
+        api.spatial.assign_container(f, products=[slab], relating_structure=storey)
+    f.write(str(path))
+
+
+@pytest.mark.parametrize("storey_z", [0.0, 3.0], ids=["ground", "first"])
+def test_ifc_floor_is_the_slab_of_the_cameras_storey(tmp_path, storey_z):
+    _two_storey_ifc(tmp_path / "two.ifc")
+    intr = Intrinsics.from_fov(960, 540, 47.0, model="opencv", coeffs=DISTORTION)
+    T = pose_from_yaw_pitch_roll([0.0, 0.0, storey_z + 1.87], 0.0, math.radians(-22.0), 0.0)
+    floor = load_floor(tmp_path / "two.ifc", T[:3, 3])
+    assert ("First" if storey_z else "Ground") in floor.description
+    xy = np.array([[3.5, -0.5], [5.0, 0.8], [7.0, 0.0]])
+    boxes = cylinder_boxes(intr, T, xy, storey_z, 0.25, 1.75)
+    pl = ObjectMapper(intr, T, floor).place(boxes, ["person"] * 3)
+    assert pl.ok.all() and floor.n_fallback == 0
+    assert np.abs(pl.positions[:, 2] - storey_z).max() < 1e-3
+    assert np.abs(pl.positions[:, :2] - xy).max() < 0.005
