@@ -117,25 +117,43 @@ def _prepared(pc, voxel: float, need_normals: bool):
     return down
 
 
-def icp(source: np.ndarray, target: np.ndarray, target_normals: np.ndarray | None = None,
+class MapLevels:
+    """A map (points, normals) voxel-downsampled once per ICP level and kept, for repeated alignments
+    against the same BIM map (normals estimated where the map has none)."""
+
+    def __init__(self, points: np.ndarray, normals: np.ndarray | None = None):
+        self.cloud = _cloud(points, normals)
+        self._levels = {}
+
+    def __len__(self) -> int:
+        return len(self.cloud.points)
+
+    def level(self, voxel: float):
+        if voxel not in self._levels:
+            self._levels[voxel] = _prepared(self.cloud, voxel, True)
+        return self._levels[voxel]
+
+
+def icp(source: np.ndarray, target, target_normals: np.ndarray | None = None,
         init: np.ndarray | None = None, voxels_m=DEFAULT_VOXELS_M, max_iterations: int = 40,
         progress: ProgressFn = no_progress, cancelled: CancelFn | None = None) -> AlignResult:
-    """Point-to-plane ICP of ``source`` onto ``target`` (the BIM map), coarse to fine over ``voxels_m``
-    with a Tukey robust kernel; ``init`` (a similarity) is applied first and kept in the result.
+    """Point-to-plane ICP of ``source`` onto ``target`` (the BIM map: points, or MapLevels to reuse its
+    downsampled levels), coarse to fine over ``voxels_m`` with a Tukey robust kernel; ``init`` (a
+    similarity) is applied first and kept in the result.
     Fitness and inlier RMSE are those of the finest level (correspondences within 1.5 voxels)."""
     import open3d as o3d
 
     reg = o3d.pipelines.registration
     init = np.eye(4) if init is None else np.asarray(init, dtype=np.float64)
     src = _cloud(transform_points(init, source))
-    tgt = _cloud(target, target_normals)
+    tgt = target if isinstance(target, MapLevels) else MapLevels(target, target_normals)
     T = np.eye(4)
     result = None
     for k, voxel in enumerate(voxels_m):
         check_cancel(cancelled)
         progress(k, len(voxels_m), f"ICP at {voxel:.3f} m voxels")
         s_down = _prepared(src, voxel, False)
-        t_down = _prepared(tgt, voxel, True)
+        t_down = tgt.level(voxel)
         if len(s_down.points) < 10 or len(t_down.points) < 10:
             raise GeometryError(f"ICP: too few points at {voxel} m voxels "
                                 f"(source {len(s_down.points)}, target {len(t_down.points)})")
