@@ -94,9 +94,12 @@ def test_global_registration_then_icp(scene):
     T_true = make_pose(axis_rotation("z", np.radians(70.0)), [3.0, -2.0, 0.5])
     source = align.transform_points(np.linalg.inv(T_true), pts[RNG.choice(len(pts), 30000, replace=False)])
     glob = align.global_registration(source, pts, voxel_m=0.15, seed=0, target_normals=nrm)
-    res = align.icp(source, pts, nrm, init=glob.matrix)
+    bim_map = align.MapLevels(pts, nrm)
+    res = align.icp(source, bim_map, init=glob.matrix)
     err = np.linalg.inv(T_true) @ res.matrix
     assert np.linalg.norm(err[:3, 3]) < 0.01 and np.degrees(rotation_angle(err[:3, :3])) < 0.1
+    again = align.icp(source, bim_map, init=glob.matrix)  # the map's levels are reused, same answer
+    assert np.abs(again.matrix - res.matrix).max() < 1e-9
 
 
 def test_pairs_files_and_cli(tmp_path, scene):
