@@ -104,6 +104,7 @@ class BIMLOC_PT_model(_StepPanel, bpy.types.Panel):
 
     def draw_step(self, col, context, settings):
         op_button(col, "bimloc.import_ifc", text="Import IFC", icon="IMPORT")
+        op_button(col, "bimloc.bim_map", text="Build Localization Map", icon="OUTLINER_OB_POINTCLOUD")
 
 
 class BIMLOC_PT_capture(_StepPanel, bpy.types.Panel):
