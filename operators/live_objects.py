@@ -12,6 +12,7 @@ from __future__ import annotations
 import bpy
 
 from ..bimloc_addon.errors import BimlocError
+from ..bimloc_addon.mapping.session import NOT_READY
 from ..panels.state import set_step_state
 from .objects import TrackObjects, build_session, settings_of, write_log
 
@@ -21,9 +22,11 @@ _SESSIONS: dict[str, LiveObjects] = {}  # scene name -> running session
 class LiveObjects:
     """A LiveSession plus the Blender objects of its tracks, for one scene."""
 
-    def __init__(self, scene):
+    def __init__(self, scene, background: bool = False):
+        """``background``: frames are read and detected on a reader thread; ``step`` never waits."""
         self.scene_name = scene.name
-        self.setup, self.session = build_session(scene)
+        self.background = background
+        self.setup, self.session = build_session(scene, background)
         s = settings_of(scene)
         self.tracks = TrackObjects(scene, self.setup.placer.mapper.footprints, s.asset)
         self.tracks.link()
@@ -31,11 +34,14 @@ class LiveObjects:
         self.finished = False
 
     def step(self) -> bool:
-        """Process the next frame; False when the input has ended (or max frames reached)."""
+        """Process the next frame (if the reader has one ready); False when the input has ended (or max
+        frames reached)."""
         if self.finished:
             return False
         scene = bpy.data.scenes[self.scene_name]
-        result = self.session.step()
+        result = self.session.step(block=not self.background)
+        if result is NOT_READY:
+            return True
         if result is None or (self.max_frames and self.session.log.n_frames >= self.max_frames):
             if result is not None:
                 self.tracks.apply(result, self.session.first_frame)
@@ -47,6 +53,7 @@ class LiveObjects:
 
     def finish(self, scene) -> None:
         self.finished = True
+        self.session.stop()
         log = self.session.log
         write_log(settings_of(scene), log, self.setup.report)
         set_step_state(
@@ -77,14 +84,18 @@ class BIMLOC_OT_live_objects(bpy.types.Operator):
 
     def execute(self, context):
         scene = context.scene
+        interactive = context.window is not None and not bpy.app.background  # no event loop in bpy / -b
+        old = live_session(scene)
+        if old is not None:
+            old.finish(scene)
         try:
-            live = LiveObjects(scene)
+            live = LiveObjects(scene, background=interactive)
         except BimlocError as exc:
             self.report({"ERROR"}, str(exc))
             return {"CANCELLED"}
         _SESSIONS[scene.name] = live
         wm = context.window_manager
-        if context.window is None or bpy.app.background:  # no event loop (bpy module, -b): step by hand
+        if not interactive:  # step by hand
             self.report({"INFO"}, "live session started: step it with bimloc.live_objects_step")
             return {"FINISHED"}
         self._timer = wm.event_timer_add(settings_of(scene).timer_interval, window=context.window)

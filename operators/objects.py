@@ -100,7 +100,7 @@ def calibration_of(scene):
     return _abs(s.calibration_path) if s.calibration_path else survey_points(scene)
 
 
-def build_session(scene):
+def build_session(scene, background: bool = False):
     """The engine's placer and a LiveSession from the scene settings (raises BimlocError)."""
     from ..bimloc_addon.mapping.frames import open_frames
     from ..bimloc_addon.mapping.session import LiveSession, build_placer, open_detections
@@ -123,7 +123,7 @@ def build_session(scene):
     det_spec = s.detections if s.detections == "hog" else _abs(s.detections)
     intr = setup.camera.intrinsics
     dets, detector = open_detections(det_spec, intr.width, intr.height, frames)
-    return setup, LiveSession(setup.placer, frames, dets, detector)
+    return setup, LiveSession(setup.placer, frames, dets, detector, background=background)
 
 
 def cylinder_arrays(radius: float, height: float, sides: int = 16):

@@ -544,3 +544,68 @@ def test_ifc_floor_is_the_slab_of_the_cameras_storey(tmp_path, storey_z):
     assert pl.ok.all() and floor.n_fallback == 0
     assert np.abs(pl.positions[:, 2] - storey_z).max() < 1e-3
     assert np.abs(pl.positions[:, :2] - xy).max() < 0.005
+
+
+def test_background_reader_gives_the_same_results_and_never_blocks(tmp_path):
+    import time
+
+    import cv2
+
+    from bimloc_addon.mapping.frames import open_frames
+    from bimloc_addon.mapping.session import NOT_READY, LiveSession
+
+    intr, T = cctv_camera(False)
+    xy = floor_grid(T)[:3]
+    (tmp_path / "frames").mkdir()
+    for k in range(6):
+        cv2.imwrite(str(tmp_path / "frames" / f"{k:04d}.png"), np.zeros((54, 96, 3), np.uint8))
+    frames = [
+        FrameDetections(
+            k, cylinder_boxes(intr, T, xy + [0.1 * k, 0], 0.0, 0.25, 1.75), ["person"] * 3, None, None, None
+        )
+        for k in range(6)
+    ]
+    dets = DetectionSet(frames, 1920, 1080)
+
+    def slow_detector(image, index, ts):  # a detector that takes 50 ms per frame
+        time.sleep(0.05)
+        return dets.frames[index]
+
+    fg = LiveSession(ObjectPlacer(ObjectMapper(intr, T)), detections=dets).run()
+    bg = LiveSession(
+        ObjectPlacer(ObjectMapper(intr, T)),
+        open_frames(tmp_path / "frames"),
+        detector=slow_detector,
+        background=True,
+    )
+    assert bg.step(block=False) is NOT_READY  # the first detection is still running: the caller goes on
+    results = []
+    while (r := bg.step(block=False)) is not None:
+        if r is not NOT_READY:
+            results.append(r)
+        time.sleep(0.005)
+    assert len(results) == 6 and bg.log.n_frames == 6
+    assert np.allclose([r.xyz for r in bg.log.rows], [r.xyz for r in fg.rows])
+    assert [r.track_id for r in bg.log.rows] == [r.track_id for r in fg.rows]
+    # Stopping ends the reader; errors in the reader reach the caller.
+    stopped = LiveSession(
+        ObjectPlacer(ObjectMapper(intr, T)),
+        open_frames(tmp_path / "frames"),
+        detector=slow_detector,
+        background=True,
+        queue_size=1,
+    )
+    stopped.stop()
+    assert not stopped._thread.is_alive()
+
+    def broken(image, index, ts):
+        raise InputError(f"frame {index}: the model failed")
+
+    bad = LiveSession(
+        ObjectPlacer(ObjectMapper(intr, T)),
+        open_frames(tmp_path / "frames"),
+        detector=broken,
+        background=True,
+    )
+    with pytest.raises(InputError, match="frame 0: the model failed"):
+        bad.step()

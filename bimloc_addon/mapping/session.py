@@ -8,6 +8,8 @@ through the placer: its ``step()`` is what the live Blender operator calls from 
 
 from __future__ import annotations
 
+import queue
+import threading
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -80,9 +82,18 @@ def build_placer(
     return PlacerSetup(cam, ObjectPlacer(mapper, correction, tracker), report)
 
 
+NOT_READY = "not ready"  # step(block=False) while the background reader has no frame yet
+
+
 class LiveSession:
     """One frame per ``step()``: detections for it (from a DetectionSet, or ``detector(image)`` on the next
-    frame of ``frames``), placed, corrected and tracked. ``step()`` returns None when the input ends."""
+    frame of ``frames``), placed, corrected and tracked. ``step()`` returns None when the input ends.
+
+    With ``background=True`` a reader thread decodes frames and runs the detector ahead (cv2 releases the
+    GIL), up to ``queue_size`` frames; ``step(block=False)`` then returns :data:`NOT_READY` instead of
+    waiting, so a UI timer never blocks on a slow detector. Placement and tracking stay on the caller's
+    thread. ``stop()`` ends the reader.
+    """
 
     def __init__(
         self,
@@ -90,6 +101,8 @@ class LiveSession:
         frames: Iterator | None = None,
         detections: DetectionSet | None = None,
         detector: Callable | None = None,
+        background: bool = False,
+        queue_size: int = 4,
     ):
         if detector is not None and frames is None:
             raise InputError("a detector needs frames (a video file, image folder or camera device)")
@@ -98,32 +111,74 @@ class LiveSession:
         self.placer, self.frames, self.detector = placer, frames, detector
         self._by_frame = detections.by_frame() if detections is not None else {}
         self.first_frame = detections.first_frame if detections is not None else 0
-        self._order = iter(sorted(self._by_frame)) if frames is None else None
         self.log = PlacementLog()
         self.last_image: np.ndarray | None = None
         self.last_result: FrameResult | None = None
+        self._inputs = self._read()
+        self._queue = self._thread = None
+        self._stopped = threading.Event()
+        if background:
+            self._queue = queue.Queue(maxsize=queue_size)
+            self._thread = threading.Thread(target=self._produce, name="bimloc-live-reader", daemon=True)
+            self._thread.start()
 
-    def step(self) -> FrameResult | None:
-        if self.frames is not None:
-            item = next(self.frames, None)
-            if item is None:
-                return None
-            index, ts, image = item
-            self.last_image = image
+    def _read(self):
+        """(detections, timestamp, image) per frame, in order."""
+        if self.frames is None:
+            for frame in sorted(self._by_frame):
+                yield self._by_frame[frame], None, None
+            return
+        for index, ts, image in self.frames:
             if self.detector is not None:
                 dets = self.detector(image, index, ts)
             else:
                 frame = index + self.first_frame  # the detection file's number of this frame
                 dets = self._by_frame.get(frame) or FrameDetections(frame, np.zeros((0, 4)), [], None, None)
+            yield dets, ts, image
+
+    def _produce(self) -> None:
+        try:
+            for item in self._inputs:
+                if not self._put(item):
+                    return
+            self._put(None)
+        except BaseException as exc:  # handed to the caller's thread by step()
+            self._put(exc)
+
+    def _put(self, item) -> bool:
+        """Queue ``item`` unless the session stops first."""
+        while not self._stopped.is_set():
+            try:
+                self._queue.put(item, timeout=0.1)
+                return True
+            except queue.Full:
+                continue
+        return False
+
+    def step(self, block: bool = True):
+        """Process the next frame: its FrameResult, None when the input has ended, or NOT_READY."""
+        if self._queue is None:
+            item = next(self._inputs, None)
         else:
-            index = next(self._order, None)
-            if index is None:
-                return None
-            dets, ts = self._by_frame[index], None
+            try:
+                item = self._queue.get(block=block)
+            except queue.Empty:
+                return NOT_READY
+            if isinstance(item, BaseException):
+                raise item
+        if item is None:
+            return None
+        dets, ts, image = item
+        self.last_image = image
         result = self.placer.step(dets, ts)
         self.log.add(result)
         self.last_result = result
         return result
+
+    def stop(self) -> None:
+        self._stopped.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
 
     def run(self, progress=None, total: int = 0) -> PlacementLog:
         while self.step() is not None:
