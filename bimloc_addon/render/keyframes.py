@@ -71,15 +71,17 @@ def render_keyframes(model, intr: Intrinsics, timestamps, poses, out, engine: st
             records.append({"timestamp": float(timestamps[i]), **files})
             progress(i + 1, len(stems), f"keyframe {stem}")
         return records
+    import importlib
+
     from ..blender_bridge import blender_layer
 
-    layer = blender_layer()
+    blender_render = importlib.import_module(blender_layer().__name__ + ".operators.blender_render")
     meshes = [{"name": m.element.guid, "vertices": m.vertices if np.allclose(m.matrix, np.eye(4))
                else m.vertices @ m.matrix[:3, :3].T + m.matrix[:3, 3], "faces": m.faces,
                "rgba": _rgba(model, m)} for m in model.meshes]
     paths = [str(out / f"{stem}.png") for stem in stems]
-    layer.operators.blender_render.render_views(meshes, intr.pinhole(), list(poses), paths, engine=engine,
-                                                samples=samples, progress=progress, cancelled=cancelled)
+    blender_render.render_views(meshes, intr.pinhole(), list(poses), paths, engine=engine, samples=samples,
+                                progress=progress, cancelled=cancelled)
     return [{"timestamp": float(t), "image": Path(p).name} for t, p in zip(timestamps, paths, strict=True)]
 
 

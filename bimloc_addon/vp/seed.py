@@ -6,7 +6,8 @@ roll, the in-plane rotation (the paper's "pitch"), directly from the horizon ang
 Δθ = atan((VL_bim − VL_key)/(1 + VL_bim·VL_key)); yaw from the x-coordinates of the best horizontal VP
 (back-projected with the intrinsics to an angle), applied while they differ by 3% of the image width or
 more; tilt likewise from y; location from the image shift between the keyframe's and the BIM view's
-edges (phase correlation) back-projected at the BIM view's median depth. Stops when all agree.
+edges (phase correlation) back-projected at the BIM view's median depth, once the rotation agrees and
+at most 15 cm per step. Stops when all agree.
 
 Frames: camera rotations R ← R·R_axis(angle) about the OpenCV camera axes (x right, y down, z forward).
 ``render_gray(T_wc) -> (H, W) uint8`` can be replaced (e.g. by a Blender render) to reproduce the
@@ -25,6 +26,8 @@ from .manhattan import ManhattanResult, estimate_from_pose
 from .segments import detect_segments
 
 TOL_FRACTION = 0.03
+MIN_RESPONSE = 0.1  # phase-correlation peak below which the edge images are taken not to match
+MAX_LOCATION_STEP_M = 0.15
 
 
 def _best_horizontal(key: ManhattanResult, bim: ManhattanResult, vertical_axis: int = 2) -> int | None:
@@ -102,7 +105,8 @@ def seed_refine(refiner, image, T_rough: np.ndarray, timestamp: float = 0.0, ren
         view_depth = refiner.scene.render(pin, T, outputs=()).depth
         z = float(np.median(view_depth[view_depth > 0])) if (view_depth > 0).any() else 3.0
         (dx, dy), response = cv2.phaseCorrelate(key_edges, _edges(gray))
-        shift_ok = np.hypot(dx, dy) < tol_px or response < 0.05
+        rotation_ok = roll_ok and yaw_ok and tilt_ok
+        shift_ok = np.hypot(dx, dy) < tol_px or response < MIN_RESPONSE
         history.append({"d_roll_deg": float(np.degrees(d_roll)), "d_yaw_deg": float(np.degrees(d_yaw)),
                          "d_tilt_deg": float(np.degrees(d_tilt)), "shift_px": [float(dx), float(dy)]})
         if roll_ok and yaw_ok and tilt_ok and shift_ok:
@@ -116,8 +120,10 @@ def seed_refine(refiner, image, T_rough: np.ndarray, timestamp: float = 0.0, ren
             R = R @ axis_rotation("x", d_tilt)
         T = T.copy()
         T[:3, :3] = R
-        if not shift_ok:
-            T[:3, 3] = T[:3, 3] + R @ np.array([dx * z / pin.fx, dy * z / pin.fy, 0.0])
+        if rotation_ok and not shift_ok:  # location once the rotation agrees (a turn shifts the image too)
+            step_m = np.array([dx * z / pin.fx, dy * z / pin.fy, 0.0])
+            step_m *= min(1.0, MAX_LOCATION_STEP_M / max(np.linalg.norm(step_m), 1e-12))
+            T[:3, 3] = T[:3, 3] + R @ step_m
     res.T_refined = T
     res.stages["seed"] = {"accepted": True, "steps": res.steps, "history": history,
                           "why": f"{res.steps} render-detect-correct steps"}
