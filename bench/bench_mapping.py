@@ -18,13 +18,12 @@ from bench.common import write_section
 from bimloc_addon.formats.detections import FrameDetections
 from bimloc_addon.mapping.evaluate import evaluate_scene, table_markdown
 from bimloc_addon.mapping.pipeline import ObjectPlacer
-from bimloc_addon.mapping.place import ObjectMapper, cylinder_boxes
+from bimloc_addon.mapping.place import ObjectMapper, footprint_boxes
 
 
 def make_scene(out: Path) -> str:
     try:
         import bimloc_addon.synth.cctv  # noqa: F401  (the preset exists)
-
         from bimloc_addon.synth.cli import generate
     except ImportError:
         from bimloc_addon.mapping.geometric_scene import write_geometric_cctv
@@ -39,7 +38,7 @@ def latencies(mapper: ObjectMapper, n: int = 50, repeat: int = 301) -> dict:
     """Per-frame times (ms) of placing and of the placer step (place + track) for ``n`` people."""
     rng = np.random.default_rng(1)
     xy = np.column_stack([rng.uniform(3.0, 7.0, n), rng.uniform(-1.2, 1.2, n)])
-    boxes = cylinder_boxes(mapper.intr, mapper.T_wc, xy, 0.0, 0.25, 1.75)
+    boxes = footprint_boxes(mapper.intr, mapper.T_wc, xy, 0.0, mapper.footprints["person"])
     classes = ["person"] * n
     out = {}
     for name, fn in (

@@ -20,11 +20,12 @@ from bimloc_addon.mapping.evaluate import error_table
 from bimloc_addon.mapping.floor import PlaneFloor, SlabFloor, load_floor
 from bimloc_addon.mapping.footprints import Footprints, read_classes
 from bimloc_addon.mapping.pipeline import ObjectPlacer, read_objects_csv
-from bimloc_addon.mapping.place import NO_FLOOR, OK, OUTSIDE, ObjectMapper, cylinder_boxes
+from bimloc_addon.mapping.place import NO_FLOOR, OK, OUTSIDE, ObjectMapper, cylinder_boxes, footprint_boxes
 from bimloc_addon.mapping.tracking import IouTracker, gated_assignment, iou_matrix, linear_assignment
 from bimloc_addon.transforms import pose_from_yaw_pitch_roll
 
 ROOT = Path(__file__).resolve().parent.parent
+PERSON = Footprints()["person"]  # feet 0.34 m across, shoulders 0.44 m at 1.5 m
 DISTORTION = (
     -0.18,
     0.06,
@@ -56,8 +57,8 @@ def floor_grid(T, yaw_deg: float = 20.0, start_m: float = 3.0):
 
 
 def people_boxes(intr, T, xy, rng, noise_px=0.5):
-    """Boxes of people (cylinders r 0.25 m, h 1.75 m) standing at ``xy``, with pixel noise on each edge."""
-    boxes = cylinder_boxes(intr, T, xy, 0.0, 0.25, 1.75)
+    """Boxes of people (the default person footprint) standing at ``xy``, with pixel noise on each edge."""
+    boxes = footprint_boxes(intr, T, xy, 0.0, PERSON)
     return boxes + rng.normal(0.0, noise_px, boxes.shape)
 
 
@@ -84,9 +85,9 @@ def test_cctv_scene_meets_the_table_thresholds(distorted):
     assert table["near"]["n"] + table["medium"]["n"] + table["far"]["n"] == len(est)
     # The paper's reference point (box bottom centre on the floor) is half a person's width short.
     naive = error_table(front, true, dist)["total"]
-    assert naive["mean_xy"] > 0.2
-    # The reported uncertainty covers the real error (radius uncertainty dominates: 0.2 x 0.25 m).
-    assert 0.04 < np.nanmean(mapper.place(people_boxes(intr, T, xy, rng), ["person"] * 28).error_m) < 0.1
+    assert naive["mean_xy"] > 0.15
+    # The reported uncertainty covers the real error (radius uncertainty dominates: 0.2 x 0.17 m).
+    assert 0.03 < np.nanmean(mapper.place(people_boxes(intr, T, xy, rng), ["person"] * 28).error_m) < 0.1
 
 
 def test_ignoring_distortion_costs_accuracy():
@@ -114,7 +115,7 @@ def test_footprint_per_class_and_classes_file(tmp_path):
         )
     )
     fp = read_classes(tmp_path / "classes.json")
-    assert fp["bin"].top_radius == 0.4 and fp["person"].radius_m == 0.25
+    assert fp["bin"].top_radius == 0.4 and fp["person"] == PERSON
     pl = ObjectMapper(intr, T, footprints=fp).place(boxes, ["bin"] * 5)
     assert np.abs(pl.positions[:, :2] - xy).max() < 0.003
     # The default footprint (r 0.2 m) for the same boxes puts the centres 0.2 m short along the view.
@@ -136,7 +137,7 @@ def test_outside_and_never_meeting_boxes_are_reported_and_skipped():
     xy = np.array([[3.5, 0.0], [4.5, 0.5], [7.5, 0.0]])
     boxes = np.vstack(
         [
-            cylinder_boxes(intr, T, xy, 0.0, 0.25, 1.75),
+            footprint_boxes(intr, T, xy, 0.0, PERSON),
             [2000, 400, 2100, 700],  # right of the image
             [800, 900, 900, 1080],  # bottom edge clipped by the image border
             [900, -300, 950, -100],  # above the image
@@ -167,7 +168,7 @@ def test_slab_floor_by_raycasting_a_raised_platform():
     floor = SlabFloor(np.vstack([v1, v2]), np.vstack([f1, f2 + 4]), PlaneFloor(0.0))
     xy = np.array([[6.0, 0.2], [6.3, -0.8], [3.5, 0.0]])
     z = np.array([0.15, 0.15, 0.0])
-    boxes = cylinder_boxes(intr, T, xy, z, 0.25, 1.75)
+    boxes = footprint_boxes(intr, T, xy, z, PERSON)
     pl = ObjectMapper(intr, T, floor).place(boxes, ["person"] * 3)
     assert np.abs(pl.positions[:, :2] - xy).max() < 0.005
     assert np.abs(pl.positions[:, 2] - z).max() < 1e-4
@@ -183,7 +184,7 @@ def test_ifc_slab_floor_of_the_cameras_storey(shared_data):
     intr = Intrinsics.from_fov(640, 360, 47.0)
     T = pose_from_yaw_pitch_roll(C, math.radians(40), math.radians(-22), 0.0)
     xy = np.array([[4.0, 3.0], [6.0, 4.0], [4.5, 4.0]])
-    boxes = cylinder_boxes(intr, T, xy, 0.0, 0.25, 1.75)
+    boxes = footprint_boxes(intr, T, xy, 0.0, PERSON)
     pl = ObjectMapper(intr, T, floor).place(boxes, ["person"] * 3)
     assert pl.ok.all() and floor.n_fallback == 0
     assert np.abs(pl.positions[:, :2] - xy).max() < 0.02  # 640 px wide: 1 px ~ 1 cm
@@ -401,9 +402,9 @@ def test_scene_evaluation_paper_vs_ours_on_the_geometric_cctv_scene(tmp_path):
     ours, paper = t["ours, no correction"], t["paper, no correction"]
     assert ours["total"]["n"] == 72 and all(ours[z]["n"] > 0 for z in ("near", "medium", "far"))
     assert ours["total"]["mean_x"] < 0.02 and ours["total"]["mean_y"] < 0.02
-    # The paper's method is a quarter metre short along the view (the camera looks along +X here) and its
-    # linear regression absorbs most of that offset, as in the paper.
-    assert paper["total"]["mean_x"] > 0.2
+    # The paper's method is a person's base radius short along the view (the camera looks along +X here)
+    # and its linear regression absorbs most of that offset, as in the paper.
+    assert paper["total"]["mean_x"] > 0.15
     assert t["paper + linear regression"]["total"]["mean_x"] < 0.05
     assert ev["chosen"]["model"] in ("none", "linear", "homography") and "none" in ev["chosen"]["cv_error_m"]
 
@@ -480,7 +481,7 @@ def test_mot_frame_one_is_the_first_video_frame(tmp_path):
 
     intr, T = cctv_camera(False)
     xy = floor_grid(T)[:2]
-    boxes = cylinder_boxes(intr, T, xy, 0.0, 0.25, 1.75)
+    boxes = footprint_boxes(intr, T, xy, 0.0, PERSON)
     frames = [FrameDetections(f, boxes, ["person"] * 2, None, np.array([7, 8]), None) for f in (1, 2, 3)]
     write_mot(tmp_path / "gt.txt", DetectionSet(frames))
     (tmp_path / "frames").mkdir()
@@ -539,7 +540,7 @@ def test_ifc_floor_is_the_slab_of_the_cameras_storey(tmp_path, storey_z):
     floor = load_floor(tmp_path / "two.ifc", T[:3, 3])
     assert ("First" if storey_z else "Ground") in floor.description
     xy = np.array([[3.5, -0.5], [5.0, 0.8], [7.0, 0.0]])
-    boxes = cylinder_boxes(intr, T, xy, storey_z, 0.25, 1.75)
+    boxes = footprint_boxes(intr, T, xy, storey_z, PERSON)
     pl = ObjectMapper(intr, T, floor).place(boxes, ["person"] * 3)
     assert pl.ok.all() and floor.n_fallback == 0
     assert np.abs(pl.positions[:, 2] - storey_z).max() < 1e-3
@@ -561,7 +562,7 @@ def test_background_reader_gives_the_same_results_and_never_blocks(tmp_path):
         cv2.imwrite(str(tmp_path / "frames" / f"{k:04d}.png"), np.zeros((54, 96, 3), np.uint8))
     frames = [
         FrameDetections(
-            k, cylinder_boxes(intr, T, xy + [0.1 * k, 0], 0.0, 0.25, 1.75), ["person"] * 3, None, None, None
+            k, footprint_boxes(intr, T, xy + [0.1 * k, 0], 0.0, PERSON), ["person"] * 3, None, None, None
         )
         for k in range(6)
     ]

@@ -10,12 +10,14 @@ import pytest
 from bimloc_addon.camera import Intrinsics
 from bimloc_addon.formats.camera_file import FixedCamera, write_camera_file
 from bimloc_addon.formats.detections import DetectionSet, FrameDetections, write_coco
-from bimloc_addon.mapping.place import cylinder_boxes
+from bimloc_addon.mapping.footprints import Footprints
+from bimloc_addon.mapping.place import footprint_boxes
 from bimloc_addon.transforms import pose_from_yaw_pitch_roll
 
 pytestmark = pytest.mark.blender
 
 N_FRAMES = 5
+PERSON = Footprints()["person"]
 
 
 @pytest.fixture
@@ -31,7 +33,7 @@ def footage(tmp_path):
         truth.append(xy)
         frames.append(
             FrameDetections(
-                f, cylinder_boxes(intr, T, xy, 0.0, 0.25, 1.75), ["person", "person"], None, None, 0.1 * f
+                f, footprint_boxes(intr, T, xy, 0.0, PERSON), ["person", "person"], None, None, 0.1 * f
             )
         )
         cv2.imwrite(str(tmp_path / "frames" / f"{f:04d}.png"), np.full((540, 960, 3), 30 * f, np.uint8))

@@ -40,8 +40,11 @@ def step_objects(ctx) -> dict:
     ev = evaluate_scene(folder)
     ours, paper = ev["tables"]["ours, no correction"]["total"], ev["tables"]["paper, no correction"]["total"]
     reg = ev["tables"]["paper + linear regression"]["total"]
-    return {"scene": source, "objects.csv": f"{len(log.rows)} positions, {len(log.tracks())} tracks, "
-                                            f"{len(log.skipped)} boxes skipped",
-            "mean error X / Y (ours, no regression)": f"{ours['mean_x']:.4f} / {ours['mean_y']:.4f} m",
-            "mean error X / Y (paper's method)": f"{paper['mean_x']:.4f} / {paper['mean_y']:.4f} m",
-            "mean error X / Y (paper + regression)": f"{reg['mean_x']:.4f} / {reg['mean_y']:.4f} m"}
+    return {
+        "scene": source,
+        "objects.csv": f"{len(log.rows)} positions, {len(log.tracks())} tracks, "
+        f"{len(log.skipped)} boxes skipped",
+        "mean error X / Y (ours, no regression)": f"{ours['mean_x']:.4f} / {ours['mean_y']:.4f} m",
+        "mean error X / Y (paper's method)": f"{paper['mean_x']:.4f} / {paper['mean_y']:.4f} m",
+        "mean error X / Y (paper + regression)": f"{reg['mean_x']:.4f} / {reg['mean_y']:.4f} m",
+    }

@@ -1,5 +1,6 @@
-"""Object footprints per class: an upright cylinder of ``radius_m`` and ``height_m`` standing on the floor
-(a cone frustum with ``top_radius_m``).
+"""Object footprints per class: an upright cylinder of ``radius_m`` standing on the floor, up to
+``height_m`` (a cone frustum when ``top_radius_m`` differs: the radius at ``height_m``). For a person the
+top circle is the shoulders, whose width sets the box's; the base sets its bottom edge.
 
 CLASSES.json: ``{"person": {"radius_m": 0.25, "height_m": 1.75}, "cone": {"radius_m": 0.18, "height_m":
 0.7, "top_radius_m": 0.03}, …}`` with class names as in the detections; unknown keys are ignored.
@@ -27,11 +28,14 @@ class Footprint:
 
 
 DEFAULT_FOOTPRINTS = {
-    "person": Footprint(0.25, 1.75),
-    "pedestrian": Footprint(0.25, 1.75),
-    "traffic cone": Footprint(0.18, 0.70, 0.03),
-    "traffic_cone": Footprint(0.18, 0.70, 0.03),
-    "cone": Footprint(0.18, 0.70, 0.03),
+    # Feet and hips 0.34 m across at the floor, shoulders 0.44 m wide at 1.5 m: the base sets the box's
+    # bottom, the shoulders its width.
+    "person": Footprint(0.17, 1.50, 0.22),
+    "pedestrian": Footprint(0.17, 1.50, 0.22),
+    # A 70 cm cone on its 36 cm base plate, 5 cm across at the top.
+    "traffic cone": Footprint(0.18, 0.70, 0.025),
+    "traffic_cone": Footprint(0.18, 0.70, 0.025),
+    "cone": Footprint(0.18, 0.70, 0.025),
     "chair": Footprint(0.25, 0.90),
     "suitcase": Footprint(0.20, 0.65),
 }

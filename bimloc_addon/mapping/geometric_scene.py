@@ -1,9 +1,9 @@
 """A CCTV scene from geometry alone (no rendering), for tests, the benchmark and the demo when no rendered
 scene is at hand: the digital-twin paper's camera (1920x1080, HFOV 47 deg, 1.87 m high, pitch -22 deg)
 with barrel distortion, its 28 surveyed floor points (7 x 4, 60 cm apart) and people walking as upright
-cylinders (r 0.25 m, h 1.75 m) whose distorted projections, with Gaussian noise on every edge, are the
-boxes. Writes the files of a ``synth --preset cctv`` folder: camera.json, detections_coco.json,
-objects_gt.csv, floor_points.csv.
+frustums of the default person footprint (:mod:`.footprints`) whose distorted projections, with Gaussian
+noise on every edge, are the boxes. Writes the files of a ``synth --preset cctv`` folder: camera.json,
+detections_coco.json, objects_gt.csv, floor_points.csv.
 """
 
 from __future__ import annotations
@@ -18,7 +18,10 @@ from ..fileio import write_text
 from ..formats.camera_file import FixedCamera, write_camera_file
 from ..formats.detections import DetectionSet, FrameDetections, write_coco
 from ..transforms import pose_from_yaw_pitch_roll
-from .place import cylinder_boxes
+from .footprints import DEFAULT_FOOTPRINTS
+from .place import footprint_boxes
+
+PERSON = DEFAULT_FOOTPRINTS["person"]
 
 DISTORTION = (-0.18, 0.06, 0.0005, -0.0004, 0.0)  # ~60 px of barrel distortion at the corners
 
@@ -50,7 +53,7 @@ def write_geometric_cctv(
     frames, gt = [], ["frame,track_id,class,x,y,z"]
     for f in range(n_frames):
         xy = start + f * vel
-        boxes = cylinder_boxes(intr, T, xy, 0.0, 0.25, 1.75) + rng.normal(0.0, noise_px, (len(xy), 4))
+        boxes = footprint_boxes(intr, T, xy, 0.0, PERSON) + rng.normal(0.0, noise_px, (len(xy), 4))
         frames.append(
             FrameDetections(f, boxes, ["person"] * len(xy), None, np.arange(1, len(xy) + 1), f / 25)
         )

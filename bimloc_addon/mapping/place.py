@@ -233,6 +233,13 @@ def _cylinder_pixels(intr, T_wc, xy, z, dims, cos, sin):
     return px[..., 0], px[..., 1]
 
 
+def footprint_boxes(intr: Intrinsics, T_wc: np.ndarray, xy, z, footprint, samples: int = 720) -> np.ndarray:
+    """:func:`cylinder_boxes` of objects with one :class:`~.footprints.Footprint`."""
+    return cylinder_boxes(
+        intr, T_wc, xy, z, footprint.radius_m, footprint.height_m, samples, footprint.top_radius
+    )
+
+
 def cylinder_boxes(
     intr: Intrinsics, T_wc: np.ndarray, xy, z, radius, height, samples: int = 720, top_radius=None
 ) -> np.ndarray:
