@@ -38,10 +38,18 @@ def step_align(ctx) -> dict:
     return run_step(ctx)
 
 
+def step_refine(ctx) -> dict:
+    """The corridor's rough keyframe poses refined against the BIM (direct method, with depth)."""
+    from .vp.refine_demo import step_refine as run_step
+
+    return run_step(ctx)
+
+
 STEPS = [
     ("camera model", step_camera),
     ("objects from a fixed camera", step_objects),
     ("align a SLAM session to the BIM", step_align),
+    ("refine keyframe poses against the BIM", step_refine),
 ]
 
 
