@@ -24,6 +24,16 @@ def shared_data() -> Path:
 
 
 @pytest.fixture(scope="session")
+def synth_corridor_small(tmp_path_factory) -> Path:
+    """``synth --preset corridor --small --seed 0`` written once per test session (renders with bpy)."""
+    from bimloc_addon.synth.cli import generate
+
+    out = tmp_path_factory.mktemp("synth_corridor_small")
+    generate("corridor", out, seed=0, small=True)
+    return out
+
+
+@pytest.fixture(scope="session")
 def addon():
     """The add-on enabled in the bpy module; returns its package module."""
     from bimloc_addon.blender_bridge import blender_layer

@@ -1,0 +1,373 @@
+"""Preset ``corridor``: a hand-held RGB-D camera walking a two-storey corridor building, plus a VLP-16.
+
+Writes the fixed layout (see ``write``). The camera (640x480, OpenCV radial distortion) walks the
+ground-floor corridor at ~1.5 m height, turns into a room and into the stair hall, and holds three views
+that are degenerate on purpose: a blank wall under 1 m away, a room corner, and a pile of clutter.
+"""
+
+from __future__ import annotations
+
+import shutil
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from ..bim.model import load_model
+from ..camera import Intrinsics
+from ..formats.intrinsics import intrinsics_to_dict, write_intrinsics
+from ..formats.trajectory import Trajectory, write_tum
+from ..progress import no_progress
+from ..render.raycast import MeshScene
+from ..transforms import axis_rotation, make_pose, rotation_error_rad
+from . import building, images, lidar
+from .ifc_write import MAP_CONVERSION, PROJECTED_CRS, write_ifc
+from .manifest import base_manifest, file_list, model_summary, prepare_out, write_manifest
+from .scene import as_built, combined, planned_meshes
+from .walk import Walk, Waypoint, rough_poses
+
+T0 = 1765500000.0  # first timestamp (s); keyframes every second after it
+INTRINSICS = Intrinsics(
+    640, 480, 605.0, 605.0, 322.3, 237.8, "opencv", (-0.092, 0.061, 0.0004, -0.0003, -0.012)
+)
+DEVIATION_OFFSET_M = (0.7, 0.0, 0.0)
+SCAN_HEIGHT_M = 1.2
+TEXT_SCAN_FILES = ("scans.txt", "scans_gap.txt", "scans_gt.txt", "scans_init.txt")
+SCAN_INIT_OFFSET = {"translation_m": [0.15, -0.10, 0.02], "yaw_deg": 2.0}
+
+
+def _corner_yaw(x, y, cx, cy) -> float:
+    return float(np.degrees(np.arctan2(cy - y, cx - x)))
+
+
+def waypoints(rooms: int) -> list[Waypoint]:
+    L = building.length(rooms)
+    hall_corner = (L - 4.0 + building.PART_T / 2, building.WIDTH_Y - building.EXT_T / 2)
+    tail = [
+        Waypoint(L - 3.0, 5.0, 0.0),
+        Waypoint(L - 2.0, 4.2, -90.0, "clutter", 1.5),
+        Waypoint(L - 2.6, 8.0, _corner_yaw(L - 2.6, 8.0, *hall_corner), "corner", 1.5),
+    ]
+    if rooms <= 2:
+        return [Waypoint(2.8, 5.35, 90.0, "blank_wall", 1.2), Waypoint(4.5, 5.0, 0.0), *tail]
+    door = sum(building.door_x(2)) / 2
+    room_corner = (8.0 + building.PART_T / 2, building.EXT_T / 2)
+    return [
+        Waypoint(1.0, 5.0, 0.0),
+        Waypoint(door, 5.0, 0.0),
+        Waypoint(door, 5.0, -90.0),
+        Waypoint(door, 2.2, -90.0),
+        Waypoint(door, 2.0, _corner_yaw(door, 2.0, *room_corner), "corner", 1.5),
+        Waypoint(door, 2.4, 90.0),
+        Waypoint(door, 5.0, 90.0),
+        Waypoint(door, 5.0, 0.0),
+        Waypoint(14.8, 5.3, 0.0),
+        Waypoint(14.8, 5.35, 90.0, "blank_wall", 1.5),
+        Waypoint(15.5, 5.0, 0.0),
+        *tail,
+    ]
+
+
+def clutter_boxes(rooms: int, rng: np.random.Generator) -> list[dict]:
+    """Boxes and a cart that are on site but not in the BIM: a pile in the hall, two in the corridor."""
+    L = building.length(rooms)
+    out = []
+    for k in range(7):
+        sx, sy, sz = rng.uniform(0.35, 0.8), rng.uniform(0.35, 0.8), rng.uniform(0.3, 0.9)
+        cx, cy = L - 2.0 + rng.uniform(-1.0, 1.0), 1.4 + rng.uniform(-0.7, 0.7)
+        base = 0.0
+        if k >= 5:  # stacked on an earlier box
+            under = out[k - 5]
+            cx, cy = under["center_m"][0], under["center_m"][1]
+            sx, sy = min(sx, under["size_m"][0]), min(sy, under["size_m"][1])
+            base = under["center_m"][2] + under["size_m"][2] / 2
+        out.append({"name": f"Clutter box {k}", "center_m": [cx, cy, base + sz / 2], "size_m": [sx, sy, sz]})
+    x0 = 4.0 * (rooms // 2) + 2.4
+    out.append({"name": "Clutter cart", "center_m": [x0, 4.45, 0.45], "size_m": [0.9, 0.5, 0.9]})
+    out.append({"name": "Clutter crate", "center_m": [x0 + 1.0, 4.4, 0.3], "size_m": [0.6, 0.4, 0.6]})
+    return out
+
+
+def write(
+    out: Path,
+    seed: int,
+    small: bool = False,
+    engine: str = "workbench",
+    samples: int = 8,
+    progress=no_progress,
+    cancelled=None,
+) -> dict:
+    """Write the corridor scene into ``out``; returns the manifest."""
+    out = prepare_out(out)
+    rng = np.random.default_rng(seed)
+    rooms = 2 if small else 6
+    world = building.corridor_building(rooms, open_door=None if small else 2)
+    progress(0, 6, "writing model.ifc")
+    write_ifc(world, out / "model.ifc", seed_name="corridor-small" if small else "corridor")
+    model = load_model(out / "model.ifc")
+    kind_by_guid = {p.guid: p.kind for p in world.parts}
+    planned = planned_meshes(model, kind_by_guid)
+    column = next(p for p in world.parts if p.name == building.moved_column_name())
+    clutter = clutter_boxes(rooms, rng)
+    deviations = [
+        {
+            "kind": "moved",
+            "guid": column.guid,
+            "ifc_class": column.ifc_class,
+            "name": column.name,
+            "offset_m": list(DEVIATION_OFFSET_M),
+            "distance_m": float(np.linalg.norm(DEVIATION_OFFSET_M)),
+            "planned_center_m": list(np.mean([np.mean(b, axis=0) for b in column.boxes], axis=0)),
+        },
+        *[{"kind": "clutter", "not_in_bim": True, **c} for c in clutter],
+    ]
+    as_built_meshes = as_built(planned, deviations)
+    V, F, owner = combined(as_built_meshes)
+    raycaster = MeshScene(V, F, owner)
+
+    # Camera walk, keyframes every second, rough poses.
+    walk = Walk(
+        waypoints(rooms),
+        height_m=1.5,
+        pitch_deg=-4.0,
+        speed_m_s=1.2 if small else 1.1,
+        turn_deg_s=60.0 if small else 45.0,
+        seed=seed,
+    )
+    rel = np.arange(0.0, walk.duration, 1.0)
+    times = T0 + rel
+    gt = np.array([walk.pose(t) for t in rel])
+    labels = [walk.state(t)[3] for t in rel]
+    rough, errors = rough_poses(gt, rel, seed)
+    names = [f"{t:.6f}" for t in times]
+    write_tum(
+        out / "poses_gt.txt",
+        Trajectory(times, gt),
+        "ground-truth camera-to-world poses (OpenCV axes), BIM frame",
+    )
+    write_tum(
+        out / "poses_rough.txt",
+        Trajectory(times, rough),
+        "rough camera-to-world poses: ground truth with SLAM-like drift and noise (2-5 deg, 0.1-0.3 m)",
+    )
+    write_intrinsics(out / "intrinsics.json", INTRINSICS)
+    _write_list(out / "rgb.txt", "rgb", times, [f"frames/{n}.png" for n in names])
+    _write_list(out / "depth.txt", "depth", times, [f"depth/{n}.png" for n in names])
+
+    # Colour frames rendered by Blender.
+    progress(1, 6, "rendering keyframes with Blender")
+    lights = _lights(rooms)
+    tmp = Path(tempfile.mkdtemp(prefix="bimloc-synth-"))
+    try:
+        render_info = images.render_camera_frames(
+            as_built_meshes,
+            INTRINSICS,
+            gt,
+            [out / "frames" / f"{n}.png" for n in names],
+            tmp,
+            seed,
+            engine=engine,
+            samples=samples,
+            lights=lights,
+            ambient=0.12,
+            cancelled=cancelled,
+            progress=lambda d, t, m: progress(1, 6, f"rendering keyframe {d}/{t}"),
+        )
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+    # Aligned depth (as-built, distorted camera).
+    progress(2, 6, "depth images")
+    rays = images.camera_rays(INTRINSICS)
+    degenerate, keyframes = [], []
+    for i, (n, T) in enumerate(zip(names, gt, strict=True)):
+        z = images.depth_image(raycaster, INTRINSICS, T, rays)
+        images.write_png(
+            out / "depth" / f"{n}.png", images.depth_png_mm(z, np.random.default_rng([seed, i, 23]))
+        )
+        hit = z > 0
+        entry = {
+            "timestamp": float(times[i]),
+            "rgb": f"frames/{n}.png",
+            "depth": f"depth/{n}.png",
+            "degenerate": labels[i] or None,
+            "median_depth_m": round(float(np.median(z[hit])), 4) if hit.any() else None,
+            "rough_error_deg": round(
+                float(np.degrees(rotation_error_rad(gt[i][:3, :3], rough[i][:3, :3]))), 4
+            ),
+            "rough_error_m": round(float(np.linalg.norm(gt[i][:3, 3] - rough[i][:3, 3])), 4),
+        }
+        keyframes.append(entry)
+        if labels[i]:
+            degenerate.append(
+                {k: entry[k] for k in ("timestamp", "rgb", "median_depth_m")} | {"kind": labels[i]}
+            )
+
+    # LiDAR: VLP-16 on a trolley following the walk, level, 10 Hz.
+    progress(3, 6, "LiDAR scans")
+    scan_info, scan_files = _write_scans(
+        out, walk, raycaster, seed, duration_s=4.0 if small else 12.0, gap=(1.0, 3.0) if small else (5.0, 7.0)
+    )
+
+    progress(5, 6, "manifest")
+    manifest = base_manifest("corridor", seed, small)
+    manifest.update(
+        {
+            "model": model_summary(model, world),
+            "georeference": {
+                "ifc_class": "IfcMapConversion",
+                "projected_crs": PROJECTED_CRS,
+                "map_conversion": MAP_CONVERSION,
+            },
+            "deviations": deviations,
+            "camera": {
+                "intrinsics": intrinsics_to_dict(INTRINSICS),
+                "model": "hand-held RGB-D camera (D435i-like) at ~1.5 m",
+                "keyframe_interval_s": 1.0,
+                "n_keyframes": len(times),
+                "height_m": 1.5,
+                "mean_pitch_deg": -4.0,
+                "gait_bob": "2 cm vertical, 0.8 deg pitch/roll",
+                "rendering": {
+                    **render_info,
+                    "renderer": "Blender (bpy)",
+                    "distortion": images.DISTORTION_NOTE,
+                    "sensor_noise": images.NOISE_NOTE,
+                    "lights": len(lights),
+                },
+            },
+            "rough_poses": {
+                "file": "poses_rough.txt",
+                "angle_deg_range": [2.0, 5.0],
+                "offset_m_range": [0.1, 0.3],
+                "model": "T_rough = [R_err R_gt | t_gt + d]: error angle and offset drift smoothly (periods "
+                "20-60 s) with per-frame jitter, clamped to the ranges; mostly about the vertical",
+                "max_error_deg": float(errors[:, 0].max()),
+                "min_error_deg": float(errors[:, 0].min()),
+                "max_error_m": float(errors[:, 1].max()),
+                "min_error_m": float(errors[:, 1].min()),
+            },
+            "depth": {
+                "file": "depth.txt",
+                "dir": "depth",
+                "encoding": "16-bit PNG, millimetres, 0 = no measurement",
+                "scale": 1000.0,
+                "kind": "z-depth along the optical axis",
+                "aligned_to": "rgb (same intrinsics and distortion, pixel for pixel)",
+                "source": "open3d raycast of the as-built mesh",
+                "noise": "Gaussian, sigma = 0.0025 * z^2 m",
+                "range_m": [0.2, 8.0],
+            },
+            "lidar": scan_info,
+            "keyframes": keyframes,
+            "degenerate_frames": degenerate,
+        }
+    )
+    written = [
+        "model.ifc",
+        "intrinsics.json",
+        "poses_gt.txt",
+        "poses_rough.txt",
+        "rgb.txt",
+        "depth.txt",
+        *TEXT_SCAN_FILES,
+        *scan_files,
+    ]
+    written += [f"frames/{n}.png" for n in names] + [f"depth/{n}.png" for n in names]
+    manifest["files"] = file_list(out, written)
+    write_manifest(out, manifest)
+    progress(6, 6, "done")
+    return manifest
+
+
+def _write_list(path: Path, kind: str, times, files) -> None:
+    from ..fileio import write_text
+
+    lines = [f"# {kind} keyframes of a BIMLoc synthetic scene", "# timestamp filename"]
+    lines += [f"{t:.6f} {f}" for t, f in zip(times, files, strict=True)]
+    write_text(path, "\n".join(lines) + "\n")
+
+
+def _lights(rooms: int) -> list[dict]:
+    L = building.length(rooms)
+    out = [{"position": [x + 2.0, 5.0, 2.75], "power_w": 90.0} for x in np.arange(0.0, L, 4.0)]
+    out += [
+        {"position": [4.0 * i + 2.0, y, 2.75], "power_w": 120.0} for i in range(rooms + 1) for y in (2.0, 8.0)
+    ]
+    return out
+
+
+def _write_scans(out: Path, walk: Walk, raycaster: MeshScene, seed: int, duration_s: float, gap) -> dict:
+    rel = np.arange(0.0, min(duration_s, walk.duration), 1.0 / lidar.RATE_HZ)
+    times = T0 + rel
+    poses = []
+    for t in rel:
+        x, y, yaw, _ = walk.state(t)
+        poses.append(make_pose(axis_rotation("z", yaw), (x, y, SCAN_HEIGHT_M)))
+    poses = np.array(poses)
+    names = [f"scans/{t:.6f}.pcd" for t in times]
+    counts = []
+    for i, (T, name) in enumerate(zip(poses, names, strict=True)):
+        pts, inten, rg = lidar.scan(raycaster, T, np.random.default_rng([seed, i, 31]))
+        lidar.write_pcd(out / name, pts, inten, rg)
+        counts.append(len(pts))
+    header = "# VLP-16 scans of a BIMLoc synthetic scene (binary PCD, sensor frame)\n# timestamp filename\n"
+    from ..fileio import write_text
+
+    write_text(
+        out / "scans.txt", header + "".join(f"{t:.6f} {n}\n" for t, n in zip(times, names, strict=True))
+    )
+    in_gap = (rel >= gap[0]) & (rel < gap[1])
+    write_text(
+        out / "scans_gap.txt",
+        header.replace("scans", f"scans with a {gap[1] - gap[0]:.0f} s gap", 1)
+        + "".join(f"{t:.6f} {n}\n" for t, n, g in zip(times, names, in_gap, strict=True) if not g),
+    )
+    write_tum(
+        out / "scans_gt.txt", Trajectory(times, poses), "ground-truth VLP-16 sensor-to-world poses, BIM frame"
+    )
+    dT = make_pose(
+        axis_rotation("z", np.radians(SCAN_INIT_OFFSET["yaw_deg"])), SCAN_INIT_OFFSET["translation_m"]
+    )
+    init = poses[0].copy()
+    init[:3, :3] = dT[:3, :3] @ init[:3, :3]
+    init[:3, 3] += dT[:3, 3]
+    write_tum(
+        out / "scans_init.txt",
+        Trajectory(times[:1], init[None]),
+        "initial VLP-16 pose: the first ground-truth pose perturbed (see manifest lidar.init)",
+    )
+    info = {
+        "model": "Velodyne VLP-16",
+        "file": "scans.txt",
+        "dir": "scans",
+        "gt": "scans_gt.txt",
+        "rate_hz": lidar.RATE_HZ,
+        "n_scans": len(times),
+        "elevations_deg": lidar.ELEVATIONS_DEG.tolist(),
+        "azimuth_step_deg": lidar.AZIMUTH_STEP_DEG,
+        "range_noise_m": lidar.RANGE_NOISE_M,
+        "range_m": [lidar.MIN_RANGE_M, lidar.MAX_RANGE_M],
+        "height_m": SCAN_HEIGHT_M,
+        "sensor_frame": "x forward, y left, z up (Velodyne); level, following the camera walk",
+        "pcd_fields": {
+            "x y z": "float32 m, sensor frame",
+            "intensity": "float32 0..100 (incidence)",
+            "ring": "uint16, 0 = lowest beam (-15 deg) .. 15 = highest (+15 deg)",
+        },
+        "motion_distortion": "none (each scan from one pose)",
+        "world": "as-built (deviations and clutter)",
+        "points_per_scan": {"min": int(min(counts)), "max": int(max(counts))},
+        "init": {
+            "file": "scans_init.txt",
+            "perturbation": SCAN_INIT_OFFSET,
+            "applied_as": "R = Rz(yaw_deg) R_gt, t = t_gt + translation_m",
+        },
+        "gap_variant": {
+            "file": "scans_gap.txt",
+            "gap_s": float(gap[1] - gap[0]),
+            "missing_from_to": [float(T0 + gap[0]), float(T0 + gap[1])],
+            "note": "the same scans with those in the gap left out (as after a dropped link)",
+        },
+    }
+    return info, names

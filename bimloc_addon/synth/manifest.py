@@ -1,0 +1,108 @@
+"""manifest.json of a synthetic scene: every file, units, frames, conventions and the ground truth.
+
+The manifest holds no timings or paths outside the scene, so the same seed gives the same bytes.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from ..fileio import write_json
+
+FORMAT_VERSION = 1
+
+
+def base_manifest(preset: str, seed: int, small: bool) -> dict:
+    return {
+        "format": "bimloc-synth",
+        "version": FORMAT_VERSION,
+        "preset": preset,
+        "seed": seed,
+        "small": small,
+        "generator": f"python -m bimloc_addon synth --preset {preset} --seed {seed}"
+        + (" --small" if small else ""),
+        "units": {
+            "length": "m",
+            "time": "s",
+            "angles": "degrees where a key ends in _deg, else radians",
+            "depth_png": "mm (uint16)",
+            "pixels": "px",
+        },
+        "coordinate_frames": {
+            "world": "BIM frame: IFC local engineering coordinates after unit conversion, metres, Z up",
+            "camera": "OpenCV: x right, y down, z forward",
+            "lidar": "Velodyne: x forward, y left, z up",
+            "poses": "sensor-to-world (camera-to-world T_wc) in the world frame",
+        },
+        "conventions": {
+            "trajectories": "TUM: timestamp tx ty tz qx qy qz qw (Hamilton quaternion), '#' comments",
+            "image_lists": "TUM-style: timestamp filename (relative to this folder)",
+            "pixel_centre": "pixel (0, 0)'s centre is at (0.0, 0.0) (OpenCV)",
+            "boxes": "COCO [x, y, w, h] in pixel-edge coordinates: (0, 0) is the image's top-left corner",
+            "intrinsics": "JSON of DESIGN.md: width, height, fx, fy, cx, cy, distortion {model, coeffs}",
+            "as_planned": "model.ifc",
+            "as_built": "model.ifc plus the 'deviations' below",
+        },
+    }
+
+
+def prepare_out(out: Path) -> Path:
+    """Create ``out``, or clear a previous synthetic scene there; refuse a folder holding anything else."""
+    import json
+    import shutil
+
+    from ..errors import InputError
+
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise InputError(f"{out}: --out must be a folder")
+    if out.is_dir() and any(out.iterdir()):
+        try:
+            old = json.loads((out / "manifest.json").read_text())
+        except (OSError, ValueError):
+            old = None
+        if not isinstance(old, dict) or old.get("format") != "bimloc-synth":
+            raise InputError(
+                f"{out}: folder is not empty and holds no BIMLoc synthetic scene (manifest.json); "
+                "choose an empty or new folder"
+            )
+        for name in old.get("files", []):
+            p = out / name
+            if p.is_file() and p.resolve().is_relative_to(out.resolve()):
+                p.unlink()
+        for sub in ("frames", "depth", "scans"):
+            if (out / sub).is_dir() and not any((out / sub).iterdir()):
+                shutil.rmtree(out / sub)
+    out.mkdir(parents=True, exist_ok=True)
+    return out
+
+
+def file_list(out: Path, names) -> list[str]:
+    """The scene's files (relative to ``out``, sorted), the manifest included; all must exist."""
+    files = sorted(set(names) | {"manifest.json"})
+    missing = [n for n in files if n != "manifest.json" and not (Path(out) / n).is_file()]
+    if missing:
+        raise RuntimeError(f"synthetic scene in {out} lacks {missing[:5]}")
+    return files
+
+
+def write_manifest(out: Path, manifest: dict) -> None:
+    write_json(Path(out) / "manifest.json", manifest)
+
+
+def model_summary(model, world) -> dict:
+    """The manifest's ``model`` entry: storeys, product counts and the render kind of every GlobalId."""
+    from collections import Counter
+
+    return {
+        "file": "model.ifc",
+        "schema": model.schema,
+        "units": "metre",
+        "storeys": [{"name": n, "elevation_m": e} for n, e in model.storeys],
+        "n_products": len(world.parts),
+        "classes": dict(sorted(Counter(p.ifc_class for p in world.parts).items())),
+        "triangulated_elements": len(model.meshes),
+        "triangulation_failures": len(model.failures),
+        "as_planned": "model.ifc triangulated with bimloc_addon.bim.model.load_model",
+        "element_kinds": {p.guid: p.kind for p in world.parts},
+    }
