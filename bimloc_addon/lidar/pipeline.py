@@ -70,12 +70,14 @@ def load_map(map_path=None, model_path=None, density_pts_m2: float = 50.0) -> Bi
 
 
 def initial_pose(first: Scan, bim_map: BimMap, init_path=None, pairs_path=None, global_init: bool = False,
-                 config: TrackerConfig | None = None) -> tuple[np.ndarray, str]:
-    """The first scan's pose: INIT.txt's first pose, point pairs (scan frame -> BIM) or global
-    registration."""
-    given = sum(x is not None and x is not False for x in (init_path, pairs_path, global_init or None))
+                 config: TrackerConfig | None = None, init_pose=None) -> tuple[np.ndarray, str]:
+    """The first scan's pose: given (a 4x4), INIT.txt's first pose, point pairs (scan frame -> BIM) or
+    global registration."""
+    given = sum(x is not None for x in (init_path, pairs_path, init_pose)) + bool(global_init)
     if given != 1:
         raise InputError("give exactly one of --init INIT.txt, --init-pairs PAIRS.json or --global-init")
+    if init_pose is not None:
+        return np.asarray(init_pose, dtype=np.float64), "given"
     if init_path is not None:
         return read_tum(init_path).poses[0], "init"
     if pairs_path is not None:
@@ -90,7 +92,7 @@ def localize(bim_map: BimMap, scans, init_path=None, pairs_path=None, global_ini
              config: TrackerConfig | None = None, odometry_path=None, deviations: bool = True,
              deviation_config: DeviationConfig | None = None, preview_points: int = 0,
              progress: ProgressFn = no_progress, cancelled: CancelFn | None = None,
-             total: int = 0) -> LocalizationResult:
+             total: int = 0, init_pose=None) -> LocalizationResult:
     """Track ``scans`` (an iterable of Scan) and, with ``deviations``, collect as-built deviations.
     ``preview_points`` > 0 keeps that many world points per localized scan for display."""
     it = iter(scans)
@@ -98,7 +100,7 @@ def localize(bim_map: BimMap, scans, init_path=None, pairs_path=None, global_ini
         first = next(it)
     except StopIteration:
         raise InputError("no scans to localize") from None
-    T0, how = initial_pose(first, bim_map, init_path, pairs_path, global_init, config)
+    T0, how = initial_pose(first, bim_map, init_path, pairs_path, global_init, config, init_pose)
     odometry = read_tum(odometry_path) if odometry_path is not None else None
     collector = DeviationCollector(bim_map, deviation_config or DeviationConfig()) if deviations else None
     preview: dict[int, np.ndarray] = {}

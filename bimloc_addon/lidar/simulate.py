@@ -69,7 +69,7 @@ def _box(lo, hi):
 
 
 def box_corridor(as_built: bool, length_m: float = CORRIDOR_LENGTH_M):
-    """A corridor (y in [0, 2], clear height 3 m) with door gaps every 4 m into rooms, two columns and,
+    """A corridor (y in [0, 2], clear height 3 m) with door gaps every 4 m into rooms, three columns and,
     ``as_built``, column 0 moved by MOVED_OFFSET and a 0.8 x 0.6 x 1 m crate of clutter. Outward-facing
     boxes, 0.2 m walls and slabs. Returns (vertices, faces, face_element, elements) with ``elements``
     {index: (name, ifc_class, guid)}; clutter faces have element -1."""
@@ -83,9 +83,9 @@ def box_corridor(as_built: bool, length_m: float = CORRIDOR_LENGTH_M):
               ("Wall east", "IfcWall", _box((length_m, -3.2, 0), (length_m + 0.2, 5.2, 3))),
               ("Wall rooms south", "IfcWall", _box((0, -3.2, 0), (length_m, -3.0, 3))),
               ("Wall rooms north", "IfcWall", _box((0, 5.0, 0), (length_m, 5.2, 3)))]
-    for k, x in enumerate((6.0, 14.0)):
+    for k, (x, y) in enumerate(((6.0, 1.6), (14.0, 1.6), (19.0, 0.0))):  # no symmetry for global init
         dx = MOVED_OFFSET if (as_built and k == 0) else np.zeros(3)
-        column = _box(np.array((x, 1.6, 0)) + dx, np.array((x + 0.3, 2.0, 3.0)) + dx)
+        column = _box(np.array((x, y, 0)) + dx, np.array((x + 0.3, y + 0.4, 3.0)) + dx)
         parts.append((f"Column {k}", "IfcColumn", column))
     if as_built:
         parts.append(("clutter", None, _box((10.0, 0.2, 0), (10.8, 0.8, 1.0))))
@@ -123,9 +123,10 @@ def simulate_sequence(scene: MeshScene, timestamps, poses, seed: int = 0, motion
     out = []
     for k, (t, T) in enumerate(zip(timestamps, poses, strict=True)):
         twist = None
-        if motion and k + 1 < len(poses):
-            dt = timestamps[k + 1] - t
-            D = invert(T) @ poses[k + 1]
+        if motion and len(poses) > 1:
+            j = min(k, len(poses) - 2)  # the last sweep keeps the motion before it
+            dt = timestamps[j + 1] - timestamps[j]
+            D = invert(poses[j]) @ poses[j + 1]
             twist = (matrix_to_rotvec(D[:3, :3]) / dt, D[:3, 3] / dt)
         pts, times, _ = simulate_scan(scene, T, rng, motion=twist, **kwargs)
         out.append(Scan(float(t), pts, f"sim#{k}", times if motion else None))

@@ -30,7 +30,7 @@ class TrackerConfig:
     voxel_m: float = 0.25  # subsampling grid
     max_points: int = 2000  # random cap after the grid
     icp: IcpConfig = field(default_factory=IcpConfig)
-    min_fitness: float = 0.45  # below: lost
+    min_fitness: float = 0.6  # below: lost (tracking in the test scenes: 0.9; clutter lowers it)
     max_rmse_m: float = 0.06  # above: lost
     gap_s: float = 0.5  # a larger gap between scans is a loss (the sensor moved unseen)
     max_speed_m_s: float = 2.0  # bounds the recovery search after a gap
@@ -38,6 +38,7 @@ class TrackerConfig:
     recovery_yaw_step_deg: float = 15.0
     recovery_min_radius_m: float = 1.0
     deskew: bool = True
+    deskew_iterations: int = 2  # re-deskew with the registered pose's motion, then re-register
     seed: int = 0
 
 
@@ -142,30 +143,41 @@ class Tracker:
         gap = None if self.last is None else scan.timestamp - self.last[0]
         T_pred = self.predict(scan.timestamp)
         sel = subsample(scan.points, cfg.voxel_m, cfg.max_points, self.rng)
-        pts = scan.points[sel]
-        if cfg.deskew and scan.times is not None and self.last is not None:
-            D = self._relative_motion(scan.timestamp)
-            span = float(np.ptp(scan.times))
-            if gap and gap > 0 and span > 0:
-                pts = deskew(pts, scan.times[sel], scale_motion(D, span / gap), span)
+        raw = pts = scan.points[sel]
+        span = float(np.ptp(scan.times)) if scan.times is not None else 0.0
+        skewed = cfg.deskew and span > 0 and gap is not None and 0 < gap <= cfg.gap_s
+        if skewed:
+            D = scale_motion(self._relative_motion(scan.timestamp), span / gap)
+            pts = deskew(raw, scan.times[sel], D, span)
         storey = self.map.storey_at(T_pred[2, 3])
         mp, mn, _, tree = self.map.submap(storey)
         first = self.last is None
         res = register(pts, T_pred, tree, mp, mn, cfg.icp,
                        corr_start_m=2.0 * cfg.icp.corr_start_m if first else None)
+        for _ in range(cfg.deskew_iterations if skewed else 0):
+            # the sweep's motion from the registered pose, not only the prediction (the velocity of
+            # two noisy poses alone makes the deskew, and so the next pose, oscillate)
+            D = scale_motion(invert(self.last[1]) @ res.T, span / gap)
+            pts = deskew(raw, scan.times[sel], D, span)
+            res = register(pts, res.T, tree, mp, mn, cfg.icp, corr_start_m=cfg.icp.corr_end_m)
         state, how = TRACKING, None
         lost_gap = gap is not None and gap > cfg.gap_s
-        if lost_gap or first or not self._good(res):
-            radius = max(cfg.recovery_min_radius_m, cfg.max_speed_m_s * (gap or 0.0))
-            how = "prediction" if self._good(res) else None
+        radius = max(cfg.recovery_min_radius_m, cfg.max_speed_m_s * (gap or 0.0))
+        reach = radius + 0.5  # no result may move farther than this from the prediction
+
+        def good(r):
+            return r is not None and self._good(r) and np.linalg.norm(r.T[:3, 3] - T_pred[:3, 3]) <= reach
+
+        if lost_gap or first or not good(res):
+            how = "prediction" if good(res) else None
             cand = self._search(pts, T_pred, radius, tree, mp, mn)
-            if cand is not None and cand.fitness > res.fitness + 0.02:
+            if good(cand) and (not good(res) or cand.fitness > res.fitness + 0.02):
                 res, how = cand, "search"
-            if not self._good(res):
+            if not good(res):
                 cand = self._global(pts, T_pred, radius, mp, mn, tree)
-                if cand is not None and cand.fitness > res.fitness:
+                if good(cand):
                     res, how = cand, "global"
-            if not self._good(res):
+            if not good(res):
                 state = LOST
             elif not first:
                 state = RECOVERED
@@ -187,80 +199,117 @@ class Tracker:
         return res.fitness >= self.cfg.min_fitness and res.rmse_m <= self.cfg.max_rmse_m
 
     # --- recovery ---------------------------------------------------------------------------------
-    def _search(self, pts, T_pred, radius, tree, mp, mn, n_score: int = 300, n_refine: int = 6):
-        """Grid of horizontal positions within ``radius`` and headings about the prediction, scored by
-        fitness on ``n_score`` points; the best ``n_refine`` are refined by ICP."""
-        cfg = self.cfg
-        step = cfg.recovery_step_m
+    def _search(self, pts, T_pred, radius, tree, mp, mn):
+        """Positions within ``radius`` (horizontal grid) and headings about the prediction."""
+        step = self.cfg.recovery_step_m
         k = int(np.ceil(radius / step))
-        offs = np.array([(i * step, j * step) for i in range(-k, k + 1) for j in range(-k, k + 1)
+        offs = np.array([(i * step, j * step, 0.0) for i in range(-k, k + 1) for j in range(-k, k + 1)
                          if (i * i + j * j) * step * step <= radius * radius + 1e-9])
-        yaws = np.deg2rad(np.arange(0.0, 360.0, cfg.recovery_yaw_step_deg))
-        sub = pts[self.rng.choice(len(pts), min(n_score, len(pts)), replace=False)]
-        scored = []
-        for yaw in yaws:
-            R = rotvec_to_matrix([0.0, 0.0, yaw]) @ T_pred[:3, :3]
-            base = sub @ R.T + T_pred[:3, 3]
-            cand = base[None, :, :] + np.concatenate([offs, np.zeros((len(offs), 1))], axis=1)[:, None, :]
-            d, idx = tree.query(cand.reshape(-1, 3), k=1, distance_upper_bound=0.2)
-            ok = np.isfinite(d)
-            sensor = np.repeat(T_pred[:3, 3] + np.concatenate([offs, np.zeros((len(offs), 1))], axis=1),
-                               len(sub), axis=0)
-            good = np.zeros(len(d), dtype=bool)
-            q = mp[idx[ok]]
-            nn = mn[idx[ok]]
-            pw = cand.reshape(-1, 3)[ok]
-            facing = np.einsum("ij,ij->i", nn, sensor[ok] - q) > 0
-            good[np.nonzero(ok)[0]] = facing & (np.abs(np.einsum("ij,ij->i", nn, pw - q)) < 0.15)
-            fit = good.reshape(len(offs), len(sub)).mean(axis=1)
-            for o, f in zip(offs, fit, strict=True):
-                # prefer candidates near the prediction when the scores tie
-                scored.append((f - 0.02 * np.hypot(*o) / max(radius, 1e-9) - 0.01 * min(yaw, 2 * np.pi - yaw),
-                               o, R))
-        scored.sort(key=lambda s: -s[0])
-        best = None
-        for _, o, R in scored[:n_refine]:
-            T0 = make_pose(R, T_pred[:3, 3] + [o[0], o[1], 0.0])
-            res = register(pts, T0, tree, mp, mn, cfg.icp, corr_start_m=0.5)
-            if best is None or res.fitness > best.fitness + 0.02:
-                best = res
-        return best
+        yaws = np.deg2rad(np.arange(0.0, 360.0, self.cfg.recovery_yaw_step_deg))
+        return search_poses(pts, T_pred[:3, 3] + offs, T_pred[:3, :3], yaws, tree, mp, mn, self.cfg,
+                            self.rng, prefer=T_pred[:3, 3])
 
     def _global(self, pts, T_pred, radius, mp, mn, tree):
-        """FPFH + RANSAC against the map within ``radius`` + 15 m of the prediction, refined by ICP."""
+        """FPFH + RANSAC against the map within ``radius`` + 15 m of the prediction, refined by ICP (the
+        caller keeps it only near the prediction: a building repeats itself, and a far-away match is more
+        likely a look-alike room than the sensor's position)."""
         from ..align import global_registration
 
         near = np.linalg.norm(mp[:, :2] - T_pred[:2, 3], axis=1) < radius + 15.0
         try:
             g = global_registration(pts, mp[near], voxel_m=max(self.cfg.voxel_m, 0.2),
-                                    target_normals=mn[near], seed=self.cfg.seed)
+                                    target_normals=mn[near], seed=self.cfg.seed, max_iterations=20_000)
         except ConvergenceError:
             return None
         return register(pts, g.matrix, tree, mp, mn, self.cfg.icp, corr_start_m=0.5)
 
 
-def initial_pose_global(bim_map: BimMap, scan, config: TrackerConfig | None = None) -> np.ndarray:
-    """Sensor pose of the first scan by global registration (FPFH + RANSAC) against the whole map, then
-    ICP; raises ConvergenceError when no registration scores as tracking."""
+def search_poses(pts, positions, R_base, yaws, tree, mp, mn, cfg: TrackerConfig, rng, prefer=None,
+                 n_score: int = 200, n_refine: int = 6) -> IcpResult | None:
+    """Score every (heading, position) candidate by the share of ``n_score`` scan points that land on a
+    map face looking at the sensor (within 0.15 m), then refine the best ``n_refine`` by ICP; the best
+    refined result (ties go to candidates near ``prefer``)."""
+    sub = pts[rng.choice(len(pts), min(n_score, len(pts)), replace=False)]
+    scale = np.ptp(positions[:, :2], axis=0).max() if len(positions) > 1 else 1.0
+    scored = []
+    for yaw in yaws:
+        R = rotvec_to_matrix([0.0, 0.0, yaw]) @ R_base
+        rotated = sub @ R.T
+        cand = (positions[:, None, :] + rotated[None, :, :]).reshape(-1, 3)
+        d, idx = tree.query(cand, k=1, distance_upper_bound=0.2)
+        ok = np.nonzero(np.isfinite(d))[0]
+        q, nn = mp[idx[ok]], mn[idx[ok]]
+        sensor = np.repeat(positions, len(sub), axis=0)[ok]
+        good = np.zeros(len(cand), dtype=bool)
+        good[ok] = (np.einsum("ij,ij->i", nn, sensor - q) > 0) & (
+            np.abs(np.einsum("ij,ij->i", nn, cand[ok] - q)) < 0.15)
+        fit = good.reshape(len(positions), len(sub)).mean(axis=1)
+        if prefer is not None:  # tie-break towards the prediction
+            fit = fit - 0.02 * np.linalg.norm(positions[:, :2] - prefer[:2], axis=1) / max(scale, 1e-9)
+        for i in np.argsort(-fit)[:n_refine]:
+            scored.append((fit[i], positions[i], R))
+    scored.sort(key=lambda c: -c[0])
+    best = None
+    for _, p, R in scored[:n_refine]:
+        res = register(pts, make_pose(R, p), tree, mp, mn, cfg.icp, corr_start_m=0.5)
+        if best is None or res.fitness > best.fitness + 0.02:
+            best = res
+    return best
+
+
+def floor_levels(points: np.ndarray, normals: np.ndarray, bin_m: float = 0.1, min_share: float = 0.05):
+    """Heights (m) of the map's upward-facing surfaces that hold at least ``min_share`` of them."""
+    up = points[normals[:, 2] > 0.9, 2]
+    if not len(up):
+        return np.array([float(np.min(points[:, 2]))])
+    hist, edges = np.histogram(up, bins=max(1, int(np.ptp(up) / bin_m) + 1))
+    peaks = np.nonzero(hist >= min_share * len(up))[0]
+    return 0.5 * (edges[peaks] + edges[peaks + 1])
+
+
+def initial_pose_global(bim_map: BimMap, scan, config: TrackerConfig | None = None,
+                        step_m: float = 0.5, tries: int = 2) -> np.ndarray:
+    """Sensor pose of the first scan without a prior. First an exhaustive search: positions on a
+    ``step_m`` grid over the map's footprint at each floor level plus the sensor's height over the floor
+    (the lowest scan points; the sensor is assumed roughly level), headings every 15 deg, scored and
+    refined as in recovery. Then, if that finds nothing, global registration (FPFH + RANSAC, align.py),
+    which single VLP-16 scans of a corridor often mislead (few distinctive features). Raises
+    ConvergenceError when no pose scores as tracking."""
     from ..align import global_registration
 
     cfg = config or TrackerConfig()
     rng = np.random.default_rng(cfg.seed)
-    pts = scan.points[subsample(scan.points, cfg.voxel_m, 4 * cfg.max_points, rng)]
+    pts = scan.points[subsample(scan.points, cfg.voxel_m, cfg.max_points, rng)]
+    height = -float(np.percentile(scan.points[:, 2], 1.0))
+    good = lambda r: r is not None and r.fitness >= cfg.min_fitness and r.rmse_m <= cfg.max_rmse_m  # noqa: E731
     best = None
     for storey in [b[0] for b in bim_map.storey_bands()] or [None]:
         mp, mn, _, tree = bim_map.submap(storey)
-        for seed in range(3):
+        lo, hi = mp[:, :2].min(axis=0), mp[:, :2].max(axis=0)
+        gx, gy = np.meshgrid(np.arange(lo[0], hi[0], step_m), np.arange(lo[1], hi[1], step_m))
+        yaws = np.deg2rad(np.arange(0.0, 360.0, cfg.recovery_yaw_step_deg))
+        for z in floor_levels(mp, mn):
+            if z + height >= mp[:, 2].max():
+                continue  # the top of a roof slab, not a floor under the sensor
+            positions = np.column_stack([gx.ravel(), gy.ravel(), np.full(gx.size, z + height)])
+            res = search_poses(pts, positions, np.eye(3), yaws, tree, mp, mn, cfg, rng, n_score=100)
+            if res is not None and (best is None or res.fitness > best.fitness):
+                best = res
+    if good(best):
+        return best.T
+    for storey in [b[0] for b in bim_map.storey_bands()] or [None]:
+        mp, mn, _, tree = bim_map.submap(storey)
+        for seed in range(tries):
             try:
-                g = global_registration(pts, mp, voxel_m=max(cfg.voxel_m, 0.2), target_normals=mn,
+                g = global_registration(pts, mp, voxel_m=max(cfg.voxel_m, 0.3), target_normals=mn,
                                         seed=cfg.seed + seed)
             except ConvergenceError:
                 continue
             res = register(pts, g.matrix, tree, mp, mn, cfg.icp, corr_start_m=0.5)
             if best is None or res.fitness > best.fitness:
                 best = res
-            if res.fitness >= cfg.min_fitness and res.rmse_m <= cfg.max_rmse_m:
-                return res.T
+    if good(best):
+        return best.T
     fit = 0.0 if best is None else best.fitness
     raise ConvergenceError(f"{scan.source}: global registration of the first scan found no pose "
                            f"(best fitness {fit:.2f} < {cfg.min_fitness}); give --init INIT.txt")
