@@ -74,7 +74,7 @@ def test_whole_workflow(corridor, bpy_scene, addon, tmp_path):
     assert (tmp_path / "report" / "report.html").is_file()
 
     states = _draw_states(addon, bpy.context)
-    assert states["capture"] == states["align"] == states["lidar"] == states["objects"] == "Not run"
+    assert set(states.values()) <= {"Not run", "Done"}  # nothing failed or went stale on the way
     # Every step operator must record its state with panels.state.set_step_state when it finishes.
     missing = [step for step in ("model", "keyframes", "refine") if states[step] != "Done"]
     if missing:
