@@ -2,16 +2,19 @@
 
 It reads what the steps left under ``results_dir`` and writes a section for each kind of result found:
 
-- time per stage: ``PROJECT.json`` (the batch runner's steps and seconds) and any JSON with
-  ``"timings_s": {stage: seconds}``;
-- figures: top-level numbers (and ``{"rmse": …}`` entries) of every ``RESULT.json`` / ``REPORT.json``;
-- per-frame errors before/after: any JSON with ``"per_frame": [{"frame": i, "error_before_m": …,
-  "error_after_m": …, "rot_before_deg": …, "rot_after_deg": …}, …]`` (any of the four);
+- time per stage: ``PROJECT.json`` (the batch runner's steps and seconds), any JSON with
+  ``"timings_s": {stage: seconds}``, and per-keyframe stage times ``frames[i]["ms"]`` (refine's REPORT.json);
+- figures: top-level numbers (and ``{"rmse": …}`` entries, and those of a ``"summary"`` table) of every
+  ``RESULT.json`` / ``REPORT.json``;
+- per-frame quantities before/after: ``"per_frame"`` or ``"frames"`` records with ``<q>_before`` /
+  ``<q>_after`` keys (refine: ``delta_d_px_before``…, or ``error_before_m``-style keys), one plot each;
 - trajectories from above: TUM files (``timestamp tx ty tz qx qy qz qw``) under ``results_dir``;
-- LiDAR error along the path: ``"per_scan": [{"position": [x, y, z], "error_m": …}, …]``;
-- the object error map: ``"objects": [{"position": [x, y, z], "error_m": …}, …]`` or OBJECTS.json
+- LiDAR error along the path: ``"per_scan": [{"position": [x, y, z], "error_m": …}]``, or
+  localize-lidar's ``"scans"`` (``timestamp``, ``rmse_m``) placed with the TUM trajectory beside them;
+- the object error map: ``"objects": [{"position": [x, y, z], "error_m": …}]`` or OBJECTS.json
   ``"tracks"`` (positions only);
-- photo over BIM per keyframe: ``"keyframes": [{"photo": path, "render": path, "name": …}, …]``.
+- photo over BIM per keyframe: ``"keyframes": [{"photo", "render", "name"}]``, or refine frames
+  (``image``, ``timestamp``) matched by timestamp to render-keyframes' ``keyframes.json`` records.
 
 Plots are drawn with cv2 (report/plots.py), so the report needs no matplotlib.
 """
@@ -106,6 +109,7 @@ class _Report:
 
 
 def _timing(rep: _Report) -> None:
+    """Wall time per project step, and the mean time per keyframe stage (the VP paper's Figure 7)."""
     from .plots import bar_plot
 
     labels, values = [], []
@@ -121,15 +125,35 @@ def _timing(rep: _Report) -> None:
                 if isinstance(sec, int | float):
                     labels.append(f"{path.parent.name}/{stage}")
                     values.append(float(sec))
+    body = []
     if labels:
-        rep.add(
-            "Time per stage",
+        body.append(
             rep.image(
                 "time_per_stage",
-                bar_plot(labels, values, "Time per stage", "s"),
-                f"wall time per stage, total {sum(values):.1f} s",
-            ),
+                bar_plot(labels, values, "Time per step", "s"),
+                f"wall time per step, total {sum(values):.1f} s",
+            )
         )
+    for n, (path, data) in enumerate(rep.jsons):
+        per_stage: dict[str, list[float]] = {}
+        for f in _frame_rows(data):
+            if isinstance(f.get("ms"), dict):
+                for stage, ms in f["ms"].items():
+                    if stage != "total" and isinstance(ms, int | float):
+                        per_stage.setdefault(stage, []).append(float(ms))
+        if per_stage:
+            names = list(per_stage)
+            means = [float(np.mean(per_stage[k])) for k in names]
+            count = max(len(v) for v in per_stage.values())
+            body.append(
+                rep.image(
+                    f"time_per_keyframe_stage_{n}",
+                    bar_plot(names, means, f"Mean time per keyframe stage ({count} keyframes)", "ms"),
+                    f"mean time per keyframe and stage ({rep.source(path)})",
+                )
+            )
+    if body:
+        rep.add("Time per stage", "".join(body))
 
 
 def _flatten_figures(data: dict) -> dict:
@@ -148,7 +172,10 @@ def _figures(rep: _Report) -> None:
     rows = []
     for path, data in rep.jsons:
         if path.name in ("RESULT.json", "REPORT.json") and isinstance(data, dict):
-            for key, value in _flatten_figures(data).items():
+            figures = _flatten_figures(data)
+            if isinstance(data.get("summary"), dict):
+                figures.update(_flatten_figures(data["summary"]))
+            for key, value in figures.items():
                 rows.append(
                     f"<tr><td>{rep.source(path)}</td><td>{html.escape(key)}</td><td>{value:.6g}</td></tr>"
                 )
@@ -159,37 +186,49 @@ def _figures(rep: _Report) -> None:
         )
 
 
+def _frame_rows(data) -> list[dict]:
+    """Per-frame records: ``per_frame`` (any step) or ``frames`` (refine's REPORT.json)."""
+    if not isinstance(data, dict):
+        return []
+    rows = data.get("per_frame", data.get("frames"))
+    return [f for f in rows if isinstance(f, dict)] if isinstance(rows, list) else []
+
+
+def _number(value) -> float:
+    return float(value) if isinstance(value, int | float) and not isinstance(value, bool) else np.nan
+
+
 def _per_frame(rep: _Report) -> None:
+    """A plot per quantity that frames give before and after (``<q>_before``/``<q>_after`` or
+    ``error_before_m``-style ``<q>_before_<unit>``)."""
     from .plots import line_plot
 
     body = []
     for n, (path, data) in enumerate(rep.jsons):
-        frames = data.get("per_frame") if isinstance(data, dict) else None
-        if not isinstance(frames, list) or not frames:
+        rows = _frame_rows(data)
+        if not rows:
             continue
-        rows = [f for f in frames if isinstance(f, dict)]
-        x = np.array([f.get("frame", i) for i, f in enumerate(rows)], float)
-        for unit, keys in (
-            ("m", ("error_before_m", "error_after_m")),
-            ("deg", ("rot_before_deg", "rot_after_deg")),
-        ):
-            series = []
-            for key in keys:
-                y = np.array(
-                    [f.get(key, np.nan) if isinstance(f.get(key), int | float) else np.nan for f in rows]
-                )
-                if np.isfinite(y).any():
-                    series.append((key.split("_")[1], x, y))
-            if series:
-                what = "position" if unit == "m" else "rotation"
-                img = line_plot(series, f"Per-frame {what} error", "frame", unit)
-                body.append(
-                    rep.image(
-                        f"per_frame_{n}_{unit}",
-                        img,
-                        f"{what} error per frame before and after refinement ({rep.source(path)})",
+        x = np.array([_number(f.get("frame", i)) for i, f in enumerate(rows)])
+        pairs = {}
+        for key in rows[0]:
+            for before, after in (("_before", "_after"), ("_before_", "_after_")):
+                if before in key and key.replace(before, after, 1) in rows[0]:
+                    pairs[key.replace(before, "_" if before.endswith("_") else "", 1).strip("_")] = (
+                        key,
+                        key.replace(before, after, 1),
                     )
-                )
+        for q, (kb, ka) in pairs.items():
+            series = [
+                (label, x, np.array([_number(f.get(k)) for f in rows]))
+                for label, k in (("before", kb), ("after", ka))
+            ]
+            if not any(np.isfinite(y).any() for _l, _x, y in series):
+                continue
+            unit = q.rsplit("_", 1)[-1]
+            img = line_plot(series, f"{q} per frame", "frame", unit)
+            body.append(
+                rep.image(f"per_frame_{n}_{q}", img, f"{q} per frame, before and after ({rep.source(path)})")
+            )
     if body:
         rep.add("Per-frame errors", "".join(body))
 
@@ -223,8 +262,41 @@ def _positions_errors(items) -> tuple[np.ndarray, np.ndarray]:
     for item in items:
         if isinstance(item, dict) and isinstance(item.get("position"), list) and len(item["position"]) >= 2:
             pos.append([float(v) for v in item["position"][:2]])
-            err.append(float(item["error_m"]) if isinstance(item.get("error_m"), int | float) else np.nan)
+            err.append(_number(item.get("error_m", item.get("rmse_m"))))
     return np.array(pos, float).reshape(-1, 2), np.array(err, float)
+
+
+def _scan_items(path: Path, data: dict) -> list[dict]:
+    """LiDAR records with positions: ``per_scan`` as given, or localize-lidar's ``scans`` (timestamp,
+    rmse_m) placed with the TUM trajectory beside the report whose timestamps match them best."""
+    if isinstance(data.get("per_scan"), list):
+        return data["per_scan"]
+    scans = [s for s in data.get("scans", []) if isinstance(s, dict) and "timestamp" in s and "rmse_m" in s]
+    if not scans:
+        return []
+    from ..formats.trajectory import read_tum
+
+    times = np.array([_number(s["timestamp"]) for s in scans])
+    best, best_hits = None, 0
+    for txt in sorted(path.parent.glob("*.txt")):
+        if not _is_tum(txt):
+            continue
+        try:
+            traj = read_tum(txt)
+        except Exception:  # not a trajectory after all
+            continue
+        idx = np.clip(np.searchsorted(traj.timestamps, times), 0, len(traj.timestamps) - 1)
+        hits = np.abs(traj.timestamps[idx] - times) < 1e-3
+        if hits.sum() > best_hits:
+            best, best_hits = (traj, idx, hits), int(hits.sum())
+    if best is None:
+        return []
+    traj, idx, hits = best
+    return [
+        {"position": traj.poses[i][:3, 3].tolist(), "error_m": s["rmse_m"]}
+        for s, i, ok in zip(scans, idx, hits, strict=True)
+        if ok
+    ]
 
 
 def _error_maps(rep: _Report, good_m: float, bad_m: float) -> None:
@@ -233,18 +305,18 @@ def _error_maps(rep: _Report, good_m: float, bad_m: float) -> None:
     for key, title in (("per_scan", "LiDAR error along the path"), ("objects", "Object error map")):
         body = []
         for n, (path, data) in enumerate(rep.jsons):
-            items = data.get(key) if isinstance(data, dict) else None
-            if (
-                key == "objects"
-                and items is None
-                and isinstance(data, dict)
-                and isinstance(data.get("tracks"), dict)
-            ):
-                items = [
-                    {"position": np.asarray(t["positions"], float).mean(axis=0).tolist()}
-                    for t in data["tracks"].values()
-                    if isinstance(t, dict) and t.get("positions")
-                ]
+            if not isinstance(data, dict):
+                continue
+            if key == "per_scan":
+                items = _scan_items(path, data)
+            else:
+                items = data.get("objects")
+                if items is None and isinstance(data.get("tracks"), dict):
+                    items = [
+                        {"position": np.asarray(t["positions"], float).mean(axis=0).tolist()}
+                        for t in data["tracks"].values()
+                        if isinstance(t, dict) and t.get("positions")
+                    ]
             if not isinstance(items, list) or not items:
                 continue
             xy, err = _positions_errors(items)
@@ -254,20 +326,48 @@ def _error_maps(rep: _Report, good_m: float, bad_m: float) -> None:
             img = xy_plot([], title, point_series=[(key, xy, colours)])
             body.append(
                 rep.image(
-                    f"{key}_{n}", img, f"{title}: green ≤ {good_m} m, red ≥ {bad_m} m ({rep.source(path)})"
+                    f"{key}_{n}", img, f"{title}: green <= {good_m} m, red >= {bad_m} m ({rep.source(path)})"
                 )
             )
             if key == "per_scan" and np.isfinite(err).any():
                 dist = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(xy, axis=0), axis=1))])
-                body.append(
-                    rep.image(
-                        f"{key}_{n}_along",
-                        line_plot([("error", dist, err)], title, "distance along path (m)", "m"),
-                        f"{title} ({rep.source(path)})",
-                    )
-                )
+                img = line_plot([("error", dist, err)], title, "distance along path (m)", "m")
+                body.append(rep.image(f"{key}_{n}_along", img, f"{title} ({rep.source(path)})"))
         if body:
             rep.add(title, "".join(body))
+
+
+def _keyframe_pairs(rep: _Report) -> list[tuple[str, Path, Path]]:
+    """(name, photo, BIM render) per keyframe: ``keyframes`` lists, or refine frames (photo ``image``,
+    ``timestamp``) matched to render-keyframes' keyframes.json records by timestamp."""
+    pairs, renders = [], {}
+    for path, data in rep.jsons:
+        if path.name == "keyframes.json" and isinstance(data, dict) and isinstance(data.get("frames"), list):
+            for r in data["frames"]:
+                if isinstance(r, dict) and isinstance(r.get("image"), str) and "timestamp" in r:
+                    renders[round(_number(r["timestamp"]), 3)] = path.parent / r["image"]
+    for path, data in rep.jsons:
+        frames = data.get("keyframes") if isinstance(data, dict) else None
+        if isinstance(frames, list):
+            for kf in frames:
+                if (
+                    isinstance(kf, dict)
+                    and isinstance(kf.get("photo"), str)
+                    and isinstance(kf.get("render"), str)
+                ):
+                    pairs.append(
+                        (
+                            str(kf.get("name", Path(kf["photo"]).stem)),
+                            path.parent / kf["photo"],
+                            path.parent / kf["render"],
+                        )
+                    )
+        elif path.name != "keyframes.json":
+            for f in _frame_rows(data):
+                render = renders.get(round(_number(f.get("timestamp")), 3))
+                if render is not None and isinstance(f.get("image"), str):
+                    pairs.append((Path(f["image"]).stem, path.parent / f["image"], render))
+    return pairs
 
 
 def _composites(rep: _Report) -> None:
@@ -276,24 +376,16 @@ def _composites(rep: _Report) -> None:
     from .plots import composite
 
     body = []
-    for path, data in rep.jsons:
-        frames = data.get("keyframes") if isinstance(data, dict) else None
-        if not isinstance(frames, list):
+    for name, photo_p, render_p in _keyframe_pairs(rep)[:MAX_COMPOSITES]:
+        photo, render = (
+            cv2.imread(str(photo_p), cv2.IMREAD_COLOR),
+            cv2.imread(str(render_p), cv2.IMREAD_COLOR),
+        )
+        if photo is None or render is None:
             continue
-        for kf in frames:
-            if len(body) >= MAX_COMPOSITES or not isinstance(kf, dict):
-                break
-            photo_p, render_p = kf.get("photo"), kf.get("render")
-            if not (isinstance(photo_p, str) and isinstance(render_p, str)):
-                continue
-            photo = cv2.imread(str(path.parent / photo_p), cv2.IMREAD_COLOR)
-            render = cv2.imread(str(path.parent / render_p), cv2.IMREAD_COLOR)
-            if photo is None or render is None:
-                continue
-            name = str(kf.get("name", Path(photo_p).stem))
-            body.append(
-                rep.image(f"composite_{len(body):02d}", composite(photo, render), f"{name}: photo over BIM")
-            )
+        body.append(
+            rep.image(f"composite_{len(body):02d}", composite(photo, render), f"{name}: photo over BIM")
+        )
     if body:
         rep.add("Photo over BIM", '<div class="grid">' + "".join(body) + "</div>")
 
