@@ -12,7 +12,7 @@ A project file::
     run = "synth"                # any command of `python -m bimloc_addon` (cli.COMMANDS) but `run`
     preset = "corridor"          # its options, named as in --help with '-' or '_'
     small = true
-    out = "scene"                # outputs (`out`, `*_out`) are relative to the project's out folder
+    out = "scene"                # outputs (`out`, `*_out`, `report`, …) go under the project's out folder
 
     [[step]]
     run = "camera-info"
@@ -115,8 +115,13 @@ def _expected(action: argparse.Action) -> str:
     return kind + (f" ({action.help})" if action.help else "")
 
 
+# Options that name files a command writes (besides ``out`` and ``*_out``): refine/localize-lidar --report,
+# localize-lidar --deviations/--bcf, refine --colmap.
+OUTPUT_OPTIONS = {"out", "report", "deviations", "bcf", "colmap"}
+
+
 def _is_output(dest: str) -> bool:
-    return dest == "out" or dest.endswith("_out")
+    return dest in OUTPUT_OPTIONS or dest.endswith("_out")
 
 
 def _check_value(where: str, action: argparse.Action, value):
