@@ -130,15 +130,18 @@ def look_through_step(context, offset: int = 0, flagged_only: bool = False, name
 
 
 def color_cameras_step(context) -> tuple[int, int]:
-    """Colour keyframe cameras by position error; returns (coloured, flagged)."""
+    """Colour keyframe cameras by position error, flagged ones red; returns (coloured, flagged)."""
     good_m, flag_m, flag_deg = error_thresholds(context)
     coloured = flagged = 0
     for cam in keyframe_cameras():
         err = cam.get("bimloc_error_m")
-        if err is not None:
+        flag = is_flagged(cam, flag_m, flag_deg)
+        if flag:  # flagged by its step or by its error: red
+            cam.color = error_color(flag_m, good_m, flag_m)
+        elif err is not None:
             cam.color = error_color(float(err), good_m, flag_m)
-            coloured += 1
-        flagged += is_flagged(cam, flag_m, flag_deg)
+        coloured += err is not None or flag
+        flagged += flag
     screen = getattr(context, "screen", None)
     for area in getattr(screen, "areas", ()):
         for space in area.spaces:
@@ -182,7 +185,8 @@ class BIMLOC_OT_color_cameras_by_error(bpy.types.Operator):
     def execute(self, context):
         coloured, flagged = color_cameras_step(context)
         if coloured == 0:
-            self.report({"WARNING"}, "no keyframe camera carries an error (bimloc_error_m): run Refine first")
+            self.report({"WARNING"}, "no keyframe camera carries an error (bimloc_error_m) or a flag: "
+                                     "run Refine first")
             return {"CANCELLED"}
         self.report({"INFO"}, f"{coloured} cameras coloured, {flagged} flagged")
         return {"FINISHED"}

@@ -78,6 +78,7 @@ def test_colour_cameras_by_error(keyframes, addon):
     assert np.allclose(colours[3], [1, 0, 0, 1])  # 0.45 m >= 0.30 m: red
     # 0.12 m lies 28 % of the way from 0.05 m to 0.30 m: more green than red.
     assert colours[1][1] == pytest.approx(1.0) and colours[1][0] == pytest.approx(0.56)
+    assert np.allclose(colours[2], [1, 0, 0, 1])  # 0.02 m but flagged by refine: red
     lt = addon.operators.look_through
     assert lt.error_color(0.175, 0.05, 0.30) == pytest.approx((1.0, 1.0, 0.0, 1.0))
 
