@@ -23,6 +23,7 @@ _MODULES = (
     "operators.import_cloud",
     "operators.import_trajectory",
     "operators.align",
+    "operators.localize_lidar",
     "panels.sidebar",
 )
 

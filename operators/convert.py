@@ -296,12 +296,13 @@ def new_path_curve(name: str, positions: np.ndarray, scene):
     return bpy.data.objects.new(name, curve)
 
 
-def animate_camera(obj, frames, poses: np.ndarray, scene) -> None:
-    """Keyframe ``obj`` (a camera) at each pose (OpenCV camera-to-world, BIM frame) on ``frames``."""
+def animate_camera(obj, frames, poses: np.ndarray, scene, camera: bool = True) -> None:
+    """Keyframe ``obj`` (a camera) at each pose (OpenCV camera-to-world, BIM frame) on ``frames``;
+    ``camera=False`` keyframes any object at sensor-to-world poses without the camera flip."""
     obj.rotation_mode = "QUATERNION"
     prev = None
     for f, T in zip(frames, poses, strict=True):
-        M = blender_matrix_from_pose(T, scene)
+        M = blender_matrix_from_pose(T, scene, camera=camera)
         q = M.to_quaternion()
         if prev is not None:
             q.make_compatible(prev)

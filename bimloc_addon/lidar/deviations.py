@@ -45,6 +45,8 @@ class _Surface:
             self.scene.add_triangles(o3d.core.Tensor((v - self.origin).astype(np.float32)),
                                      o3d.core.Tensor(np.asarray(f, dtype=np.uint32)))
             self.face_element = fe
+            n = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+            self.face_normals = n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-30)
         else:
             from scipy.spatial import cKDTree
 
@@ -52,8 +54,8 @@ class _Surface:
             self.tree = cKDTree(bim_map.points)
             self.spacing = float(np.sqrt(_map_area_per_point(bim_map)))
 
-    def nearest(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(distance m, element index) per point."""
+    def nearest(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(distance m, element index, outward surface normal) per point."""
         if self.scene is not None:
             import open3d as o3d
 
@@ -61,12 +63,12 @@ class _Surface:
             ans = self.scene.compute_closest_points(query)
             closest = ans["points"].numpy().astype(np.float64) + self.origin
             prim = ans["primitive_ids"].numpy().astype(np.int64)
-            return np.linalg.norm(points - closest, axis=1), self.face_element[prim]
+            return np.linalg.norm(points - closest, axis=1), self.face_element[prim], self.face_normals[prim]
         d, idx = self.tree.query(points, k=1)
         q, n = self.map.points[idx], self.map.normals[idx]
         plane = np.abs(np.einsum("ij,ij->i", n, points - q))
         lateral = np.sqrt(np.maximum(d * d - plane * plane, 0.0))
-        return np.hypot(plane, np.maximum(lateral - 3.0 * self.spacing, 0.0)), self.map.element[idx]
+        return np.hypot(plane, np.maximum(lateral - 3.0 * self.spacing, 0.0)), self.map.element[idx], n
 
 
 def _map_area_per_point(bim_map: BimMap) -> float:
@@ -92,12 +94,14 @@ class DeviationCollector:
         self.rng = np.random.default_rng(0)
         self.n_scans = 0
 
-    def add(self, scan_index: int, points_w: np.ndarray) -> None:
-        """Measure one localized scan (world-frame points)."""
+    def add(self, scan_index: int, points_w: np.ndarray, sensor_xyz) -> None:
+        """Measure one localized scan (world-frame points, sensor position). A near point supports its
+        element only when that surface faces the sensor (a column's base is coplanar with the floor)."""
         cfg = self.config
         if len(points_w) > cfg.max_points_per_scan:
             points_w = points_w[self.rng.choice(len(points_w), cfg.max_points_per_scan, replace=False)]
-        d, el = self.surface.nearest(points_w)
+        d, el, normal = self.surface.nearest(points_w)
+        el = np.where(np.einsum("ij,ij->i", normal, np.asarray(sensor_xyz) - points_w) > 0, el, -1)
         keys = _voxel_keys(points_w, cfg.voxel_m)
         far = d > cfg.far_m
         self._far_keys.append(keys[far])
@@ -146,7 +150,7 @@ class DeviationCollector:
                              centroid=cpts.mean(axis=0).tolist())
                 elements.append((moved, members))
             else:
-                d, el = self.surface.nearest(cpts)
+                d, el, _ = self.surface.nearest(cpts)
                 lo, hi = cpts.min(axis=0), cpts.max(axis=0)
                 nearest = (self.bim_map.element_label(int(np.bincount(el[el >= 0]).argmax()))
                            if (el >= 0).any() else None)

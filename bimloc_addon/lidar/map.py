@@ -1,21 +1,19 @@
 """The BIM map that scans are tracked in: points with outward normals and the element each came from.
 
-Read from ``MAP.ply`` (x, y, z, nx, ny, nz, element) with ``MAP.elements.json`` beside it (element
-index -> GlobalId, IFC class, storey) and, when present, ``MAP.mesh.ply`` (triangles with an element
-per face) for exact distances and snapshots. Points are float64 in the BIM frame (metres, Z up); normals
-point out of the element (towards where a sensor can see the face from).
+Read from ``MAP.ply`` (x, y, z, nx, ny, nz, element) with ``MAP.elements.json`` (element index ->
+GlobalId, IFC class, storey) and ``MAP.mesh.ply`` (triangles with an element per face, for exact
+distances and snapshots) beside it, as ``bim.mapfile`` writes them. Points are float64 in the BIM
+frame (metres, Z up); normals point out of the element (towards where a sensor can see the face from).
 """
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from ..errors import GeometryError, InputError
-from ..fileio import atomic_path
 
 
 @dataclass
@@ -121,169 +119,46 @@ def map_from_mesh(vertices, faces, face_element, elements: dict[int, ElementInfo
     return BimMap(pts, nrm, el, elements or {}, mesh, source)
 
 
-def _read_elements(path: Path) -> dict[int, ElementInfo]:
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except json.JSONDecodeError as exc:
-        raise InputError(f"{path}:{exc.lineno}: not valid JSON ({exc.msg})") from None
-    if isinstance(data, dict) and "elements" in data:
-        data = data["elements"]
-    rows = data.items() if isinstance(data, dict) else enumerate(data)
-    out = {}
-    for key, row in rows:
-        if not isinstance(row, dict):
-            continue
-        index = int(row.get("index", key))
-        guid = row.get("guid") or row.get("GlobalId") or row.get("global_id") or ""
-        out[index] = ElementInfo(index, str(guid),
-                                 str(row.get("ifc_class") or row.get("class") or ""), row.get("storey"),
-                                 str(row.get("name") or ""))
-    return out
-
-
-def read_mesh_ply(path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """A triangle PLY with an integer ``element`` per face (as MAP.mesh.ply is written) via plyfile-free
-    parsing of the header and numpy; ASCII and binary little-endian."""
-    path = Path(path)
-    raw = path.read_bytes()
-    end = raw.find(b"end_header")
-    if not raw.startswith(b"ply") or end < 0:
-        raise InputError(f"{path}: not a PLY file")
-    header = raw[:end].decode("latin-1").splitlines()
-    body = raw[raw.index(b"\n", end) + 1:]
-    fmt = next(h.split()[1] for h in header if h.startswith("format"))
-    elements, cur = [], None
-    for h in header:
-        p = h.split()
-        if p and p[0] == "element":
-            cur = [p[1], int(p[2]), []]
-            elements.append(cur)
-        elif p and p[0] == "property" and cur is not None:
-            cur[2].append(p[1:])
-    types = {"float": "f4", "float32": "f4", "double": "f8", "float64": "f8", "int": "i4", "int32": "i4",
-             "uint": "u4", "uint32": "u4", "uchar": "u1", "uint8": "u1", "char": "i1", "int8": "i1",
-             "short": "i2", "int16": "i2", "ushort": "u2", "uint16": "u2"}
-    if fmt == "ascii":
-        tokens = body.split()
-        pos = 0
-        verts = faces = face_el = None
-        for name, n, props in elements:
-            if name == "vertex":
-                k = len(props)
-                arr = np.array(tokens[pos:pos + n * k], dtype=np.float64).reshape(n, k)
-                pos += n * k
-                verts = arr[:, :3]
-            elif name == "face":
-                rows = []
-                for _ in range(n):
-                    cnt = int(tokens[pos])
-                    vals = [float(t) for t in tokens[pos + 1:pos + 1 + cnt + len(props) - 1]]
-                    pos += 1 + cnt + len(props) - 1
-                    rows.append(vals)
-                arr = np.array(rows)
-                faces = arr[:, :3].astype(np.int64)
-                face_el = arr[:, 3].astype(np.int32) if arr.shape[1] > 3 else None
-        return verts, faces, face_el
-    if fmt != "binary_little_endian":
-        raise InputError(f"{path}: PLY format {fmt!r} not supported (ascii or binary_little_endian)")
-    pos = 0
-    verts = faces = face_el = None
-    for name, n, props in elements:
-        if name == "vertex" or all(p[0] != "list" for p in props):
-            dt = np.dtype([(p[1], "<" + types[p[0]]) for p in props])
-            arr = np.frombuffer(body, dtype=dt, count=n, offset=pos)
-            pos += n * dt.itemsize
-            if name == "vertex":
-                verts = np.stack([arr["x"], arr["y"], arr["z"]], axis=1).astype(np.float64)
-        elif name == "face":
-            lst = next(p for p in props if p[0] == "list")
-            others = [p for p in props if p[0] != "list"]
-            if lst is not props[0]:
-                raise InputError(f"{path}: face list must be the first face property")
-            dt = np.dtype([("n", "<" + types[lst[1]]), ("v", "<" + types[lst[2]], (3,))]
-                          + [(p[1], "<" + types[p[0]]) for p in others])
-            arr = np.frombuffer(body, dtype=dt, count=n, offset=pos)
-            if n and np.any(arr["n"] != 3):
-                raise InputError(f"{path}: only triangle faces are supported")
-            pos += n * dt.itemsize
-            faces = arr["v"].astype(np.int64)
-            if others:
-                face_el = arr[others[0][1]].astype(np.int32)
-    if verts is None or faces is None:
-        raise InputError(f"{path}: a PLY with vertex and face elements expected")
-    return verts, faces, face_el
+def from_map_file(bm, source: str = "") -> BimMap:
+    """The tracker's view of a ``bim.sampling.BimMap`` (as ``bim.mapfile.read_map`` returns it)."""
+    elements = {int(e["index"]): ElementInfo(int(e["index"]), str(e.get("guid") or ""),
+                                             str(e.get("ifc_class") or ""), e.get("storey"),
+                                             str(e.get("name") or "")) for e in bm.elements}
+    normals = np.asarray(bm.normals, dtype=np.float64)
+    normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-12)
+    mesh = (np.asarray(bm.mesh_vertices, np.float64), np.asarray(bm.mesh_faces, np.int64),
+            np.asarray(bm.face_element, np.int32))
+    return BimMap(np.asarray(bm.points, np.float64), normals, np.asarray(bm.element, np.int32), elements,
+                  mesh, source or bm.source)
 
 
 def read_map(path) -> BimMap:
-    """MAP.ply (+ MAP.elements.json, MAP.mesh.ply when beside it)."""
-    import open3d as o3d
+    """MAP.ply with MAP.elements.json and MAP.mesh.ply beside it (``bim.mapfile`` format)."""
+    from ..bim.mapfile import read_map as read_map_files
 
     path = Path(path)
     if not path.is_file():
         raise InputError(f"{path}: map file does not exist")
-    with path.open("rb") as fh:
-        if not fh.read(3) == b"ply":
-            raise InputError(f"{path}: not a PLY map (it does not start with 'ply')")
-    cloud = o3d.t.io.read_point_cloud(str(path))
-    if "positions" not in cloud.point or len(cloud.point.positions) == 0:
-        raise InputError(f"{path}: the map has no points")
-    if "normals" not in cloud.point:
-        raise InputError(f"{path}: the map has no normals (nx, ny, nz expected per point)")
-    pts = cloud.point.positions.numpy().astype(np.float64)
-    nrm = cloud.point.normals.numpy().astype(np.float64)
-    nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-12)
-    el = (cloud.point["element"].numpy().reshape(-1).astype(np.int32) if "element" in cloud.point
-          else np.full(len(pts), -1, dtype=np.int32))
-    stem = path.with_suffix("")
-    elements_path = stem.with_name(stem.name + ".elements.json")
-    elements = _read_elements(elements_path) if elements_path.is_file() else {}
-    mesh_path = stem.with_name(stem.name + ".mesh.ply")
-    mesh = None
-    if mesh_path.is_file():
-        v, f, fe = read_mesh_ply(mesh_path)
-        mesh = (v, f, fe if fe is not None else np.full(len(f), -1, dtype=np.int32))
-    return BimMap(pts, nrm, el, elements, mesh, str(path))
-
-
-def map_from_model(path, density_pts_m2: float = 100.0, storey: str | None = None) -> BimMap:
-    """Triangulate an IFC model (bim.model) and sample it into a map, with its element table."""
-    from ..bim.model import load_model
-
-    model = load_model(path)
-    v, f, fe = model.combined(storey)
-    elements = {e.index: ElementInfo(e.index, e.guid, e.ifc_class, e.storey, e.name) for e in model.elements}
-    return map_from_mesh(v, f, fe, elements, density_pts_m2, source=str(path))
+    return from_map_file(read_map_files(path), str(path))
 
 
 def write_map(path, bim_map: BimMap) -> None:
-    """MAP.ply (x y z nx ny nz element), MAP.elements.json and, with a mesh, MAP.mesh.ply (binary)."""
-    from ..fileio import write_json
+    """Write a map in the ``bim.mapfile`` format (it needs the mesh)."""
+    from ..bim.mapfile import write_map as write_map_files
+    from ..bim.sampling import BimMap as MapFile
 
-    path = Path(path)
-    n = len(bim_map.points)
-    rec = np.zeros(n, dtype=[("x", "<f8"), ("y", "<f8"), ("z", "<f8"), ("nx", "<f4"), ("ny", "<f4"),
-                             ("nz", "<f4"), ("element", "<i4")])
-    for k, name in enumerate(("x", "y", "z")):
-        rec[name] = bim_map.points[:, k]
-        rec["n" + name] = bim_map.normals[:, k]
-    rec["element"] = bim_map.element
-    header = ("ply\nformat binary_little_endian 1.0\n"
-              f"element vertex {n}\nproperty double x\nproperty double y\nproperty double z\n"
-              "property float nx\nproperty float ny\nproperty float nz\nproperty int element\nend_header\n")
-    with atomic_path(path, suffix=".ply") as tmp:
-        tmp.write_bytes(header.encode("ascii") + rec.tobytes())
-    stem = path.with_suffix("")
-    write_json(stem.with_name(stem.name + ".elements.json"),
-               {str(i): {"guid": e.guid, "ifc_class": e.ifc_class, "storey": e.storey, "name": e.name}
-                for i, e in bim_map.elements.items()})
-    if bim_map.mesh is not None:
-        v, f, fe = bim_map.mesh
-        vrec = np.asarray(v, dtype="<f8")
-        frec = np.zeros(len(f), dtype=[("n", "u1"), ("v", "<i4", (3,)), ("element", "<i4")])
-        frec["n"], frec["v"], frec["element"] = 3, f, fe
-        header = ("ply\nformat binary_little_endian 1.0\n"
-                  f"element vertex {len(v)}\nproperty double x\nproperty double y\nproperty double z\n"
-                  f"element face {len(f)}\nproperty list uchar int vertex_indices\nproperty int element\n"
-                  "end_header\n")
-        with atomic_path(stem.with_name(stem.name + ".mesh.ply"), suffix=".ply") as tmp:
-            tmp.write_bytes(header.encode("ascii") + vrec.tobytes() + frec.tobytes())
+    if bim_map.mesh is None:
+        raise InputError(f"{path}: a map file needs the BIM triangles (MAP.mesh.ply)")
+    v, f, fe = bim_map.mesh
+    elements = [{"index": e.index, "guid": e.guid, "ifc_class": e.ifc_class, "name": e.name,
+                 "storey": e.storey} for e in sorted(bim_map.elements.values(), key=lambda e: e.index)]
+    write_map_files(path, MapFile(bim_map.points, bim_map.normals, bim_map.element, elements, v,
+                                  np.asarray(f, np.int32), fe, source=bim_map.source))
+
+
+def map_from_model(path, density_pts_m2: float = 50.0, storey: str | None = None) -> BimMap:
+    """Triangulate an IFC model and sample it into a map (``bim.sampling.build_map``)."""
+    from ..bim.model import load_model
+    from ..bim.sampling import build_map
+
+    return from_map_file(build_map(load_model(path), storey, density_pts_m2), str(path))

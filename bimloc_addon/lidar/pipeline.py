@@ -111,7 +111,7 @@ def localize(bim_map: BimMap, scans, init_path=None, pairs_path=None, global_ini
             return
         pw = apply(T, scan.points)
         if collector is not None:
-            collector.add(report.index, pw)
+            collector.add(report.index, pw, T[:3, 3])
         if preview_points:
             preview[report.index] = pw[rng.choice(len(pw), min(preview_points, len(pw)), replace=False)]
 

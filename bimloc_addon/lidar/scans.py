@@ -119,9 +119,12 @@ def list_scan_folder(folder, rate_hz: float | None = None) -> list[tuple[float, 
     """(timestamp, file) pairs of a scan folder, in time order.
 
     ``scans.txt`` (``timestamp filename`` per line, ``#`` comments) wins; else files named by their
-    timestamp (``1690000000.123.pcd``); else numbered files (``000042.bin``) with ``rate_hz``.
+    timestamp (``1690000000.123.pcd``); else numbered files (``000042.bin``) with ``rate_hz``. ``folder``
+    may also be an index file itself (``DIR/scans_gap.txt``); its file names are relative to it.
     """
     folder = Path(folder)
+    if folder.is_file() and folder.suffix == ".txt":
+        return _read_scan_index(folder)
     if not folder.is_dir():
         raise InputError(f"{folder}: scan folder does not exist")
     index = folder / "scans.txt"
