@@ -24,6 +24,13 @@ def step_camera(ctx) -> dict:
             "DFOV implied by HFOV 47° (stated 61°)": f"{rep['fov_deg_from_first']['dfov']:.2f}°"}
 
 
+def step_synth(ctx) -> dict:
+    """The synthetic scenes later steps use: the small corridor (out/demo/scene) and the small CCTV scene."""
+    from .synth.demo_step import step_synth as run_step
+
+    return run_step(ctx)
+
+
 def step_objects(ctx) -> dict:
     """Detections of the CCTV scene placed on the BIM floor; the error table's totals."""
     from .mapping.demo_step import step_objects as run_step
@@ -47,6 +54,7 @@ def step_refine(ctx) -> dict:
 
 STEPS = [
     ("camera model", step_camera),
+    ("synthetic scenes", step_synth),
     ("objects from a fixed camera", step_objects),
     ("align a SLAM session to the BIM", step_align),
     ("refine keyframe poses against the BIM", step_refine),

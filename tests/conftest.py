@@ -34,6 +34,16 @@ def synth_corridor_small(tmp_path_factory) -> Path:
 
 
 @pytest.fixture(scope="session")
+def synth_cctv_small(tmp_path_factory) -> Path:
+    """``synth --preset cctv --small --seed 0`` (960x540, 4 frames) written once per test session (bpy)."""
+    from bimloc_addon.synth.cli import generate
+
+    out = tmp_path_factory.mktemp("synth_cctv_small")
+    generate("cctv", out, seed=0, small=True)
+    return out
+
+
+@pytest.fixture(scope="session")
 def addon():
     """The add-on enabled in the bpy module; returns its package module."""
     from bimloc_addon.blender_bridge import blender_layer
