@@ -41,6 +41,7 @@ from ..transforms import rotation_error_rad, rotvec_to_matrix
 from .segments import Segments
 
 FAR_WIDTHS = 10.0
+NOISE_FLOOR_PX = 0.25  # endpoint noise assumed at least: LSD measured 0.01-0.17 px on renders
 
 
 @dataclass(frozen=True)
@@ -48,28 +49,36 @@ class Thresholds:
     """When a frame's VPs are trusted. Defaults and why:
 
     - ``min_segments`` = 8: fewer segments than that of min_length_px (default 20 px) is a blank wall
-      or darkness; a rotation needs two directions with two non-parallel segments each plus margin.
-    - a direction is *supported* when it has ≥ ``min_vp_segments`` = 3 segments totalling
-      ≥ ``min_vp_length_px`` = 120 px and its direction is known to ``max_vp_sigma_deg`` = 2°
-      (1-sigma from the fit's covariance); two supported directions fix a rotation.
+      or darkness.
+    - the rotation is *determined* when at least two directions have ≥ ``min_direction_segments`` = 2
+      segments and the worst axis is known to ``max_rotation_sigma_deg`` (below). One direction leaves
+      the rotation about it free. One more segment would fix it, and on the synthetic corridors frames
+      with a lone segment on a second direction came to 0.12-0.16°, but among 40 lines of one direction
+      and 5 random ones, a lone outlier turned the frame 8.6° from its prior: two are required.
+    - a VP is *supported* (``quality`` "ok" needs all three, else "weak") when it has
+      ≥ ``min_vp_segments`` = 3 segments totalling ≥ ``min_vp_length_px`` = 120 px and its direction is
+      known to ``max_vp_sigma_deg`` = 2° (1-sigma from the fit's covariance).
     - ``max_outlier_fraction`` = 0.7: when more than 70% of the segment length fits none of the three
       directions, the frame is clutter (or not Manhattan) and the fit is not trusted. Measured: the best
       frame through 150 random segments holds 8-22% of their length by chance (20 trials, with and
       without a prior); the York Urban photos hold 53-93%.
     - ``max_prior_change_deg`` = 15°: with a prior, a correction larger than this means the segments
       locked onto another structure (rough poses are off by a few degrees, not tens).
-    - ``max_rotation_sigma_deg`` = 1°: the worst-determined axis of the rotation (1-sigma from the
-      Gauss-Newton information matrix) must be known to this; a single supported direction leaves the
-      rotation about it free.
+    - ``max_rotation_sigma_deg`` = 1.25°: the worst-determined axis of the rotation (1-sigma from the
+      Gauss-Newton information matrix with the pixel residuals' variance, floored at
+      ``NOISE_FLOOR_PX`` = 0.25 px, about twice the largest endpoint noise measured on renders) must be
+      known to this: the expected error of such an estimate (1.5 sigma ≈ 1.9°) stays below the smallest
+      rough error the correction is built for (2°).
     """
 
     min_segments: int = 8
+    min_direction_segments: int = 2
     min_vp_segments: int = 3
     min_vp_length_px: float = 120.0
     max_vp_sigma_deg: float = 2.0
     max_outlier_fraction: float = 0.7
     max_prior_change_deg: float = 15.0
-    max_rotation_sigma_deg: float = 1.0
+    max_rotation_sigma_deg: float = 1.25
 
 
 @dataclass
@@ -208,17 +217,20 @@ def _gn_step(J: np.ndarray, e: np.ndarray, w: np.ndarray) -> np.ndarray:
     return -np.linalg.solve(H + 1e-9 * max(np.trace(H), 1e-30) * np.eye(J.shape[1]), (J * w[:, None]).T @ e)
 
 
-def _sigma_deg(J: np.ndarray, e: np.ndarray, w: np.ndarray) -> float:
-    """Worst-axis 1-sigma (degrees) of a weighted least-squares fit: s² (JᵀWJ)⁻¹, s² = Σwe²/(n − p)."""
+def _sigma_deg(J: np.ndarray, e: np.ndarray, w: np.ndarray, floor_px: float = NOISE_FLOOR_PX) -> float:
+    """Worst-axis 1-sigma (degrees) of a weighted least-squares fit in pixel residuals: s² (JᵀWJ)⁻¹ with
+    s² = Σwe²/(n − p), but never below ``floor_px`` of endpoint noise on a segment of mean weight (so a
+    few lines that fit by chance, or exactly p of them, do not claim certainty); inf when rank-deficient."""
     p = J.shape[1]
     n = int((w > 0).sum())
-    if n <= p:
+    if n < p:
         return float("inf")
     H = (J * w[:, None]).T @ J
     ev = np.linalg.eigvalsh(H)
-    if ev[0] <= 1e-12 * max(ev[-1], 1e-300):
+    if ev[0] <= 1e-9 * max(ev[-1], 1e-300):
         return float("inf")
-    s2 = float((w * e * e).sum()) / (n - p)
+    s2 = float((w * e * e).sum()) / (n - p) if n > p else 0.0
+    s2 = max(s2, floor_px**2 * float(w[w > 0].mean()))
     return float(np.degrees(np.sqrt(s2 / ev[0])))
 
 
@@ -323,9 +335,10 @@ def _judge(res: ManhattanResult, segs: Segments, th: Thresholds, prior) -> None:
     reason = None
     if len(segs) < th.min_segments:
         reason = f"too few line segments ({len(segs)} < {th.min_segments}): blank wall or dark frame"
-    elif len(supported) < 2:
-        reason = (f"only {len(supported)} vanishing direction(s) supported by >= {th.min_vp_segments} "
-                  f"segments and {th.min_vp_length_px:.0f} px: rotation not determined (wall or corner view)")
+    elif sum(vp.n_segments >= th.min_direction_segments for vp in res.vps) < 2:
+        counts = "/".join(str(vp.n_segments) for vp in res.vps)
+        reason = (f"lines along fewer than two directions ({counts} segments per VP; >= "
+                  f"{th.min_direction_segments} needed on two): rotation not determined (wall, corner)")
     elif total_len > 0 and 1.0 - inlier_len / total_len > th.max_outlier_fraction:
         reason = (f"{100 * (1 - inlier_len / total_len):.0f}% of the segment length fits no Manhattan "
                   f"direction (> {100 * th.max_outlier_fraction:.0f}%): clutter")

@@ -78,11 +78,13 @@ _REMAP_CACHE: dict = {}
 
 
 def _undistort_maps(intr: Intrinsics):
+    """cv2.remap maps from the distorted image to ``intr.covering_pinhole()`` (which sees all of it, so
+    the periphery of a barrel-distorted image is kept), and that pinhole camera."""
     key = intr
     if key not in _REMAP_CACHE:
         import cv2
 
-        pin = intr.pinhole()
+        pin = intr.covering_pinhole(margin_px=2)
         u, v = np.meshgrid(np.arange(pin.width, dtype=np.float64), np.arange(pin.height, dtype=np.float64))
         xn = np.column_stack([(u.ravel() - pin.cx) / pin.fx, (v.ravel() - pin.cy) / pin.fy])
         src = (intr.distort_normalized(xn) * [intr.fx, intr.fy] + [intr.cx, intr.cy]).astype(np.float32)
@@ -90,7 +92,7 @@ def _undistort_maps(intr: Intrinsics):
         m1, m2 = cv2.convertMaps(src[:, 0].reshape(shape), src[:, 1].reshape(shape), cv2.CV_16SC2)
         if len(_REMAP_CACHE) > 8:
             _REMAP_CACHE.clear()
-        _REMAP_CACHE[key] = (m1, m2)
+        _REMAP_CACHE[key] = (m1, m2, pin)
     return _REMAP_CACHE[key]
 
 
@@ -138,7 +140,8 @@ def detect_segments(image, intr: Intrinsics, min_length_px: float = 20.0, undist
     direction: a ±0.5 px endpoint error on a 20 px segment is ±1.4°). ``undistort``: ``"points"``
     undistorts the LSD endpoints (exact while distorted lines stay straight over a segment: LSD cuts a
     bent line into pieces whose endpoints lie on it), ``"image"`` remaps the image into the pinhole camera
-    first (~1-2 ms; the interpolation blurs edges slightly), ``"auto"`` picks ``"image"`` when an
+    first (into ``intr.covering_pinhole()`` so no part of the image is lost; ~2 ms; the interpolation
+    blurs edges slightly), ``"auto"`` picks ``"image"`` when an
     image-spanning line bends by more than ``max_bend_px`` (``max_line_bend_px``). Measured on rendered
     tiled rooms at 640x480, f = 500 px, rotation error from a 2-5° prior, median (max) of 8 views:
     k1 = -0.05 (4 px bend): both ~0.03-0.08° (≤ 0.22°); k1 = -0.28 (37 px bend): long edges 0.07° (0.23°)
@@ -161,7 +164,7 @@ def detect_segments(image, intr: Intrinsics, min_length_px: float = 20.0, undist
         if mode == "auto":
             mode = "image" if max_line_bend_px(intr) > max_bend_px else "points"
     if mode == "image":
-        m1, m2 = _undistort_maps(intr)
+        m1, m2, cover = _undistort_maps(intr)
         gray = cv2.remap(gray, m1, m2, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
     flag = {"std": cv2.LSD_REFINE_STD, "adv": cv2.LSD_REFINE_ADV}.get(refine)
     if flag is None:
@@ -173,9 +176,17 @@ def detect_segments(image, intr: Intrinsics, min_length_px: float = 20.0, undist
     widths = widths.reshape(-1).astype(np.float64)
     nfa = np.full(len(lines), np.nan) if nfa is None else nfa.reshape(-1).astype(np.float64)
     if mode == "image":
-        px_pin = lines
-        px = intr.distort_normalized((lines.reshape(-1, 2) - [pin.cx, pin.cy]) / [pin.fx, pin.fy])
+        px_pin = lines - np.tile([cover.cx - pin.cx, cover.cy - pin.cy], 2)
+        px = intr.distort_normalized((px_pin.reshape(-1, 2) - [pin.cx, pin.cy]) / [pin.fx, pin.fy])
         px = (px * [intr.fx, intr.fy] + [intr.cx, intr.cy]).reshape(-1, 4)
+        # drop segments in the replicated border outside the recorded image (endpoints or midpoint)
+        mid = 0.5 * (px_pin[:, :2] + px_pin[:, 2:])
+        mid = intr.distort_normalized((mid - [pin.cx, pin.cy]) / [pin.fx, pin.fy]) * [intr.fx, intr.fy]
+        mid += [intr.cx, intr.cy]
+        pts = np.stack([px[:, :2], px[:, 2:], mid], axis=1)
+        inside = np.all((pts[..., 0] >= 1) & (pts[..., 0] <= intr.width - 2) & (pts[..., 1] >= 1)
+                        & (pts[..., 1] <= intr.height - 2), axis=1)
+        px, px_pin, widths, nfa = px[inside], px_pin[inside], widths[inside], nfa[inside]
     elif mode == "points":
         px = lines
         px_pin = intr.undistort_px(lines.reshape(-1, 2), pin).reshape(-1, 4)
