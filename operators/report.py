@@ -46,11 +46,54 @@ def record_project_states(scene, summary: dict, workflow_step: dict) -> None:
             state.set_step_state(scene, step, "done", figures, f"{s.get('label')}: {s.get('status')}")
 
 
+def _project_files(summary: dict) -> tuple[str | None, str | None, list[str]]:
+    """(first IFC model, first intrinsics file, TUM trajectories written) named by a project's steps."""
+    from ..bimloc_addon.report import is_tum_file
+
+    model = intrinsics = None
+    trajectories = []
+    for s in summary.get("steps", []):
+        argv = s.get("argv", [])
+        for flag, value in zip(argv, argv[1:], strict=False):
+            if flag == "--model" and value.lower().endswith(".ifc") and model is None:
+                model = value
+            if flag == "--intrinsics" and intrinsics is None:
+                intrinsics = value
+        trajectories += [o for o in s.get("outputs", []) if Path(o).is_file() and is_tum_file(Path(o))]
+    return model, intrinsics, trajectories
+
+
+def _import_results(scene, summary: dict) -> list[str]:
+    """Headless only: the project's model and the trajectories it wrote, through the import operators.
+    Returns what could not be imported (the .blend is saved either way)."""
+    model, intrinsics, trajectories = _project_files(summary)
+    if intrinsics:
+        scene.bimloc.intrinsics_path = intrinsics
+    problems = []
+    calls = ([("import_ifc", {"filepath": model, "modal": False})] if model else []) + [
+        ("import_trajectory", {"filepath": t}) for t in trajectories]
+    for name, kwargs in calls:
+        if not hasattr(bpy.types, f"BIMLOC_OT_{name}"):
+            problems.append(f"{name}: operator not available")
+            continue
+        try:
+            getattr(bpy.ops.bimloc, name)(**kwargs)
+        except RuntimeError as exc:  # the operator reported an error
+            problems.append(f"{name} {kwargs['filepath']}: {exc}")
+    return problems
+
+
 def save_project_blend(path, summary: dict, workflow_step: dict) -> Path:
-    """Record the project's step states in the current scene and save it as ``path`` (a copy)."""
+    """Record the project's step states in the current scene and save it as ``path`` (a copy).
+
+    Run headless (``python -m bimloc_addon run``, ``blender -b``), the project's IFC model and the
+    trajectories its steps wrote are imported first; from the sidebar the open scene is saved as it is.
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     scene = bpy.context.scene
+    if bpy.app.background:
+        summary["blend_problems"] = _import_results(scene, summary)
     record_project_states(scene, summary, workflow_step)
     scene.bimloc.project_path = summary.get("project", "")
     bpy.ops.wm.save_as_mainfile(filepath=str(path), copy=True)

@@ -53,7 +53,8 @@ def _load(path: Path):
         return None
 
 
-def _is_tum(path: Path) -> bool:
+def is_tum_file(path: Path) -> bool:
+    """Does the first data line of ``path`` have the 8 numbers of a TUM pose?"""
     try:
         with open(path, encoding="utf-8") as f:
             for line in f:
@@ -239,7 +240,7 @@ def _trajectories(rep: _Report) -> None:
 
     series = []
     for path in sorted(rep.root.rglob("*.txt")):
-        if rep.out in path.parents or len(series) >= MAX_TRAJECTORIES or not _is_tum(path):
+        if rep.out in path.parents or len(series) >= MAX_TRAJECTORIES or not is_tum_file(path):
             continue
         try:
             traj = read_tum(path)
@@ -279,7 +280,7 @@ def _scan_items(path: Path, data: dict) -> list[dict]:
     times = np.array([_number(s["timestamp"]) for s in scans])
     best, best_hits = None, 0
     for txt in sorted(path.parent.glob("*.txt")):
-        if not _is_tum(txt):
+        if not is_tum_file(txt):
             continue
         try:
             traj = read_tum(txt)
