@@ -45,6 +45,13 @@ def step_align(ctx) -> dict:
     return run_step(ctx)
 
 
+def step_vps(ctx) -> dict:
+    """Manhattan VPs of the corridor's keyframes from their rough poses (VPS.json per keyframe)."""
+    from .vp.detect_demo import step_vps as run_step
+
+    return run_step(ctx)
+
+
 def step_refine(ctx) -> dict:
     """The corridor's rough keyframe poses refined against the BIM (direct method, with depth)."""
     from .vp.refine_demo import step_refine as run_step
@@ -57,6 +64,7 @@ STEPS = [
     ("synthetic scenes", step_synth),
     ("objects from a fixed camera", step_objects),
     ("align a SLAM session to the BIM", step_align),
+    ("vanishing points of the keyframes", step_vps),
     ("refine keyframe poses against the BIM", step_refine),
 ]
 

@@ -1,0 +1,59 @@
+"""Demo step: Manhattan VPs of the small synthetic corridor's keyframes from their rough poses, written
+as VPS.json per keyframe (out/vps/), with the rotation error against the ground truth."""
+
+from __future__ import annotations
+
+import json
+import time
+
+import numpy as np
+
+
+def step_vps(ctx) -> dict:
+    import cv2
+
+    from ..bim.model import load_model
+    from ..fileio import write_json
+    from ..formats.intrinsics import read_intrinsics
+    from ..formats.trajectory import read_tum
+    from ..synth.cli import generate
+    from ..transforms import rotation_error_rad
+    from .bim_directions import dominant_directions
+    from .detect_cli import result_to_json
+    from .manhattan import estimate_from_pose, rotation_wc_from_manhattan
+    from .segments import detect_segments
+
+    scene = ctx.get("synth_corridor_small")
+    if scene is None:
+        scene = ctx["out"] / "synth_corridor_small"
+        generate("corridor", scene, seed=ctx.get("seed", 0), small=True)
+        ctx["synth_corridor_small"] = scene
+    out = ctx["out"] / "vps"
+    intr = read_intrinsics(scene / "intrinsics.json")
+    gt, rough = read_tum(scene / "poses_gt.txt"), read_tum(scene / "poses_rough.txt")
+    v, f, _ = load_model(scene / "model.ifc").combined()
+    M = dominant_directions(v, f)
+    before, after, ms, quality = [], [], [], {"ok": 0, "weak": 0, "flagged": 0}
+    for i, kf in enumerate(json.loads((scene / "manifest.json").read_text())["keyframes"]):
+        img = cv2.imread(str(scene / kf["rgb"]), cv2.IMREAD_GRAYSCALE)
+        t0 = time.perf_counter()
+        segs = detect_segments(img, intr)
+        t1 = time.perf_counter()
+        res = estimate_from_pose(segs, rough.poses[i][:3, :3], M)
+        t2 = time.perf_counter()
+        ms.append(1000 * (t2 - t0))
+        quality[res.quality] += 1
+        write_json(out / f"{kf['timestamp']:.6f}.json", result_to_json(res, {"lines": 1000 * (t1 - t0),
+                                                                            "vps": 1000 * (t2 - t1)}))
+        if not res.flagged:
+            R_gt = gt.poses[i][:3, :3]
+            R_est = rotation_wc_from_manhattan(res.R_cam_from_manhattan, M)
+            before.append(np.degrees(rotation_error_rad(rough.poses[i][:3, :3], R_gt)))
+            after.append(np.degrees(rotation_error_rad(R_est, R_gt)))
+    heading = np.degrees(np.arctan2(M[1, 0], M[0, 0]))
+    return {"BIM dominant directions": f"heading {heading:.2f}°, vertical tilt "
+                                       f"{np.degrees(np.arccos(min(1.0, M[2, 2]))):.3f}°",
+            "keyframes ok / weak / flagged": f"{quality['ok']} / {quality['weak']} / {quality['flagged']}",
+            "rotation error, rough → VPs (median)": (f"{np.median(before):.2f}° → {np.median(after):.3f}°"
+                                                     if after else "no keyframe accepted"),
+            "lines + VPs per keyframe (median)": f"{np.median(ms):.1f} ms"}
