@@ -50,13 +50,12 @@ STATE_FILE = "PROJECT.json"
 NOT_STEPS = {"run"}
 # Which sidebar step a command's success is recorded under in the saved .blend.
 WORKFLOW_STEP = {
-    "import-ifc": "model",
     "camera-info": "capture",
     "align": "align",
     "render-keyframes": "keyframes",
-    "refine-poses": "refine",
+    "refine": "refine",
     "detect-vps": "refine",
-    "track-lidar": "lidar",
+    "localize-lidar": "lidar",
     "place-objects": "objects",
 }
 

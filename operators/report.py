@@ -80,6 +80,9 @@ def _import_results(scene, summary: dict) -> list[str]:
             getattr(bpy.ops.bimloc, name)(**kwargs)
         except RuntimeError as exc:  # the operator reported an error
             problems.append(f"{name} {kwargs['filepath']}: {exc}")
+            continue
+        if name == "import_ifc" and state.get_step_state(scene, "model")[0] == "not_run":
+            state.set_step_state(scene, "model", "done", {}, f"imported {Path(model).name}")
     return problems
 
 
