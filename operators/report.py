@@ -18,7 +18,7 @@ from ..panels import state
 
 
 def _figures_of(outputs: list[str]) -> dict:
-    """Top-level numbers of the first JSON output (RESULT.json, REPORT.json, ...): the step's figures."""
+    """Top-level (and ``summary``) numbers of the first JSON output (RESULT.json, REPORT.json, ...)."""
     for out in outputs:
         p = Path(out)
         if p.suffix == ".json" and p.is_file():
@@ -27,8 +27,9 @@ def _figures_of(outputs: list[str]) -> dict:
             except ValueError:
                 continue
             if isinstance(data, dict):
+                table = {**data, **data["summary"]} if isinstance(data.get("summary"), dict) else data
                 return {
-                    k: v for k, v in data.items() if isinstance(v, int | float) and not isinstance(v, bool)
+                    k: v for k, v in table.items() if isinstance(v, int | float) and not isinstance(v, bool)
                 }
     return {}
 
@@ -71,7 +72,8 @@ def _import_results(scene, summary: dict) -> list[str]:
         scene.bimloc.intrinsics_path = intrinsics
     problems = []
     calls = ([("import_ifc", {"filepath": model, "modal": False})] if model else []) + [
-        ("import_trajectory", {"filepath": t}) for t in trajectories]
+        ("import_trajectory", {"filepath": t}) for t in trajectories
+    ]
     for name, kwargs in calls:
         if not hasattr(bpy.types, f"BIMLOC_OT_{name}"):
             problems.append(f"{name}: operator not available")
@@ -192,8 +194,9 @@ class BIMLOC_OT_run_project(bpy.types.Operator):
     def _finished(self, context) -> set:
         summary = self._run.summary
         ran = sum(s["status"] == "ran" for s in summary["steps"])
-        self.report({"INFO"}, f"project {summary['name']}: {ran} steps ran, "
-                              f"{len(summary['steps']) - ran} up to date")
+        self.report(
+            {"INFO"}, f"project {summary['name']}: {ran} steps ran, {len(summary['steps']) - ran} up to date"
+        )
         return {"FINISHED"}
 
     def execute(self, context):
