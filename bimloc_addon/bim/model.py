@@ -166,16 +166,24 @@ def open_ifc(path):
     return f
 
 
-def has_body(product) -> bool:
-    """True when the product has a shape representation in a 'Model' context with a body identifier."""
+def has_body(product, cache: dict | None = None) -> bool:
+    """True when the product has a shape representation in a 'Model' context with a body identifier.
+    ``cache`` (representation id -> bool) saves work when products share representations."""
     shape = getattr(product, "Representation", None)
     if shape is None or not shape.is_a("IfcProductDefinitionShape"):
         return False
     for rep in shape.Representations or ():
-        ctx = rep.ContextOfItems
-        ctx_type = getattr(ctx, "ContextType", None) or getattr(getattr(ctx, "ParentContext", None),
-                                                                 "ContextType", None)
-        if ctx_type == "Model" and rep.RepresentationIdentifier in BODY_IDENTIFIERS and rep.Items:
+        key = rep.id()
+        found = cache.get(key) if cache is not None else None
+        if found is None:
+            ctx = rep.ContextOfItems
+            ctx_type = getattr(ctx, "ContextType", None) or getattr(getattr(ctx, "ParentContext", None),
+                                                                     "ContextType", None)
+            found = ctx_type == "Model" and rep.RepresentationIdentifier in BODY_IDENTIFIERS \
+                and bool(rep.Items)
+            if cache is not None:
+                cache[key] = found
+        if found:
             return True
     return False
 
@@ -200,7 +208,10 @@ def list_storeys(f) -> list[tuple[str, float]]:
 
 
 class SpatialIndex:
-    """Spatial structure of a file: each product's collection-level container and storey name."""
+    """Spatial structure of a file: each product's collection-level container and storey name.
+
+    Containment and aggregation are read once from the relationship entities (one pass over
+    IfcRelContainedInSpatialStructure and IfcRelAggregates), not per product."""
 
     def __init__(self, f):
         import ifcopenshell.util.unit as uu
@@ -209,17 +220,24 @@ class SpatialIndex:
         self.scale = uu.calculate_unit_scale(f)
         self.nodes: dict[str, SpatialNode] = {}
         self._node_of: dict[int, str | None] = {}
+        self._container: dict[int, object] = {}  # element id -> spatial structure element
+        self._aggregate: dict[int, object] = {}  # part id -> whole
+        for rel in f.by_type("IfcRelContainedInSpatialStructure"):
+            for e in rel.RelatedElements or ():
+                self._container.setdefault(e.id(), rel.RelatingStructure)
+        for rel in f.by_type("IfcRelAggregates"):
+            for e in rel.RelatedObjects or ():
+                self._aggregate.setdefault(e.id(), rel.RelatingObject)
 
     def node_for(self, spatial) -> str | None:
         """GlobalId of the collection-level node for a spatial element (IfcSpace -> its storey)."""
-        import ifcopenshell.util.element as ue
-
         if spatial is None:
             return None
         key = spatial.id()
         if key in self._node_of:
             return self._node_of[key]
-        parent = ue.get_aggregate(spatial) or ue.get_container(spatial)
+        self._node_of[key] = None  # guards against cycles in broken files
+        parent = self._aggregate.get(key) or self._container.get(key)
         parent_guid = self.node_for(parent) if parent is not None and parent.id() != key else None
         if any(spatial.is_a(c) for c in COLLECTION_CLASSES):
             elev = getattr(spatial, "Elevation", None) if spatial.is_a("IfcBuildingStorey") else None
@@ -234,15 +252,13 @@ class SpatialIndex:
 
     def container_of(self, product) -> str | None:
         """The product's nearest collection-level node (through containment and aggregation)."""
-        import ifcopenshell.util.element as ue
-
         x, seen = product, set()
         while x is not None and x.id() not in seen:
             seen.add(x.id())
-            c = ue.get_container(x)
+            c = self._container.get(x.id())
             if c is not None:
                 return self.node_for(c)
-            agg = ue.get_aggregate(x)
+            agg = self._aggregate.get(x.id())
             if agg is not None and (agg.is_a("IfcSpatialStructureElement") or agg.is_a("IfcSpatialElement")
                                     or agg.is_a("IfcProject")):
                 return self.node_for(agg)
@@ -369,12 +385,14 @@ class ModelLoader:
         self.threads = threads or multiprocessing.cpu_count()
         exclude = tuple(exclude_classes or ())
         index = SpatialIndex(self.f)
-        products, without_body = [], []
+        self._info: dict[int, tuple[str, str]] = {}  # product id -> (IFC class, name)
+        products, without_body, body_cache = [], [], {}
         for p in self.f.by_type("IfcProduct"):
             if getattr(p, "Representation", None) is None or any(p.is_a(c) for c in exclude):
                 continue
-            if has_body(p):
+            if has_body(p, body_cache):
                 products.append(p)
+                self._info[p.id()] = (p.is_a(), p.Name or "")
             else:
                 without_body.append({"guid": p.GlobalId, "ifc_class": p.is_a(), "name": p.Name or "",
                                      "representations": [r.RepresentationIdentifier for r in
@@ -480,10 +498,10 @@ class ModelLoader:
         verts, faces, mat_ids = cached
         if not len(faces):
             return
-        product = self.f.by_id(shape.id)
+        ifc_class, name = self._info[shape.id]
         M = np.asarray(shape.transformation.matrix, dtype=np.float64).reshape(4, 4).T
-        el = Element(len(self.model.meshes), shape.guid, product.is_a(), product.Name or "",
-                     self.storey.get(shape.id), shape.id, self.container.get(shape.id))
+        el = Element(len(self.model.meshes), shape.guid, ifc_class, name, self.storey.get(shape.id), shape.id,
+                     self.container.get(shape.id))
         self.model.meshes.append(ElementMesh(el, verts, faces, M, _representation_key(gid), mat_ids, gid))
         self._done.add(shape.id)
 
