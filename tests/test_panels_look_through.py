@@ -88,3 +88,19 @@ def test_no_keyframes_is_a_warning_not_a_crash(bpy_scene):
 
     assert bpy.ops.bimloc.look_through(offset=1) == {"CANCELLED"}
     assert bpy.ops.bimloc.color_cameras_by_error() == {"CANCELLED"}
+
+
+def test_opacity_and_vp_switch_apply_at_once(keyframes, bpy_scene, tmp_path):
+    import bpy
+    import cv2
+
+    overlay = tmp_path / "vps.png"
+    cv2.imwrite(str(overlay), np.zeros((INTR.height, INTR.width, 4), np.uint8))
+    keyframes[0]["bimloc_vp_overlay"] = str(overlay)
+    bpy_scene.bimloc.show_vp_overlay = True
+    bpy.ops.bimloc.look_through(offset=1)
+    slots = {bg.image["bimloc_slot"]: bg for bg in keyframes[0].data.background_images}
+    assert set(slots) == {"bimloc_photo", "bimloc_vp"} and slots["bimloc_vp"].show_background_image
+    bpy_scene.bimloc.background_alpha = 0.2
+    bpy_scene.bimloc.show_vp_overlay = False
+    assert slots["bimloc_photo"].alpha == pytest.approx(0.2) and not slots["bimloc_vp"].show_background_image
