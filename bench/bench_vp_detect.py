@@ -1,4 +1,4 @@
-"""Vanishing-point detection: York Urban (10 photos with ground truth) and rendered tiled rooms.
+"""Vanishing-point detection: synthetic corridors, York Urban (10 photos with ground truth), tiled rooms.
 
 York Urban (../shared/data/vanishing_points/yud_dev): per-VP angular error (|cos|, best one-to-one
 matching) of the prior-free estimate from our LSD segments, against the labelled VPs (``vp``, not
@@ -6,7 +6,8 @@ exactly orthogonal) and their orthogonalised set (``vp_orthogonal``), the same e
 dataset's hand-labelled segments (LinesAndVP.mat: an upper bound for the estimator), and the local
 search from the orthogonal ground truth turned by 2–5°. Rendered tiled rooms (640x480, f = 500 px,
 pinhole, mild and strong barrel distortion): rotation error from a 2–5° prior. Times per image: LSD
-(lines) and VP estimation (vps), median.
+(lines) and VP estimation (vps), median CPU time. Synthetic corridors (bench_refine's cached
+``synth --preset corridor --small`` sequences): rotation error from the rough poses against poses_gt.txt.
 """
 
 from __future__ import annotations
@@ -124,14 +125,14 @@ def bench_yud() -> dict:
     for _name, img, gt, gt_o, lines in yud_images():
         t_lines = []
         for _ in range(3):
-            t0 = time.perf_counter()
+            t0 = time.process_time()
             segs = detect_segments(img, intr)
-            t_lines.append(time.perf_counter() - t0)
+            t_lines.append(time.process_time() - t0)
         t_vps = []
         for _ in range(3):
-            t0 = time.perf_counter()
+            t0 = time.process_time()
             res = estimate_prior_free(segs)
-            t_vps.append(time.perf_counter() - t0)
+            t_vps.append(time.process_time() - t0)
         rows["flagged"] += int(res.flagged)
         rows["t_lines"].append(1000 * np.median(t_lines))
         rows["t_vps"].append(1000 * np.median(t_vps))
@@ -141,9 +142,9 @@ def bench_yud() -> dict:
         rows["hand"] += vp_errors_deg(hand.R_cam_from_manhattan, gt).tolist()
         rows["hand_orth"] += vp_errors_deg(hand.R_cam_from_manhattan, gt_o).tolist()
         R_gt = gt_o * np.sign(np.linalg.det(gt_o))
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         local = estimate_with_prior(segs, perturb(R_gt, rng))
-        rows["t_prior"].append(1000 * (time.perf_counter() - t0))
+        rows["t_prior"].append(1000 * (time.process_time() - t0))
         rows["prior"] += vp_errors_deg(local.R_cam_from_manhattan, gt_o).tolist()
     return rows
 
@@ -164,11 +165,11 @@ def bench_rooms(n_views: int = 12) -> dict:
             for i in range(n_views):
                 T_wc = random_room_pose(rng)
                 img = room_image(intr, T_wc, tile_m=tile_m, seed=i)
-                t0 = time.perf_counter()
+                t0 = time.process_time()
                 segs = detect_segments(img, intr)
-                t1 = time.perf_counter()
+                t1 = time.process_time()
                 res = estimate_from_pose(segs, perturb(T_wc[:3, :3], rng))
-                t2 = time.perf_counter()
+                t2 = time.process_time()
                 flagged += int(res.flagged)
                 err.append(np.degrees(rotation_error_rad(res.R_cam_from_manhattan.T, T_wc[:3, :3])))
                 t_lines.append(1000 * (t1 - t0))
@@ -180,9 +181,72 @@ def bench_rooms(n_views: int = 12) -> dict:
     return out
 
 
+def bench_corridors(seeds=(0, 1, 2)) -> dict:
+    """The detector on the synthetic corridor keyframes (``synth --preset corridor --small``, cached by
+    bench_refine), rough pose as prior, the BIM's directions from model.ifc."""
+    import json
+
+    import cv2
+
+    from bench.bench_refine import sequence
+    from bimloc_addon.bim.model import load_model
+    from bimloc_addon.formats.intrinsics import read_intrinsics
+    from bimloc_addon.formats.trajectory import read_tum
+    from bimloc_addon.transforms import rotation_error_rad
+    from bimloc_addon.vp import detect_segments, estimate_from_pose, rotation_wc_from_manhattan
+    from bimloc_addon.vp.bim_directions import dominant_directions
+
+    err, rough_err, t_lines, t_vps = [], [], [], []
+    counts = {"frames": 0, "degenerate": 0, "flagged": 0, "flagged_degenerate": 0, "worse": 0}
+    for seed in seeds:
+        d = sequence(seed)
+        intr = read_intrinsics(d / "intrinsics.json")
+        gt, rough = read_tum(d / "poses_gt.txt"), read_tum(d / "poses_rough.txt")
+        v, f, _ = load_model(d / "model.ifc").combined()
+        M = dominant_directions(v, f)
+        for i, kf in enumerate(json.loads((d / "manifest.json").read_text())["keyframes"]):
+            img = cv2.imread(str(d / kf["rgb"]), cv2.IMREAD_GRAYSCALE)
+            t0 = time.process_time()
+            segs = detect_segments(img, intr)
+            t1 = time.process_time()
+            res = estimate_from_pose(segs, rough.poses[i][:3, :3], M)
+            t2 = time.process_time()
+            t_lines.append(1000 * (t1 - t0))
+            t_vps.append(1000 * (t2 - t1))
+            R = rotation_wc_from_manhattan(res.R_cam_from_manhattan, M)
+            e = np.degrees(rotation_error_rad(R, gt.poses[i][:3, :3]))
+            e0 = np.degrees(rotation_error_rad(rough.poses[i][:3, :3], gt.poses[i][:3, :3]))
+            degenerate = bool(kf.get("degenerate"))
+            counts["frames"] += 1
+            counts["degenerate"] += degenerate
+            counts["flagged"] += res.flagged
+            counts["flagged_degenerate"] += res.flagged and degenerate
+            counts["worse"] += e > e0 + 1e-9
+            if not res.flagged:
+                err.append(e)
+                rough_err.append(e0)
+    return {"err_deg": _stats(err), "rough_err_deg": _stats(rough_err), "ms_lines": float(np.median(t_lines)),
+            "ms_vps": float(np.median(t_vps)), **counts, "seeds": list(seeds)}
+
+
 def main():
     data: dict = {}
     lines = []
+    c = bench_corridors()
+    data["corridors"] = c
+    e = c["err_deg"]
+    rough_median = c["rough_err_deg"]["median"]
+    lines += [f"Synthetic corridor keyframes (`synth --preset corridor --small`, seeds {c['seeds']}, "
+              "640×480, Blender renders with lens distortion), rough pose (2–5°) as prior, directions from "
+              "model.ifc:", "",
+              "| frames | degenerate (built) | flagged | of them degenerate | accepted: median | p90 | max "
+              "| rough median | worse than rough | ms lines | ms VPs |",
+              "|---|---|---|---|---|---|---|---|---|---|---|",
+              f"| {c['frames']} | {c['degenerate']} | {c['flagged']} | {c['flagged_degenerate']} | "
+              f"{e['median']:.3f}° | {e['p90']:.3f}° | {e['max']:.3f}° | {rough_median:.2f}° | "
+              f"{c['worse']} | {c['ms_lines']:.1f} | {c['ms_vps']:.1f} |", "",
+              "Flagged frames keep their rough pose; the non-degenerate ones among them see lines along one "
+              "direction only (a wall with a door or pilaster edge).", ""]
     if YUD.is_dir():
         y = bench_yud()
         data["york_urban"] = {k: (_stats(v) if isinstance(v, list) else v) for k, v in y.items()}
@@ -212,9 +276,11 @@ def main():
                      f"{r['flagged']} | {r['ms_lines']:.1f} | {r['ms_vps']:.1f} |")
     import os
 
-    lines += ["", f"Times are medians on this machine (load average {os.getloadavg()[0]:.1f} when the run "
-              "ended; the machine is shared, so they are upper bounds)."]
-    write_section("vp_detect", "Vanishing points: York Urban and rendered rooms", "\n".join(lines), data)
+    lines += ["", "Times: median CPU time of this process per image (`time.process_time`), since "
+              f"the machine is shared (load average {os.getloadavg()[0]:.1f} on 2 cores when the run ended): "
+              "wall time on an idle machine is about the same, under load it is longer."]
+    title = "Vanishing points: corridors, York Urban, rendered rooms"
+    write_section("vp_detect", title, "\n".join(lines), data)
     print("\n".join(lines))
 
 
