@@ -100,7 +100,7 @@ def test_depth_icp_recovers_translation(refiner):
     assert len(depth_points(depth_mm, INTR)) > 1000
     T_r = perturb(T_gt, rng)
     res = refiner.refine(shaded_image(view), T_r, depth=depth_mm)
-    assert res.stages["depth_icp"]["accepted"]
+    assert res.stages["translation"]["chosen"].startswith("depth_icp")
     assert errors(T_gt, res.T_refined)[1] < 0.03
 
 

@@ -189,26 +189,9 @@ class Refiner:
             res.stages["rotation"] = {"accepted": False, "cost_before": cost0, "cost_after": cost1,
                                       "why": f"segment cost would rise {cost0:.3f} -> {cost1:.3f}"}
         res.ms["rotation"] = 1e3 * (time.perf_counter() - t0)
-        # (2a) translation from depth
-        icp_rms = None
-        if depth is not None and partial is None:
-            t0 = time.perf_counter()
-            pts = depth_points(depth, self.intr, depth_scale)
-            fit = align_depth(self.scene, pts, T)
-            ok = fit.rms_after_m < fit.rms_before_m
-            res.stages["depth_icp"] = {"accepted": bool(ok), "rms_before_m": fit.rms_before_m,
-                                       "rms_after_m": fit.rms_after_m, "n_points": fit.n_points,
-                                       "why": f"point-to-plane RMS {fit.rms_before_m:.4f} -> "
-                                              f"{fit.rms_after_m:.4f} m"}
-            if ok:
-                T = fit.T_wc
-                icp_rms = fit.rms_after_m
-            res.ms["depth_icp"] = 1e3 * (time.perf_counter() - t0)
-        # (2b) translation from edges (needs the whole rotation)
+        # (2) translation, rotation held: from the edges and, with depth, by ICP; judged by both cues
         if partial is None:
-            t0 = time.perf_counter()
-            T = self._edge_stage(segs, key, T, res, depth, depth_scale, icp_rms)
-            res.ms["edges"] = 1e3 * (time.perf_counter() - t0)
+            T = self._translation(segs, key, T, res, depth, depth_scale)
         res.T_refined = T
         res.agreement_after = agreement(key, T, self.M, self.pin)
         return res
@@ -235,22 +218,62 @@ class Refiner:
             return None
         return rotvec_to_matrix(axis / s * angle) @ prior
 
-    def _edge_stage(self, segs, key, T, res, depth, depth_scale, icp_rms):
-        maps = line_maps(segs, key.assignment)
-        view = self.scene.render(self.pin, T, outputs=())
-        pe = self.edges.view_edges(self.pin, T, view, step_px=4.0)
+    def _edges(self, maps, T):
+        """Edge alignment from T; when that moved the camera, what it sees changed: align again with the
+        edges visible there, from both T and the first result, and keep the lower cost."""
+        pe = self._visible_edges(T)
         fit = align_edges(maps, self.edge_axes, pe, self.pin, T)
-        # judged on the same samples (visibility from the starting pose) at both poses
-        before, n_before = edge_cost(maps, self.edge_axes, pe, self.pin, T)
-        after, n_after = edge_cost(maps, self.edge_axes, pe, self.pin, fit.T_wc)
-        ok = after < before and n_after >= 0.5 * n_before
-        why = f"edge cost {before:.2f} -> {after:.2f} px ({n_before} -> {n_after} matched samples)"
-        if ok and icp_rms is not None:
-            rms = depth_rms(self.scene, depth_points(depth, self.intr, depth_scale), fit.T_wc)
-            if rms > 1.2 * icp_rms + 0.005:
-                ok, why = False, why + f"; depth RMS would rise {icp_rms:.4f} -> {rms:.4f} m"
-        res.stages["edges"] = {"accepted": bool(ok), "cost_before_px": before, "cost_after_px": after,
-                               "n_samples": len(pe), "why": why,
-                               "free_direction": None if fit.weak_direction is None
-                               else fit.weak_direction.tolist()}
-        return fit.T_wc if ok else T
+        if np.linalg.norm(fit.T_wc[:3, 3] - T[:3, 3]) > 0.02:
+            pe1 = self._visible_edges(fit.T_wc)
+            fits = [align_edges(maps, self.edge_axes, pe1, self.pin, start) for start in (T, fit.T_wc)]
+            fit = min(fits, key=lambda f: f.cost_after)
+        return fit
+
+    def _visible_edges(self, T):
+        return self.edges.view_edges(self.pin, T, self.scene.render(self.pin, T, outputs=()), step_px=4.0)
+
+    def _edge_cost(self, maps, T) -> tuple[float, int]:
+        """Edge cost at T with the edges visible from T."""
+        return edge_cost(maps, self.edge_axes, self._visible_edges(T), self.pin, T)
+
+    def _translation(self, segs, key, T, res, depth, depth_scale):
+        """Candidates: the rough translation, the edge fit, the depth fit and the edge fit started from the
+        depth fit. One is kept only when it raises neither residual (edge cost with its own visibility;
+        depth RMS) above the rough translation's; among those the lowest sum of both relative residuals
+        wins. Without depth only the edges decide."""
+        t0 = time.perf_counter()
+        maps = line_maps(segs, key.assignment)
+        cands = {"rough": T}
+        cands["edges"] = self._edges(maps, T).T_wc
+        pts = None
+        if depth is not None:
+            pts = depth_points(depth, self.intr, depth_scale)
+            fit = align_depth(self.scene, pts, T)
+            cands["depth_icp"] = fit.T_wc
+            cands["depth_icp+edges"] = self._edges(maps, fit.T_wc).T_wc
+        scores = {}
+        for name, C in cands.items():
+            e, n = self._edge_cost(maps, C)
+            scores[name] = {"edge_cost_px": e, "n_matched": n,
+                            "depth_rms_m": depth_rms(self.scene, pts, C) if pts is not None else None}
+        base = scores["rough"]
+        best, best_score = "rough", 2.0 if pts is not None else 1.0
+        for name, sc in scores.items():
+            worse_edges = (sc["edge_cost_px"] >= base["edge_cost_px"]
+                           or sc["n_matched"] < 0.5 * base["n_matched"])
+            if name == "rough" or worse_edges:
+                continue
+            total = sc["edge_cost_px"] / max(base["edge_cost_px"], 1e-9)
+            if pts is not None:
+                if sc["depth_rms_m"] > base["depth_rms_m"]:
+                    continue
+                total += sc["depth_rms_m"] / max(base["depth_rms_m"], 1e-9)
+            if total < best_score:
+                best, best_score = name, total
+        why = ", ".join(f"{n}: {sc['edge_cost_px']:.2f} px"
+                        + (f" / {sc['depth_rms_m']:.4f} m" if pts is not None else "")
+                        for n, sc in scores.items())
+        res.stages["translation"] = {"accepted": best != "rough", "chosen": best, "candidates": scores,
+                                     "why": f"kept {best} ({why})"}
+        res.ms["translation"] = 1e3 * (time.perf_counter() - t0)
+        return cands[best]
