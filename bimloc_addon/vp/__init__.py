@@ -5,8 +5,14 @@ endpoints are given both as measured (distorted) pixels and as pixels of the pin
 ``intr.pinhole()``; directions and great-circle normals are unit vectors in the camera frame.
 ``R_cam_from_manhattan`` has the dominant directions seen from the camera as columns; with a
 camera-to-world rotation R_wc and world directions M (columns), R_cam_from_manhattan = R_wc.T @ M.
+
+Modules: ``segments`` (LSD, undistortion, great-circle normals), ``manhattan`` (VPs/VLs with or without
+a prior, quality flags), ``bim_directions`` (the model's dominant directions, analytic VPs),
+``detect_cli`` (``detect-vps``), ``detect_demo`` (demo step); ``refine*``/``seed``/``translation``/
+``overlay`` correct poses on top of them.
 """
 
+from .bim_directions import dominant_directions, predicted_vps
 from .manhattan import (
     ManhattanResult,
     Thresholds,
@@ -23,5 +29,6 @@ from .manhattan import (
 from .segments import Segments, detect_segments, segments_from_endpoints
 
 __all__ = ["ManhattanResult", "Segments", "Thresholds", "VanishingLine", "VanishingPoint", "detect_segments",
-           "estimate_from_pose", "estimate_prior_free", "estimate_with_prior", "refine_rotation",
-           "rotation_wc_from_manhattan", "segments_from_endpoints", "vanishing_line", "vp_pixel"]
+           "dominant_directions", "estimate_from_pose", "estimate_prior_free", "estimate_with_prior",
+           "predicted_vps", "refine_rotation", "rotation_wc_from_manhattan", "segments_from_endpoints",
+           "vanishing_line", "vp_pixel"]
