@@ -31,6 +31,13 @@ def step_synth(ctx) -> dict:
     return run_step(ctx)
 
 
+def step_bim(ctx) -> dict:
+    """The corridor's IFC imported into out/demo/model.blend (batch path) and sampled into its map."""
+    from .bim.demo_step import step_bim as run_step
+
+    return run_step(ctx)
+
+
 def step_objects(ctx) -> dict:
     """Detections of the CCTV scene placed on the BIM floor; the error table's totals."""
     from .mapping.demo_step import step_objects as run_step
@@ -62,6 +69,7 @@ def step_refine(ctx) -> dict:
 STEPS = [
     ("camera model", step_camera),
     ("synthetic scenes", step_synth),
+    ("BIM into Blender and the localization map", step_bim),
     ("objects from a fixed camera", step_objects),
     ("align a SLAM session to the BIM", step_align),
     ("vanishing points of the keyframes", step_vps),

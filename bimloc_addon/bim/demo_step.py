@@ -1,0 +1,32 @@
+"""The demo's BIM step: the corridor's model.ifc imported through the batch path into out/demo/model.blend
+(with its report) and sampled into the localization map out/demo/map/MAP.ply (``ctx["bim_map"]``)."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+
+def step_bim(ctx) -> dict:
+    from ..blender_bridge import blender_layer
+    from ..fileio import write_json
+    from .map_cli import make_map
+    from .model import DEFAULT_EXCLUDE
+
+    out = Path(ctx["out"])
+    ifc = Path(ctx["synth_corridor_small"]) / "model.ifc"
+    t0 = time.perf_counter()
+    report = blender_layer().operators.import_ifc.import_to_blend(ifc, out / "model.blend", DEFAULT_EXCLUDE)
+    write_json(out / "model.import.json", report)
+    t_import = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    summary = make_map(ifc, out / "map" / "MAP.ply", progress=ctx.get("progress"))
+    ctx["bim_map"] = out / "map" / "MAP.ply"
+    t_map = time.perf_counter() - t0
+    return {
+        "import (out/demo/model.blend)": f"{report['objects_created']} objects of "
+        f"{report['products_with_body']} body products, {report['meshes']} meshes, "
+        f"{report['materials']} materials, {len(report['failures'])} failed, {t_import:.1f} s",
+        "map (out/demo/map/MAP.ply)": f"{summary['points']} points on {summary['elements']} elements at "
+        f"100/m², {summary['points_dropped_hidden']} hidden samples dropped, {t_map:.1f} s",
+    }
