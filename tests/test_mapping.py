@@ -610,3 +610,30 @@ def test_background_reader_gives_the_same_results_and_never_blocks(tmp_path):
     )
     with pytest.raises(InputError, match="frame 0: the model failed"):
         bad.step()
+
+
+@pytest.mark.parametrize("distorted", [False, True], ids=["pinhole", "distorted"])
+def test_boxes_cut_by_the_side_borders_still_place_their_objects(distorted):
+    """A person half out of the picture: the box's other side and bottom still give the position."""
+    intr, T = cctv_camera(distorted, yaw_deg=0.0)
+    # At 3.5, 4.5 and 6 m: the people whose boxes reach 30 % of their width past the left / right border.
+    xy = []
+    for x in (3.5, 4.5, 6.0):
+        ys = np.linspace(-4.0, 4.0, 1601)
+        b = footprint_boxes(intr, T, np.column_stack([np.full_like(ys, x), ys]), 0.0, PERSON, samples=90)
+        w = b[:, 2] - b[:, 0]
+        xy.append((x, ys[np.argmin(np.abs(b[:, 0] + 0.3 * w))]))
+        xy.append((x, ys[np.argmin(np.abs(b[:, 2] - intr.width - 0.3 * w))]))
+    xy = np.array(xy)
+    full = footprint_boxes(intr, T, xy, 0.0, PERSON)
+    cut = full.copy()
+    cut[:, [0, 2]] = np.clip(cut[:, [0, 2]], 0.0, intr.width)
+    assert ((cut[:, 0] == 0) | (cut[:, 2] == intr.width)).all() and not np.allclose(cut, full)
+    pl = ObjectMapper(intr, T).place(cut, ["person"] * len(xy))
+    assert pl.ok.all()
+    assert np.abs(pl.positions[:, :2] - xy).max() < 0.005
+    # The cut moved the boxes' centres by 15 % of their widths (tens of pixels).
+    assert (np.abs(0.5 * (cut[:, 0] + cut[:, 2]) - 0.5 * (full[:, 0] + full[:, 2])) > 20).all()
+    # Cut on both sides: nothing to fit, reported as outside.
+    both = ObjectMapper(intr, T).place([[0.0, 100.0, intr.width, 700.0]], ["person"])
+    assert list(both.status) == [OUTSIDE]

@@ -29,6 +29,12 @@ from .floor import PlaneFloor
 from .footprints import Footprints
 
 OK, OUTSIDE, NO_FLOOR = "ok", "outside", "no_floor"
+CENTRE, RIGHT_EDGE, LEFT_EDGE = (
+    0,
+    1,
+    2,
+)  # which box abscissa is observed (a side cut by the border: the other)
+CLIP_PX = 0.5  # a box edge this close to the image border is the border, not the object
 
 
 @dataclass
@@ -87,10 +93,14 @@ class ObjectMapper:
                 & (y1 > 0)
                 & (y1 < self.intr.height)
             )
-        status[outside] = OUTSIDE
         positions = np.full((n, 3), np.nan)
         front = np.full((n, 3), np.nan)
         error = np.full(n, np.nan)
+        # A box cut by the image's left or right border: its other side edge and its bottom still fit.
+        edge = np.where(x0 <= CLIP_PX, RIGHT_EDGE, CENTRE)
+        edge = np.where(x1 >= self.intr.width - CLIP_PX, np.where(edge == RIGHT_EDGE, -1, LEFT_EDGE), edge)
+        outside |= edge < 0
+        status[outside] = OUTSIDE
         idx = np.flatnonzero(~outside)
         if len(idx):
             obs = np.column_stack([cx[idx], y1[idx]])
@@ -99,11 +109,13 @@ class ObjectMapper:
             status[idx[~hit]] = NO_FLOOR
             idx, obs, d, P, normal = idx[hit], obs[hit], d[hit], P[hit], normal[hit]
             front[idx] = P
+            mode = edge[idx]
+            obs[:, 0] = np.choose(mode, [cx[idx], x1[idx], x0[idx]])
             fp = [self.footprints[classes[i]] for i in idx]
             dims = np.array([(f.radius_m, f.height_m, f.top_radius) for f in fp], dtype=np.float64).reshape(
                 -1, 3
             )
-            centre, err = self._centre(obs, d, P, normal, dims)
+            centre, err = self._centre(obs, d, P, normal, dims, mode)
             positions[idx], error[idx] = centre, err
         dist = np.hypot(positions[:, 0] - self.C[0], positions[:, 1] - self.C[1])
         return Placement(positions, error, status, dist, front)
@@ -117,8 +129,9 @@ class ObjectMapper:
         return P
 
     # --- internals ----------------------------------------------------------------------------------
-    def _centre(self, obs, d, P, normal, dims):
-        """Object centres (M, 3) and 1-sigma errors (M,) from the observed bottom centres (edge px);
+    def _centre(self, obs, d, P, normal, dims, mode):
+        """Object centres (M, 3) and 1-sigma errors (M,) from the observed (u, bottom) of each box (edge
+        px): u is the box centre, or its right / left edge for ``mode`` RIGHT_EDGE / LEFT_EDGE;
         ``dims`` (M, 3): base radius, height, top radius (m)."""
         r = dims[:, 0]
         row_normal = np.cross(self.R[:, 0], d)  # normal of the image row's plane through the camera
@@ -127,11 +140,12 @@ class ObjectMapper:
         nh *= np.sign(np.einsum("ij,ij->i", nh, d) + 1e-30)[:, None]  # away from the camera
         xy, z = P[:, :2] + r[:, None] * nh[:, :2], P[:, 2]
         # Chord method: the Jacobian at the start point serves every iteration (it varies slowly).
-        g, J = self._predict_with_jacobian(xy, z, dims, 1e-3)
+        g, J = self._predict_with_jacobian(xy, z, dims, mode, 1e-3)
         Jinv = _inv2(J)
-        for i in range(self.iterations if self.refine else 0):
+        # A clipped box starts up to half its width off: one more chord step.
+        for i in range((self.iterations + int(mode.any())) if self.refine else 0):
             if i:
-                g = self._predict(xy, z, dims)
+                g = self._predict(xy, z, dims, mode)
             step = np.einsum("mij,mj->mi", Jinv, obs - g)
             step = np.clip(np.where(np.isfinite(step), step, 0.0), -1.0, 1.0)
             xy = xy + step
@@ -140,31 +154,33 @@ class ObjectMapper:
         var = self.pixel_sigma_px**2 * np.einsum("mij,mij->m", Jinv, Jinv) + (self.footprint_sigma * r) ** 2
         return np.column_stack([xy, z]), np.sqrt(var)
 
-    def _predict_with_jacobian(self, xy, z, dims, eps):
+    def _predict_with_jacobian(self, xy, z, dims, mode, eps):
         """Predicted box bottom centre (edge px) of cylinders at ``xy`` and its 2x2 Jacobian per object.
 
         Envelope theorem: an extreme of the projected circle moves, to first order, like the 3D point
         that attains it, so the Jacobian is that of the three extreme points' projections (left, right,
         bottom), by finite differences of ``eps`` metres.
         """
-        g, extremes = self._predict(xy, z, dims, extreme_points=True)  # (M, 3, 3)
+        g, extremes = self._predict(xy, z, dims, mode, extreme_points=True)  # (M, 3, 3)
         m = len(xy)
         p = np.concatenate([extremes, extremes + [eps, 0.0, 0.0], extremes + [0.0, eps, 0.0]], axis=1)
         px, _ = self.intr.project_world(self.T_wc, p.reshape(-1, 3))
         px = px.reshape(m, 3, 3, 2)  # (object, offset, extreme, uv)
         du = px[:, 1:, :, 0] - px[:, :1, :, 0]  # (M, 2 offsets, 3 extremes)
         dv = px[:, 1:, 2, 1] - px[:, :1, 2, 1]  # (M, 2): the bottom point's v
-        J = np.stack([0.5 * (du[:, :, 0] + du[:, :, 1]), dv], axis=1) / eps
+        du_obs = np.choose(mode[:, None], [0.5 * (du[:, :, 0] + du[:, :, 1]), du[:, :, 0], du[:, :, 1]])
+        J = np.stack([du_obs, dv], axis=1) / eps
         return g, J
 
-    def _predict(self, xy, z, dims, extreme_points: bool = False):
-        """Box bottom centres (M, 2, edge px); with ``extreme_points`` also the world points (M, 3, 3) that
-        give the box's right edge, left edge and bottom."""
+    def _predict(self, xy, z, dims, mode, extreme_points: bool = False):
+        """The observed (u, bottom) of each box (M, 2, edge px; u per ``mode``); with ``extreme_points``
+        also the world points (M, 3, 3) that give the box's right edge, left edge and bottom."""
         u, v = _cylinder_pixels(self.intr, self.T_wc, xy, z, dims, self._cos, self._sin)
         m, k = len(xy), len(self._cos)
         ext, at = _extreme(np.concatenate([u.reshape(-1, k), -u.reshape(-1, k), v[:, 0]]), with_index=True)
         right, left = ext[: 2 * m].reshape(m, 2), ext[2 * m : 4 * m].reshape(m, 2)
-        g = np.column_stack([0.5 * (right.max(axis=1) - left.max(axis=1)), ext[4 * m :]])
+        u_right, u_left = right.max(axis=1), -left.max(axis=1)
+        g = np.column_stack([np.choose(mode, [0.5 * (u_right + u_left), u_right, u_left]), ext[4 * m :]])
         if not extreme_points:
             return g
         rows = np.arange(m)
