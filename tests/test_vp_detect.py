@@ -157,7 +157,7 @@ def test_flags():
     np.testing.assert_array_equal(res.R_cam_from_manhattan, prior)  # the pose is kept
     wall, _ = manhattan_segments(rng, R, per_axis=(40, 0, 0), n_outliers=5)
     res = estimate_with_prior(wall, prior)
-    assert res.flagged and "rotation not determined" in res.flag_reason
+    assert res.flagged and res.flag_code == "one_direction" and "rotation not determined" in res.flag_reason
     clutter, _ = manhattan_segments(rng, R, per_axis=(2, 2, 2), n_outliers=150)
     res = estimate_prior_free(clutter)
     assert res.flagged, (res.quality, [vp.n_segments for vp in res.vps])

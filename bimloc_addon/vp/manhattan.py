@@ -118,7 +118,8 @@ class ManhattanResult:
     residuals: np.ndarray  # (N,) n·d of each segment's assigned direction (NaN if none)
     n_segments: int
     quality: str = "ok"
-    flag_reason: str | None = None
+    flag_reason: str | None = None  # why flagged (or, for "weak", which VPs lack support)
+    flag_code: str | None = None  # too_few_segments | one_direction | clutter | uncertain | prior_jump
     rotation_sigma_deg: float = float("inf")  # worst-axis 1-sigma of the rotation
     prior_change_deg: float | None = None  # angle between the prior and the estimate
     iterations: int = 0
@@ -332,24 +333,30 @@ def _judge(res: ManhattanResult, segs: Segments, th: Thresholds, prior) -> None:
     supported = [vp for vp in res.vps if vp.n_segments >= th.min_vp_segments
                  and vp.support_px >= th.min_vp_length_px and vp.sigma_deg <= th.max_vp_sigma_deg]
     inlier_len = float(segs.lengths[res.assignment >= 0].sum())
-    reason = None
+    reason = code = None
+    n_directions = sum(vp.n_segments >= th.min_direction_segments for vp in res.vps)
     if len(segs) < th.min_segments:
+        code = "too_few_segments"
         reason = f"too few line segments ({len(segs)} < {th.min_segments}): blank wall or dark frame"
-    elif sum(vp.n_segments >= th.min_direction_segments for vp in res.vps) < 2:
+    elif n_directions < 2:
+        code = "one_direction"
         counts = "/".join(str(vp.n_segments) for vp in res.vps)
-        reason = (f"lines along fewer than two directions ({counts} segments per VP; >= "
-                  f"{th.min_direction_segments} needed on two): rotation not determined (wall, corner)")
+        reason = (f"only {n_directions} vanishing direction(s) with >= {th.min_direction_segments} segments "
+                  f"({counts} per VP): rotation not determined (wall or corner view)")
     elif total_len > 0 and 1.0 - inlier_len / total_len > th.max_outlier_fraction:
+        code = "clutter"
         reason = (f"{100 * (1 - inlier_len / total_len):.0f}% of the segment length fits no Manhattan "
                   f"direction (> {100 * th.max_outlier_fraction:.0f}%): clutter")
     elif res.rotation_sigma_deg > th.max_rotation_sigma_deg:
+        code = "uncertain"
         reason = (f"rotation uncertain: worst axis 1-sigma {res.rotation_sigma_deg:.2f} deg > "
                   f"{th.max_rotation_sigma_deg} deg")
     elif res.prior_change_deg is not None and res.prior_change_deg > th.max_prior_change_deg:
+        code = "prior_jump"
         reason = (f"estimate moved {res.prior_change_deg:.1f} deg from the prior (> "
                   f"{th.max_prior_change_deg} deg): locked onto other structure")
     if reason is not None:
-        res.quality, res.flag_reason = "flagged", reason
+        res.quality, res.flag_reason, res.flag_code = "flagged", reason, code
         if prior is not None:
             res.info["rejected_R"] = res.R_cam_from_manhattan
             res.R_cam_from_manhattan = np.array(prior, dtype=np.float64)
