@@ -123,6 +123,7 @@ class Refiner:
         self.edges = EdgeModel(scene)
         self.edge_axes = edge_axes(self.edges.edges_world, self.M)
         self._pinhole_maps = None
+        self._visible: dict = {}
 
     @classmethod
     def from_model(cls, model, intr: Intrinsics) -> Refiner:
@@ -230,7 +231,14 @@ class Refiner:
         return fit
 
     def _visible_edges(self, T):
-        return self.edges.view_edges(self.pin, T, self.scene.render(self.pin, T, outputs=()), step_px=4.0)
+        """Feature-edge samples visible at T (the last few poses are remembered: a frame asks again)."""
+        key = T.tobytes()
+        if key not in self._visible:
+            if len(self._visible) > 8:
+                self._visible.clear()
+            view = self.scene.render(self.pin, T, outputs=())
+            self._visible[key] = self.edges.view_edges(self.pin, T, view, step_px=4.0)
+        return self._visible[key]
 
     def _edge_cost(self, maps, T) -> tuple[float, int]:
         """Edge cost at T with the edges visible from T."""
