@@ -271,6 +271,12 @@ def test_detect_vps_command(shared_data, tmp_path):
     got = np.array([vp["dir_cam"] for vp in data2["vps"]])
     ref = np.array([vp["dir_cam"] for vp in data["vps"]])
     assert np.all(np.abs(got @ ref.T).max(axis=1) > np.cos(np.radians(0.5)))
+    # --model: the directions of an IFC whose walls run along its axes (M = I within 0.1°)
+    pose0 = "0 0 0 " + " ".join(map(str, matrix_to_quat(perturb(R_cm.T, np.random.default_rng(1)))))
+    assert cli_main(["detect-vps", str(img), "--intrinsics", str(k), "--prior-pose", pose0,
+                     "--model", str(shared_data / "ifc" / "IfcOpenHouse_IFC4.ifc"), "--out", str(out2)]) == 0
+    got = np.array([vp["dir_cam"] for vp in json.loads(out2.read_text())["vps"]])
+    assert np.all(np.abs(got @ ref.T).max(axis=1) > np.cos(np.radians(0.5)))
     # bad input: one line, exit 1
     assert cli_main(["detect-vps", str(img), "--intrinsics", str(k), "--prior-pose", "1 2 3",
                      "--out", str(out2)]) == 1

@@ -30,6 +30,8 @@ def add_arguments(p):
     p.add_argument("--prior-pose", help='rough camera-to-world pose in the BIM frame, "tx ty tz qx qy qz qw"')
     p.add_argument("--prior-manhattan", help="JSON 3x3 rotation (columns = world dominant directions, "
                    "third vertical), a list of rows or {\"R\": rows}; default the world axes")
+    p.add_argument("--model", help="IFC model whose dominant directions (from its surfaces) stand in for "
+                   "--prior-manhattan")
     p.add_argument("--min-length-px", type=float, default=20.0, help="shortest segment kept (default 20)")
     p.add_argument("--out", required=True, help="VPS.json to write")
 
@@ -94,9 +96,17 @@ def run(args) -> int:
     if image is None:
         raise InputError(f"{args.image}: not an image cv2 can read")
     R_prior = parse_pose(args.prior_pose) if args.prior_pose else None
+    if args.prior_manhattan and args.model:
+        raise InputError("give --prior-manhattan or --model, not both")
     M = read_manhattan(args.prior_manhattan) if args.prior_manhattan else None
+    if args.model:
+        from ..bim.model import load_model
+        from .bim_directions import dominant_directions
+
+        M = dominant_directions(*load_model(args.model).combined()[:2])
     if M is not None and R_prior is None:
-        raise InputError("--prior-manhattan needs --prior-pose (the world directions are seen through it)")
+        raise InputError("--prior-manhattan and --model need --prior-pose (the world directions are seen "
+                         "through it)")
     out = detect_vps(image, intr, R_prior, M, args.min_length_px)
     write_json(args.out, out)
     print(f"{args.image}: {out['n_segments']} segments, quality {out['quality']}"
