@@ -29,7 +29,7 @@ class IcpConfig:
     inlier_m: float = 0.1  # |point-to-plane residual| counted as an inlier for fitness and RMSE
     check_normals: bool = True
     degenerate_ratio: float = 1e-3  # eigenvalue / largest below which a direction is unconstrained
-    converged_m: float = 1e-4  # step (translation m, rotation rad x 10 m) below which ICP stops
+    converged_m: float = 1e-3  # step (translation m, rotation rad x 10 m) below which ICP stops
 
 
 @dataclass

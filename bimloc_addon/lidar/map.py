@@ -41,12 +41,22 @@ class BimMap:
 
     def storey_of_point(self) -> np.ndarray:
         """Storey name per map point (None where the element has no storey)."""
-        names = {i: e.storey for i, e in self.elements.items()}
-        return np.array([names.get(int(e)) for e in self.element], dtype=object)
+        if not len(self.element):
+            return np.zeros(0, dtype=object)
+        lut = np.full(int(self.element.max()) + 2, None, dtype=object)  # last slot: element -1
+        for i, e in self.elements.items():
+            if 0 <= i < len(lut) - 1:
+                lut[i] = e.storey
+        return lut[self.element]
 
     def storey_bands(self) -> list[tuple[str, float, float]]:
         """(storey, z_low, z_high) height bands, sorted: a storey's band runs from the lowest point of its
-        elements to the next storey's lowest point (a sensor between them is on this storey)."""
+        elements to the next storey's lowest point (a sensor between them is on this storey). Cached."""
+        if "bands" not in self._trees:
+            self._trees["bands"] = self._storey_bands()
+        return self._trees["bands"]
+
+    def _storey_bands(self) -> list[tuple[str, float, float]]:
         per_point = self.storey_of_point()
         lows = []
         for name in sorted({s for s in per_point if s is not None}):

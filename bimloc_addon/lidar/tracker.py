@@ -27,8 +27,8 @@ TRACKING, RECOVERED, LOST = "tracking", "recovered", "lost"
 
 @dataclass
 class TrackerConfig:
-    voxel_m: float = 0.25  # subsampling grid
-    max_points: int = 2000  # random cap after the grid
+    voxel_m: float = 0.3  # subsampling grid
+    max_points: int = 1500  # random cap after the grid
     icp: IcpConfig = field(default_factory=IcpConfig)
     min_fitness: float = 0.6  # below: lost (tracking in the test scenes: 0.9; clutter lowers it)
     max_rmse_m: float = 0.06  # above: lost
@@ -250,9 +250,10 @@ def search_poses(pts, positions, R_base, yaws, tree, mp, mn, cfg: TrackerConfig,
             scored.append((fit[i], positions[i], R))
     scored.sort(key=lambda c: -c[0])
     best = None
+    margin = 0.02 if prefer is not None else 0.0  # a later (farther) candidate must be clearly better
     for _, p, R in scored[:n_refine]:
         res = register(pts, make_pose(R, p), tree, mp, mn, cfg.icp, corr_start_m=0.5)
-        if best is None or res.fitness > best.fitness + 0.02:
+        if best is None or res.fitness > best.fitness + margin:
             best = res
     return best
 
@@ -267,11 +268,41 @@ def floor_levels(points: np.ndarray, normals: np.ndarray, bin_m: float = 0.1, mi
     return 0.5 * (edges[peaks] + edges[peaks + 1])
 
 
+def _wall_angle_deg(normals: np.ndarray, weights=None) -> tuple[float, float]:
+    """Dominant wall direction modulo 90 deg of (near-)horizontal normals, and the share of normals
+    within 5 deg of it (how Manhattan the geometry is)."""
+    h = normals[np.abs(normals[:, 2]) < 0.3]
+    if len(h) < 20:
+        return 0.0, 0.0
+    a = np.degrees(np.arctan2(h[:, 1], h[:, 0])) % 90.0
+    hist, _ = np.histogram(a, bins=90, range=(0.0, 90.0))
+    smooth = hist + np.roll(hist, 1) + np.roll(hist, -1)
+    peak = int(np.argmax(smooth))
+    near = np.abs((a - peak - 0.5 + 45.0) % 90.0 - 45.0) < 5.0
+    mean = peak + 0.5 + float(np.mean((a[near] - peak - 0.5 + 45.0) % 90.0 - 45.0)) if near.any() else peak
+    return float(mean), float(near.mean())
+
+
+def candidate_yaws(pts: np.ndarray, map_normals: np.ndarray, step_deg: float) -> np.ndarray:
+    """Headings to try for a level sensor: where both the scan and the map have a dominant wall
+    direction (a Manhattan building), the four that align them; else every ``step_deg``."""
+    import open3d as o3d
+
+    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
+    pc.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(12))
+    scan_deg, scan_share = _wall_angle_deg(np.asarray(pc.normals))
+    map_deg, map_share = _wall_angle_deg(map_normals)
+    if min(scan_share, map_share) < 0.5:
+        return np.deg2rad(np.arange(0.0, 360.0, step_deg))
+    return np.deg2rad(map_deg - scan_deg + np.arange(4) * 90.0)
+
+
 def initial_pose_global(bim_map: BimMap, scan, config: TrackerConfig | None = None,
-                        step_m: float = 0.5, tries: int = 2) -> np.ndarray:
+                        step_m: float = 0.25, tries: int = 2) -> np.ndarray:
     """Sensor pose of the first scan without a prior. First an exhaustive search: positions on a
     ``step_m`` grid over the map's footprint at each floor level plus the sensor's height over the floor
-    (the lowest scan points; the sensor is assumed roughly level), headings every 15 deg, scored and
+    (the lowest scan points; the sensor is assumed roughly level), the four headings that align the
+    dominant wall directions of scan and map (every 15 deg in a non-Manhattan building), scored and
     refined as in recovery. Then, if that finds nothing, global registration (FPFH + RANSAC, align.py),
     which single VLP-16 scans of a corridor often mislead (few distinctive features). Raises
     ConvergenceError when no pose scores as tracking."""
@@ -287,7 +318,7 @@ def initial_pose_global(bim_map: BimMap, scan, config: TrackerConfig | None = No
         mp, mn, _, tree = bim_map.submap(storey)
         lo, hi = mp[:, :2].min(axis=0), mp[:, :2].max(axis=0)
         gx, gy = np.meshgrid(np.arange(lo[0], hi[0], step_m), np.arange(lo[1], hi[1], step_m))
-        yaws = np.deg2rad(np.arange(0.0, 360.0, cfg.recovery_yaw_step_deg))
+        yaws = candidate_yaws(pts, mn, cfg.recovery_yaw_step_deg)
         for z in floor_levels(mp, mn):
             if z + height >= mp[:, 2].max():
                 continue  # the top of a roof slab, not a floor under the sensor
