@@ -139,6 +139,7 @@ class BIMLOC_OT_write_report(bpy.types.Operator):
         subtype="DIR_PATH",
         description="Where report.html goes (default: preferences' report folder)",
     )
+    open_report: BoolProperty(name="Open", default=True, description="Open the report in the web browser")
 
     def execute(self, context):
         from ..bimloc_addon.report import write_report
@@ -159,6 +160,8 @@ class BIMLOC_OT_write_report(bpy.types.Operator):
             return {"CANCELLED"}
         context.scene["bimloc_report"] = str(path)
         self.report({"INFO"}, f"report written: {path}")
+        if self.open_report and not bpy.app.background:
+            bpy.ops.wm.url_open(url=path.as_uri())
         return {"FINISHED"}
 
 
