@@ -30,6 +30,7 @@ from bimloc_addon.vp.segments import segments_from_endpoints
 INTR = Intrinsics(640, 480, 500.0, 500.0, 319.5, 239.5)
 MILD = Intrinsics(640, 480, 500.0, 500.0, 319.5, 239.5, "opencv", (-0.05, 0.01, 0.0, 0.0, 0.0))
 BARREL = Intrinsics(640, 480, 500.0, 500.0, 319.5, 239.5, "opencv", (-0.28, 0.07, 0.0, 0.0, 0.0))
+FISHEYE = Intrinsics(640, 480, 420.0, 420.0, 319.5, 239.5, "fisheye", (0.05, -0.01, 0.0, 0.0))
 
 
 def random_rotation(rng) -> np.ndarray:
@@ -168,10 +169,10 @@ def test_flags():
     assert estimate_with_prior(good, axis_rotation("x", np.radians(40)) @ R).flagged  # no lock 40° away
 
 
-@pytest.mark.parametrize("intr", [INTR, MILD, BARREL], ids=["pinhole", "mild", "barrel"])
+@pytest.mark.parametrize("intr", [INTR, MILD, BARREL, FISHEYE], ids=["pinhole", "mild", "barrel", "fisheye"])
 def test_rendered_rooms_from_a_rough_prior(intr):
     """LSD on rendered (and distorted) tiled rooms, prior 2-5° off: the rotation to ≤ 0.2° median (the
-    correction's goal); measured 0.02-0.12°."""
+    correction's goal); measured 0.02-0.12° (fisheye 0.03-0.06°, undistorted as an image: 46 px bend)."""
     rng = np.random.default_rng(4)
     errors = []
     for i in range(6):
