@@ -75,6 +75,7 @@ def max_line_bend_px(intr: Intrinsics, n: int = 9) -> float:
 
 
 _REMAP_CACHE: dict = {}
+_LSD_CACHE: dict = {}
 
 
 def _undistort_maps(intr: Intrinsics):
@@ -169,7 +170,10 @@ def detect_segments(image, intr: Intrinsics, min_length_px: float = 20.0, undist
     flag = {"std": cv2.LSD_REFINE_STD, "adv": cv2.LSD_REFINE_ADV}.get(refine)
     if flag is None:
         raise InputError(f"refine must be 'std' or 'adv', not {refine!r}")
-    lines, widths, _prec, nfa = cv2.createLineSegmentDetector(flag, scale).detect(gray)
+    key = (flag, float(scale))
+    if key not in _LSD_CACHE:  # creating a detector costs ~2 ms
+        _LSD_CACHE[key] = cv2.createLineSegmentDetector(flag, scale)
+    lines, widths, _prec, nfa = _LSD_CACHE[key].detect(gray)
     if lines is None:
         return segments_from_endpoints(np.zeros((0, 4)), intr).subset(slice(0, 0))
     lines = lines.reshape(-1, 4).astype(np.float64)
