@@ -142,12 +142,14 @@ def detect_segments(image, intr: Intrinsics, min_length_px: float = 20.0, undist
     undistorts the LSD endpoints (exact while distorted lines stay straight over a segment: LSD cuts a
     bent line into pieces whose endpoints lie on it), ``"image"`` remaps the image into the pinhole camera
     first (into ``intr.covering_pinhole()`` so no part of the image is lost; ~2 ms; the interpolation
-    blurs edges slightly), ``"auto"`` picks ``"image"`` when an
-    image-spanning line bends by more than ``max_bend_px`` (``max_line_bend_px``). Measured on rendered
-    tiled rooms at 640x480, f = 500 px, rotation error from a 2-5° prior, median (max) of 8 views:
-    k1 = -0.05 (4 px bend): both ~0.03-0.08° (≤ 0.22°); k1 = -0.28 (37 px bend): long edges 0.07° (0.23°)
-    by points vs 0.03° (0.06°) by image, short tile edges 0.05° (0.13°) vs 0.13° (0.29°) — hence the
-    8 px default. ``refine``: LSD's ``"std"`` (fast) or ``"adv"`` (also gives NFA). ``scale``: LSD's
+    blurs edges slightly), ``"auto"`` picks ``"image"`` when an image-spanning line bends by more than
+    ``max_bend_px`` (``max_line_bend_px``). Measured, rotation error from a 2-5° prior, median (max):
+    rendered tiled rooms (640x480, f = 500 px, 8 views): k1 = -0.05 (4 px bend) both ~0.03-0.08°
+    (≤ 0.22°); k1 = -0.28 (37 px bend) long edges 0.07° (0.23°) by points vs 0.03° (0.06°) by image,
+    short tile edges 0.05° (0.13°) vs 0.13° (0.29°). Synthetic corridor keyframes (Cycles renders,
+    k1 = -0.092, 4.3 px bend, 27 frames): points 0.12° (0.45°) with 9 frames flagged, image 0.11° (0.50°)
+    with 13 flagged (LSD finds fewer segments in the interpolated image). Hence the 8 px default.
+    ``refine``: LSD's ``"std"`` (fast) or ``"adv"`` (also gives NFA). ``scale``: LSD's
     internal image scale (cv2's default 0.8; 0.5 halves the time).
     """
     import cv2
