@@ -417,8 +417,14 @@ def test_synthetic_cctv_scene_meets_the_table_thresholds(request):
         pytest.skip("the synth_cctv_small fixture is not available in this checkout")
     from bimloc_addon.mapping.evaluate import evaluate_scene
 
-    total = evaluate_scene(folder)["tables"]["ours, no correction"]["total"]
-    assert total["n"] > 0 and total["mean_x"] < 0.02 and total["mean_y"] < 0.02
+    tables = evaluate_scene(folder)["tables"]
+    ours, paper = tables["ours, no correction"], tables["paper, no correction"]
+    # Rendered scene: distorted lens, people (feet 0.34 m, shoulders 0.44 m) and cones, boxes from their
+    # meshes, people cut by the image borders. The goal: <= 2 cm mean on both axes without a regression.
+    assert ours["total"]["n"] >= 12
+    assert ours["total"]["mean_x"] < 0.02 and ours["total"]["mean_y"] < 0.02
+    assert all(ours[z]["mean_x"] < 0.03 and ours[z]["mean_y"] < 0.03 for z in ("near", "medium", "far"))
+    assert paper["total"]["mean_x"] > 0.1  # the box's front edge, not the object's centre
 
 
 def test_place_objects_with_the_hog_detector_on_frames(tmp_path):
