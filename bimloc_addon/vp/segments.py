@@ -147,8 +147,9 @@ def detect_segments(image, intr: Intrinsics, min_length_px: float = 20.0, undist
     rendered tiled rooms (640x480, f = 500 px, 8 views): k1 = -0.05 (4 px bend) both ~0.03-0.08°
     (≤ 0.22°); k1 = -0.28 (37 px bend) long edges 0.07° (0.23°) by points vs 0.03° (0.06°) by image,
     short tile edges 0.05° (0.13°) vs 0.13° (0.29°). Synthetic corridor keyframes (Cycles renders,
-    k1 = -0.092, 4.3 px bend, 27 frames): points 0.12° (0.45°) with 9 frames flagged, image 0.11° (0.50°)
-    with 13 flagged (LSD finds fewer segments in the interpolated image). Hence the 8 px default.
+    k1 = -0.092, 4.3 px bend, 27 non-degenerate frames): points 0.12° (0.45°) with 7 frames flagged,
+    image 0.11° (0.50°) with 10 flagged (LSD finds fewer segments in the interpolated image). Hence the
+    8 px default.
     ``refine``: LSD's ``"std"`` (fast) or ``"adv"`` (also gives NFA). ``scale``: LSD's
     internal image scale (cv2's default 0.8; 0.5 halves the time).
     """
