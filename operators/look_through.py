@@ -71,12 +71,7 @@ def _set_background(cam_data, slot: str, path: str, alpha: float, show: bool) ->
     if bg is None:
         if not path or not os.path.isfile(bpy.path.abspath(path)):
             return False
-        image = convert.load_image(bpy.path.abspath(path))
-        image["bimloc_slot"] = slot
-        bg = cam_data.background_images.new()
-        bg.image = image
-        bg.display_depth = "FRONT"
-        bg.frame_method = "STRETCH"
+        bg = convert.add_camera_background(cam_data, convert.load_image(bpy.path.abspath(path)), alpha, slot)
     bg.alpha = alpha
     bg.show_background_image = show
     cam_data.show_background_images = True
