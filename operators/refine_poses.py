@@ -28,7 +28,10 @@ class RefineJob:
 
     def __init__(self, op, scene):
         self.scene = scene
-        self.out = Path(bpy.path.abspath(op.out_dir or "//bimloc_refined"))
+        out = op.out_dir or "//bimloc_refined"
+        if out.startswith("//") and not bpy.data.filepath:  # unsaved file: beside the keyframes
+            out = str(Path(bpy.path.abspath(op.frames_dir)) / out[2:])
+        self.out = Path(bpy.path.abspath(out))
         self.run = prepare(bpy.path.abspath(op.model_path), bpy.path.abspath(op.frames_dir),
                            bpy.path.abspath(op.poses_path), bpy.path.abspath(op.intrinsics_path), op.method,
                            bpy.path.abspath(op.depth_dir) if op.depth_dir else None, op.depth_scale)

@@ -3,6 +3,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import bpy
 from bpy.props import EnumProperty, IntProperty, StringProperty
 
@@ -36,7 +38,10 @@ class BIMLOC_OT_render_keyframes(bpy.types.Operator):
             intr = read_intrinsics(bpy.path.abspath(path))
             traj = read_tum(bpy.path.abspath(self.poses_path))
             model = load_model(bpy.path.abspath(self.model_path))
-            out = bpy.path.abspath(self.out_dir)
+            out = self.out_dir
+            if out.startswith("//") and not bpy.data.filepath:  # unsaved file: beside the poses
+                out = str(Path(bpy.path.abspath(self.poses_path)).parent / out[2:])
+            out = bpy.path.abspath(out)
             wm.progress_begin(0, len(traj))
             records = render_keyframes(model, intr, traj.timestamps, traj.poses, out, self.engine,
                                        self.samples, progress=lambda done, *_: wm.progress_update(done))

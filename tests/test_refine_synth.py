@@ -127,3 +127,43 @@ def test_seed_method_in_process(synth_corridor_small, tmp_path):
     refined = [f for f in report["frames"] if not f["flagged"]]
     assert refined and all(f["steps"] >= 1 for f in refined)
     assert report["summary"]["delta_vp_reduction_pct"] > 30
+
+
+@pytest.mark.parametrize("engine", ["fast", "workbench"])
+def test_render_keyframes_cli(synth_corridor_small, tmp_path, engine):
+    import cv2
+
+    from bimloc_addon.formats.trajectory import Trajectory, write_tum
+
+    s = synth_corridor_small
+    gt = read_tum(s / "poses_gt.txt")
+    write_tum(tmp_path / "two.txt", Trajectory(gt.timestamps[3:5], gt.poses[3:5]))
+    out = tmp_path / engine
+    assert (
+        main(
+            [
+                "render-keyframes",
+                "--model",
+                str(s / "model.ifc"),
+                "--poses",
+                str(tmp_path / "two.txt"),
+                "--intrinsics",
+                str(s / "intrinsics.json"),
+                "--out",
+                str(out),
+                "--engine",
+                engine,
+            ]
+        )
+        == 0
+    )
+    listing = json.loads((out / "keyframes.json").read_text())
+    assert len(listing["frames"]) == 2
+    img = cv2.imread(str(out / f"{gt.timestamps[3]:.6f}.png"))
+    assert img.shape[:2] == (480, 640) and img.std() > 5
+    if engine == "fast":
+        depth = cv2.imread(str(out / f"{gt.timestamps[3]:.6f}_depth.png"), cv2.IMREAD_UNCHANGED)
+        measured = cv2.imread(str(s / "depth" / f"{gt.timestamps[3]:.6f}.png"), cv2.IMREAD_UNCHANGED)
+        both = (depth > 0) & (measured > 0)
+        # same scene (bar the as-built deviations), pinhole vs distorted and noisy: medians agree
+        assert abs(np.median(depth[both]) - np.median(measured[both])) < 150
