@@ -37,7 +37,7 @@ def worker(mode: str, path: str) -> dict:
     from bimloc_addon.bim import model as bim_model
 
     extra = {}
-    if mode == "import":
+    if mode in ("import", "import_merged"):
         import bpy
 
         from bimloc_addon.blender_bridge import blender_layer
@@ -46,7 +46,7 @@ def worker(mode: str, path: str) -> dict:
         scene = bpy.data.scenes.new("bench")
         base = _rss_mb()
         t0 = time.perf_counter()
-        report = session_cls(scene, path).run()
+        report = session_cls(scene, path, merge_per_storey=mode == "import_merged").run()
         seconds = time.perf_counter() - t0
         extra = {
             "objects": report["objects_created"],
@@ -56,15 +56,17 @@ def worker(mode: str, path: str) -> dict:
             "stages_s": report["timings_s"],
         }
     elif mode == "iterator":
-        f = ifcopenshell.open(path)
+        base = _rss_mb()
+        t0 = time.perf_counter()
+        f = ifcopenshell.open(path)  # opening counts: no importer can skip it
+        t_open = time.perf_counter() - t0
         bim_model.repair_derived_placeholders(f, path)  # so House.ifc's iterator does the same work
         products = [
             p
             for p in f.by_type("IfcProduct")
             if bim_model.has_body(p) and not any(p.is_a(c) for c in bim_model.DEFAULT_EXCLUDE)
         ]
-        base = _rss_mb()
-        t0 = time.perf_counter()
+        t0 = time.perf_counter()  # the repair and the product list are not the iterator's time
         settings = ifcopenshell.geom.settings()
         settings.set("use-world-coords", False)
         settings.set("weld-vertices", True)
@@ -76,8 +78,8 @@ def worker(mode: str, path: str) -> dict:
                 n += 1
                 if not it.next():
                     break
-        seconds = time.perf_counter() - t0
-        extra = {"shapes": n}
+        seconds = t_open + time.perf_counter() - t0
+        extra = {"shapes": n, "open_s": t_open}
     elif mode == "map":
         from bimloc_addon.bim.sampling import DEFAULT_DENSITY_PTS_PER_M2, build_map
 
@@ -256,13 +258,21 @@ def main():
     tmp = Path(tempfile.mkdtemp(prefix="bimloc-bench-ifc-"))
     files = [(p, "shared data") for p in sorted(SHARED_IFC.glob("*.ifc"))] if SHARED_IFC.is_dir() else []
     files.append(large_model(tmp))
-    rows, data = [], {"files": {}}
+    rows, merged_rows, data = [], [], {"files": {}}
     for path, origin in files:
         print(f"  {path.name} ({origin})", flush=True)
         it = _run_worker("iterator", path)
         imp = _run_worker("import", path)
         ratio = imp["seconds"] / it["seconds"]
         data["files"][path.name] = {"origin": origin, "iterator": it, "import": imp, "ratio": ratio}
+        if imp["objects"] >= LARGE_MIN_ELEMENTS:
+            merged = _run_worker("import_merged", path)
+            data["files"][path.name]["import_merged"] = merged
+            merged_rows.append(
+                f"| {path.name} | {merged['objects']} | {it['seconds']:.2f} | "
+                f"{merged['seconds']:.2f} | {merged['seconds'] / it['seconds']:.2f} | "
+                f"{merged['peak_mb']:.0f} |"
+            )
         rows.append(
             f"| {path.name} | {imp['products_with_body']} | {imp['objects']} | {imp['meshes']} | "
             f"{imp['failures']} | {it['seconds']:.2f} | {imp['seconds']:.2f} | {ratio:.2f} | "
@@ -281,9 +291,9 @@ def main():
     md = (
         "Import = `ImportSession.run()` into a new scene (open, repair, triangulate, build meshes/objects, "
         "link), bpy already imported. Iterator = ifcopenshell.geom.iterator alone over the same products "
-        "with the same settings and threads (local coordinates, welded vertices), after the same in-memory "
-        "repair. Peak = ru_maxrss above the process's level before the work (MB). Goal: import <= 1.5x "
-        "the iterator.\n\n"
+        "with the same settings and threads (local coordinates, welded vertices), including opening the "
+        "file; the in-memory repair (House.ifc) and the product list are done but not counted. Peak = "
+        "ru_maxrss above the process's level before the work (MB). Goal: import <= 1.5x the iterator.\n\n"
         "| file | body products | objects | meshes | failed | iterator s | import s | ratio | "
         "iterator peak MB | import peak MB |\n|---|---|---|---|---|---|---|---|---|---|\n"
         + "\n".join(rows)
@@ -291,6 +301,9 @@ def main():
         "hidden-face removal by raycasting):\n\n| file | points | seconds | points/s | "
         "points/s without hidden-face removal |\n|---|---|---|---|---|\n"
         + "\n".join(map_rows)
+        + "\n\nLarge models with merge per storey (one object per storey, `ifc_element` face attribute):"
+        "\n\n| file | objects | iterator s | import s | ratio | import peak MB |\n|---|---|---|---|---|---|\n"
+        + "\n".join(merged_rows)
         + f"\n\nLarge model: {files[-1][1]}."
     )
     write_section("ifc", "IFC import and BIM map sampling", md, data)

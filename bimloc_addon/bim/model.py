@@ -105,13 +105,22 @@ class BimModel:
         return np.vstack(verts), np.vstack(faces).astype(np.int32), np.concatenate(owner)
 
     def world_bounds(self) -> tuple[np.ndarray, np.ndarray]:
-        """(min, max) corners of all triangles in world coordinates, metres."""
-        lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
+        """(min, max) corners of all triangles in world coordinates, metres (each geometry's local box
+        corners placed by every matrix that uses it)."""
+        if not self.meshes:
+            return np.zeros(3), np.zeros(3)
+        boxes: dict[str, np.ndarray] = {}
+        corners = []
         for m in self.meshes:
-            if len(m.vertices):
-                w = m.world_vertices()
-                lo, hi = np.minimum(lo, w.min(0)), np.maximum(hi, w.max(0))
-        return lo, hi
+            box = boxes.get(m.geometry_id)
+            if box is None:
+                lo, hi = m.vertices.min(0), m.vertices.max(0)
+                pick = np.array([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)])
+                box = boxes[m.geometry_id] = np.where(pick == 0, lo, hi)
+            corners.append(box)
+        M = np.stack([m.matrix for m in self.meshes])
+        world = np.einsum("nij,nkj->nki", M[:, :3, :3], np.stack(corners)) + M[:, None, :3, 3]
+        return world.reshape(-1, 3).min(0), world.reshape(-1, 3).max(0)
 
 
 MIN_IFCOPENSHELL = (0, 8)
@@ -327,7 +336,9 @@ def repair_derived_placeholders(f, path=None) -> dict[str, int]:
 
     Some exporters (Renga 2.2) write ``IFCARBITRARYCLOSEDPROFILEDEF(.AREA.,*,#86)``; ifcopenshell 0.9's
     geometry kernel then fails with "Requested type <string> does not match actual type <derived>"
-    (83 of House.ifc's 134 body products). Python reads such an attribute as None; writing None back
+    (83 of House.ifc's 134 body products); no geometry setting avoids it (each boolean setting of
+    ifcopenshell.geom.settings toggled on a failing slab: all still fail). Python reads such an
+    attribute as None; writing None back
     stores '$', which is what the schema allows. ``path`` (the file's text) narrows the scan to the
     entity types that have a '*' at all. Returns {IFC class: attributes changed}; the file on disk is
     not touched.
