@@ -66,6 +66,13 @@ def step_refine(ctx) -> dict:
     return run_step(ctx)
 
 
+def step_lidar(ctx) -> dict:
+    """The corridor's VLP-16 scans localized in its BIM map: RMSE, deviations found, the gap variant."""
+    from .lidar.demo_step import step_lidar as run_step
+
+    return run_step(ctx)
+
+
 STEPS = [
     ("camera model", step_camera),
     ("synthetic scenes", step_synth),
@@ -74,6 +81,7 @@ STEPS = [
     ("align a SLAM session to the BIM", step_align),
     ("vanishing points of the keyframes", step_vps),
     ("refine keyframe poses against the BIM", step_refine),
+    ("LiDAR scans localized in the BIM, deviations", step_lidar),
 ]
 
 

@@ -28,6 +28,8 @@ class DeviationConfig:
     fit_inlier_m: float = 0.06  # a cluster point within this of the moved surface is explained
     min_explained: float = 0.6  # share of a cluster a moved element must explain
     max_planned_support: float = 0.5  # planned-surface voxels seen, relative to the cluster's voxels
+    min_moved_area_m2: float = 0.1  # a smaller cluster is reported as clutter, never as a moved element
+    max_vertical_offset_m: float = 0.3  # elements move sideways on site; a door 2.4 m down is a look-alike
     max_points_per_scan: int = 20000
 
 
@@ -187,6 +189,8 @@ class DeviationCollector:
 
         cfg = self.config
         m = self.bim_map
+        if len(cpts) * cfg.voxel_m ** 2 < cfg.min_moved_area_m2:
+            return None
         lo, hi = cpts.min(axis=0) - cfg.candidate_radius_m, cpts.max(axis=0) + cfg.candidate_radius_m
         inside = np.all((m.points >= lo) & (m.points <= hi), axis=1)
         best = None
@@ -203,9 +207,13 @@ class DeviationCollector:
             for t0 in _translation_starts(cpts, epts):
                 t, explained, rmse = _fit_translation(cpts, tree, epts, enrm, t0, cfg.fit_inlier_m,
                                                      self.surface_spacing)
-                if explained < cfg.min_explained or np.linalg.norm(t) <= cfg.far_m:
+                offset = float(np.linalg.norm(t))
+                if (explained < cfg.min_explained or offset <= cfg.far_m or offset > cfg.candidate_radius_m
+                        or abs(t[2]) > cfg.max_vertical_offset_m):
                     continue
-                if best is None or (explained, -rmse) > (best[1] + 1e-6, -best[2]):
+                # the best explanation; one within 3 % that needs a smaller move wins (the simpler one)
+                if best is None or explained > best[1] + 0.03 or (
+                        explained > best[1] - 0.03 and offset < np.linalg.norm(best[3])):
                     best = (int(e), explained, rmse, t)
         if best is None:
             return None
