@@ -220,14 +220,15 @@ class Refiner:
         return rotvec_to_matrix(axis / s * angle) @ prior
 
     def _edges(self, maps, T):
-        """Edge alignment from T; when that moved the camera, what it sees changed: align again with the
-        edges visible there, from both T and the first result, and keep the lower cost."""
+        """Edge alignment from T; when that moved the camera, what it sees changed: align again from T
+        with the edges visible at the first result, and keep whichever costs less on those edges."""
         pe = self._visible_edges(T)
         fit = align_edges(maps, self.edge_axes, pe, self.pin, T)
         if np.linalg.norm(fit.T_wc[:3, 3] - T[:3, 3]) > 0.02:
             pe1 = self._visible_edges(fit.T_wc)
-            fits = [align_edges(maps, self.edge_axes, pe1, self.pin, start) for start in (T, fit.T_wc)]
-            fit = min(fits, key=lambda f: f.cost_after)
+            again = align_edges(maps, self.edge_axes, pe1, self.pin, T)
+            if again.cost_after < edge_cost(maps, self.edge_axes, pe1, self.pin, fit.T_wc)[0]:
+                fit = again
         return fit
 
     def _visible_edges(self, T):

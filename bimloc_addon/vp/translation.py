@@ -118,7 +118,7 @@ def _project(intr: Intrinsics, T_wc: np.ndarray, X: np.ndarray):
 
 
 def grid_search(maps: LineMaps, axes: np.ndarray, pe: ProjectedEdges, intr: Intrinsics, T_wc: np.ndarray,
-                radius_m: float = 0.3, step_m: float = 0.1, truncate_px: float = 15.0, max_points: int = 400,
+                radius_m: float = 0.3, step_m: float = 0.1, truncate_px: float = 15.0, max_points: int = 250,
                 rng_seed: int = 0, top: int = 1) -> tuple[np.ndarray, np.ndarray]:
     """The translation offset (world, m) on a cubic grid of ±``radius_m`` that minimises the truncated
     same-direction edge distance of up to ``max_points`` samples: a start for Gauss-Newton outside the
@@ -147,7 +147,7 @@ def grid_search(maps: LineMaps, axes: np.ndarray, pe: ProjectedEdges, intr: Intr
 
 def align_edges(maps: LineMaps, axes: np.ndarray, pe: ProjectedEdges, intr: Intrinsics, T_wc: np.ndarray,
                 gates_px=(25.0, 10.0, 4.0), iterations: int = 4, min_eig_ratio: float = 1e-3,
-                starts: int = 4, max_points: int = 800) -> EdgeFit:
+                starts: int = 2, max_points: int = 400) -> EdgeFit:
     """Translation of ``T_wc`` (rotation held) matching ``pe``'s samples to the keyframe's lines of the
     same Manhattan direction (see the module docstring). Starts: the rough translation and the ``starts``
     best cells of a ±30 cm grid (10 cm), each refined on a ±5 cm grid (5 cm) and by Gauss-Newton on up to
