@@ -2,10 +2,12 @@
 
 VPS.json: ``{"vps": [{"dir_cam": [x, y, z], "px": [u, v] | null, "confidence": c, "n_segments": n}, …],
 "vls": [{"a", "b", "c"}, …], "n_segments": N, "ms": {"lines": …, "vps": …}, "quality": "ok|weak|flagged",
-"flag_reason": str | null, "R_cam_from_manhattan": 3x3}``. ``dir_cam``: unit direction in the OpenCV camera
-frame (x right, y down, z forward, z ≥ 0); ``px``: pixel in the undistorted (pinhole) image, null beyond
-ten image widths from the centre; VPs sorted by confidence; ``vls[k]`` is the vanishing line
-a·u + b·v + c = 0 (pinhole pixels, a² + b² = 1) through the two VPs other than ``vps[k]``.
+"flag_reason": str | null, "flag_code": str | null, "R_cam_from_manhattan": 3x3}`` (the keys after "ms"
+are additions to the issue's layout; see ``manhattan.ManhattanResult``). ``dir_cam``: unit direction
+in the OpenCV camera frame (x right, y down, z forward, z ≥ 0); ``px``: pixel in the undistorted
+(pinhole) image, null beyond ten image widths from the centre; VPs sorted by confidence; ``vls[k]`` is
+the vanishing line a·u + b·v + c = 0 (pinhole pixels, a² + b² = 1) through the two VPs other than
+``vps[k]``.
 """
 
 from __future__ import annotations
@@ -72,7 +74,8 @@ def result_to_json(res: ManhattanResult, ms: dict) -> dict:
             "confidence": res.vps[k].confidence, "n_segments": res.vps[k].n_segments} for k in order]
     vls = [{"a": res.vls[k].a, "b": res.vls[k].b, "c": res.vls[k].c} for k in order]
     return {"vps": vps, "vls": vls, "n_segments": res.n_segments, "ms": ms, "quality": res.quality,
-            "flag_reason": res.flag_reason, "R_cam_from_manhattan": res.R_cam_from_manhattan.tolist()}
+            "flag_reason": res.flag_reason, "flag_code": res.flag_code,
+            "R_cam_from_manhattan": res.R_cam_from_manhattan.tolist()}
 
 
 def detect_vps(image, intr, R_wc_prior=None, M_world=None, min_length_px: float = 20.0) -> dict:
