@@ -12,6 +12,7 @@ from bpy.app.handlers import persistent
 from bpy.props import BoolProperty, IntProperty, StringProperty
 
 from ..bimloc_addon.errors import BimlocError
+from ..panels.state import set_step_state
 from . import convert
 
 COLLECTION = "BIMLoc LiDAR"
@@ -116,6 +117,9 @@ class BIMLOC_OT_localize_lidar(bpy.types.Operator):
     preview_points: IntProperty(name="Points shown per scan", default=4000, min=100)
     frame_start: IntProperty(name="First frame", default=1)
 
+    def invoke(self, context, event):
+        return context.window_manager.invoke_props_dialog(self, width=420)
+
     def execute(self, context):
         from ..bimloc_addon.formats.trajectory import write_tum
         from ..bimloc_addon.lidar.pipeline import load_map, localize, open_sequence
@@ -136,10 +140,16 @@ class BIMLOC_OT_localize_lidar(bpy.types.Operator):
                 write_bcf(ab(self.bcf_out), result.deviations, bim_map, result.trajectory)
         except BimlocError as exc:
             self.report({"ERROR"}, str(exc))
+            set_step_state(context.scene, "lidar", "failed", message=str(exc))
             return {"CANCELLED"}
         build_result(context, result, self.frame_start)
         s = result.summary()
         dev = result.deviations or {}
+        set_step_state(context.scene, "lidar", "done",
+                       {"scans localized": f"{s['n_localized']}/{s['n_scans']}", "lost": s["n_lost"],
+                        "recovered": s["n_recovered"], "median ms per scan": round(s["median_time_ms"], 1),
+                        "deviating elements": len(dev.get("elements", [])),
+                        "not-in-BIM clusters": len(dev.get("not_in_bim", []))})
         self.report({"INFO"}, f"{s['n_localized']}/{s['n_scans']} scans localized ({s['n_lost']} lost, "
                               f"{s['n_recovered']} recovered); {len(dev.get('elements', []))} deviating "
                               f"elements, {len(dev.get('not_in_bim', []))} not-in-BIM clusters")
