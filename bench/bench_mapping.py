@@ -8,6 +8,9 @@ output names which.
 
 from __future__ import annotations
 
+import math
+import os
+import shutil
 import tempfile
 import time
 from pathlib import Path
@@ -19,9 +22,14 @@ from bimloc_addon.formats.detections import FrameDetections
 from bimloc_addon.mapping.evaluate import evaluate_scene, table_markdown
 from bimloc_addon.mapping.pipeline import ObjectPlacer
 from bimloc_addon.mapping.place import ObjectMapper, footprint_boxes
+from bimloc_addon.transforms import pose_from_yaw_pitch_roll, yaw_pitch_roll_from_rotation
 
 
 def make_scene(out: Path) -> str:
+    reuse = os.environ.get("BENCH_MAPPING_SCENE")  # a folder a previous run of the synth preset wrote
+    if reuse:
+        shutil.copytree(reuse, out, dirs_exist_ok=True)
+        return f"synth --preset cctv (reused from {reuse})"
     try:
         import bimloc_addon.synth.cctv  # noqa: F401  (the preset exists)
         from bimloc_addon.synth.cli import generate
@@ -93,6 +101,10 @@ def main():
     source = make_scene(folder)
     ev = evaluate_scene(folder)
     intr, T, tables, chosen = ev["intrinsics"], ev["T_wc"], ev["tables"], ev["chosen"]
+    # A mis-calibrated camera: pitch 0.5 deg too shallow and 2 cm too high; the surveyed points correct it.
+    yaw, pitch, roll = yaw_pitch_roll_from_rotation(T[:3, :3])
+    T_bad = pose_from_yaw_pitch_roll(T[:3, 3] + [0.0, 0.0, 0.02], yaw, pitch + math.radians(0.5), roll)
+    bad = evaluate_scene(folder, T_bad)
     lat = latencies(ev["mapper"])
     fps = throughput(folder, ev["detections"], ev["mapper"])
     total = tables["ours, no correction"]["total"]
@@ -119,6 +131,17 @@ def main():
             + ").",
             "",
         ]
+    bad_rows = {k: v for k, v in bad["tables"].items() if k.startswith(("ours", "paper + linear"))}
+    bc = bad["chosen"]
+    md += [
+        "Mis-calibrated camera (pitch 0.5° too shallow, 2 cm too high), same detections: the correction "
+        f"chosen on the 28 surveyed floor points is **{bc['model']}** (cross-validated mean error: "
+        + ", ".join(f"{k} {v:.4f} m" for k, v in bc["cv_error_m"].items())
+        + ").",
+        "",
+        table_markdown(bad_rows),
+        "",
+    ]
     md += [
         "| timing | median | min |",
         "|---|---|---|",
@@ -141,6 +164,7 @@ def main():
             "tables": tables,
             "linear_fits": ev["linear_fits"],
             "chosen": chosen,
+            "miscalibrated": {"tables": bad["tables"], "chosen": bc, "linear_fits": bad["linear_fits"]},
             "latency": lat,
             "throughput": fps,
         },

@@ -88,11 +88,12 @@ def match_to_truth(est_xy: np.ndarray, true_xy: np.ndarray, gate_m: float = 1.0)
     return [(int(ok[i]), j) for i, j in linear_assignment(d) if d[i, j] < gate_m]
 
 
-def evaluate_scene(folder) -> dict:
+def evaluate_scene(folder, T_wc=None) -> dict:
     """Error tables of a CCTV scene folder (camera.json, detections_coco.json, objects_gt.csv,
     floor_points.csv, optional model.ifc): the paper's method (pinhole, box bottom centre, no footprint)
     and ours, each without and with the paper's linear regression (fitted on objects of even frames,
-    scored on odd frames), and ours with the correction chosen on the surveyed floor points."""
+    scored on odd frames), and ours with the correction chosen on the surveyed floor points. ``T_wc``:
+    map with this camera pose instead of the file's (a mis-calibrated camera)."""
     from pathlib import Path
 
     from ..formats.camera_file import read_camera_file
@@ -104,7 +105,8 @@ def evaluate_scene(folder) -> dict:
 
     folder = Path(folder)
     cam = read_camera_file(folder / "camera.json")
-    intr, T = cam.intrinsics, cam.T_wc
+    intr = cam.intrinsics
+    T = cam.T_wc if T_wc is None else np.asarray(T_wc, dtype=np.float64)  # the pose the mapping believes
     dets = read_detections(folder / "detections_coco.json", intr.width, intr.height)
     truth = read_truth(folder / "objects_gt.csv")
     model = folder / "model.ifc"
