@@ -409,6 +409,7 @@ def test_scene_evaluation_paper_vs_ours_on_the_geometric_cctv_scene(tmp_path):
     assert ev["chosen"]["model"] in ("none", "linear", "homography") and "none" in ev["chosen"]["cv_error_m"]
 
 
+@pytest.mark.blender  # the fixture renders the scene with the bpy module
 def test_synthetic_cctv_scene_meets_the_table_thresholds(request):
     """The rendered synth scene (fixture from the synth helper), when it is available."""
     try:
