@@ -17,20 +17,43 @@ INTR = Intrinsics(640, 480, 525.0, 525.0, 319.5, 239.5)
 def box(lo, hi):
     lo, hi = np.asarray(lo, float), np.asarray(hi, float)
     v = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
-    f = np.array([[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1],
-                  [2, 3, 7], [2, 7, 6], [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]])
+    f = np.array(
+        [
+            [0, 1, 3],
+            [0, 3, 2],
+            [4, 6, 7],
+            [4, 7, 5],
+            [0, 4, 5],
+            [0, 5, 1],
+            [2, 3, 7],
+            [2, 7, 6],
+            [0, 2, 6],
+            [0, 6, 4],
+            [1, 5, 7],
+            [1, 7, 3],
+        ]
+    )
     return v, f
 
 
 def corridor_scene() -> MeshScene:
     """A 30 m corridor (2.4 m wide, 2.6 m high) with door frames on both sides, skirting and an end wall."""
-    boxes = [([-1, -1.2, -0.2], [30, 1.2, 0]), ([-1, -1.2, 2.6], [30, 1.2, 2.8]),
-             ([-1, -1.4, 0], [30, -1.2, 2.6]), ([-1, 1.2, 0], [30, 1.4, 2.6]), ([30, -1.4, 0], [30.2, 1.4, 2.6]),
-             ([-1, -1.2, 0], [30, -1.17, 0.1]), ([-1, 1.17, 0], [30, 1.2, 0.1])]
+    boxes = [
+        ([-1, -1.2, -0.2], [30, 1.2, 0]),
+        ([-1, -1.2, 2.6], [30, 1.2, 2.8]),
+        ([-1, -1.4, 0], [30, -1.2, 2.6]),
+        ([-1, 1.2, 0], [30, 1.4, 2.6]),
+        ([30, -1.4, 0], [30.2, 1.4, 2.6]),
+        ([-1, -1.2, 0], [30, -1.17, 0.1]),
+        ([-1, 1.17, 0], [30, 1.2, 0.1]),
+    ]
     for x in np.arange(2, 28, 3.1):
         for y0, y1, dx in ((-1.2, -1.1, 0.0), (1.1, 1.2, 1.3)):
-            boxes += [([x + dx, y0, 0], [x + dx + 0.08, y1, 2.1]), ([x + dx + 0.9, y0, 0], [x + dx + 0.98, y1, 2.1]),
-                      ([x + dx, y0, 2.02], [x + dx + 0.98, y1, 2.1])]
+            boxes += [
+                ([x + dx, y0, 0], [x + dx + 0.08, y1, 2.1]),
+                ([x + dx + 0.9, y0, 0], [x + dx + 0.98, y1, 2.1]),
+                ([x + dx, y0, 2.02], [x + dx + 0.98, y1, 2.1]),
+            ]
     V, F, E = [], [], []
     for i, (lo, hi) in enumerate(boxes):
         v, f = box(lo, hi)
@@ -56,13 +79,18 @@ def perturb(T_gt, rng):
 
 
 def corridor_pose(i, rng):
-    return pose_from_yaw_pitch_roll([1 + 1.7 * i, rng.uniform(-0.6, 0.6), rng.uniform(1.3, 1.7)],
-                                    np.radians(rng.uniform(-35, 35)), np.radians(rng.uniform(-10, 5)),
-                                    np.radians(rng.uniform(-3, 3)))
+    return pose_from_yaw_pitch_roll(
+        [1 + 1.7 * i, rng.uniform(-0.6, 0.6), rng.uniform(1.3, 1.7)],
+        np.radians(rng.uniform(-35, 35)),
+        np.radians(rng.uniform(-10, 5)),
+        np.radians(rng.uniform(-3, 3)),
+    )
 
 
 def errors(T_gt, T):
-    return np.degrees(rotation_error_rad(T_gt[:3, :3], T[:3, :3])), float(np.linalg.norm(T_gt[:3, 3] - T[:3, 3]))
+    return np.degrees(rotation_error_rad(T_gt[:3, :3], T[:3, :3])), float(
+        np.linalg.norm(T_gt[:3, 3] - T[:3, 3])
+    )
 
 
 @pytest.mark.parametrize("seed", [1, 2, 3])
@@ -133,3 +161,41 @@ def test_seed_method_reduces_vp_errors(refiner):
     # the paper stops once the VPs agree to 3% of the image width (~2.1 deg at fx = 525 px)
     tol_deg = np.degrees(np.arctan(0.03 * INTR.width / INTR.fx))
     assert np.mean(after) < np.mean(before) and max(after) < tol_deg + 0.5, (before, after)
+
+
+def test_sequence_association_and_outputs(refiner, tmp_path):
+    """Keyframes by timestamp name: one on a pose, one between two poses (interpolated), one far from
+    any pose (skipped); REFINED.txt keeps every rough pose, corrected where a keyframe lies."""
+    import cv2
+
+    from bimloc_addon.formats.trajectory import Trajectory, read_tum
+    from bimloc_addon.vp.refine_run import RefineRun, list_frames, write_outputs
+
+    rng = np.random.default_rng(21)
+    ts = np.array([10.0, 10.2, 10.4, 10.6, 20.0])
+    gt = np.array([corridor_pose(i, rng) for i in range(len(ts))])
+    for k in (1, 2):  # the interpolated keyframe at 10.3 sits between two close poses
+        gt[k] = gt[1].copy()
+        gt[k][:3, 3] += [0.05 * (k - 1), 0.0, 0.0]
+    rough = np.array([perturb(T, rng) for T in gt])
+    rough[2] = rough[1].copy()
+    rough[2][:3, 3] += [0.05, 0.0, 0.0]
+    frames = tmp_path / "frames"
+    frames.mkdir()
+    for t, T in ((10.0, gt[0]), (10.3, gt[1]), (15.0, gt[3])):
+        cv2.imwrite(str(frames / f"{t:.6f}.png"), shaded_image(refiner.scene.render(INTR, T)))
+    run = RefineRun(refiner, list_frames(frames), Trajectory(ts, rough))
+    assert run.total == 2 and len(run.skipped) == 1 and run.skipped[0]["timestamp"] == 15.0
+    run.run()
+    traj, report = write_outputs(run, tmp_path / "refined.txt", tmp_path / "report.json", tmp_path / "colmap")
+    out = read_tum(tmp_path / "refined.txt")
+    assert np.array_equal(out.timestamps, ts)
+    assert errors(gt[0], out.poses[0])[1] < 0.05  # the keyframe on a pose
+    for k in (1, 2):  # both neighbours of the interpolated keyframe get its correction
+        assert errors(gt[k], out.poses[k])[0] < 0.5 < errors(gt[k], rough[k])[0]
+    for k in (3, 4):  # no keyframe: unchanged
+        assert np.allclose(out.poses[k], rough[k], atol=1e-9)
+    assert report["summary"]["n_skipped"] == 1 and [f["association"] for f in report["frames"]] == [
+        "nearest",
+        "interpolated",
+    ]
