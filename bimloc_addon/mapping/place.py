@@ -5,17 +5,19 @@ For each box (pixel-edge coordinates, see :mod:`bimloc_addon.formats.detections`
 1. The reference point is the bottom centre of the box, minus 0.5 px to OpenCV pixel centres, undistorted
    with the real distortion model (:meth:`Intrinsics.rays`) and cast onto the floor surface. That point
    is where the box puts the FRONT of the object's base, not its centre.
-2. The object is a vertical cylinder of its class footprint (:mod:`.footprints`). Its centre starts one
-   radius behind the front point, across the floor line of the image row (the row's plane through the
-   camera meets the floor in a line the base circle touches).
+2. The object is an upright cylinder (or cone frustum) of its class footprint (:mod:`.footprints`). Its
+   centre starts one radius behind the front point, across the floor line of the image row (the row's
+   plane through the camera meets the floor in a line the base circle touches).
 3. Gauss-Newton on the centre (x, y) then makes the cylinder's projected box — distortion included — have
-   the observed bottom centre: this removes the lean of upright objects off the image centre (their
-   tops project further out), which shifts the box centre sideways by tens of pixels.
+   the observed bottom and centre abscissa (the other edge when the image border cuts one side): this
+   removes the lean of upright objects off the image centre (their tops project further out), which
+   shifts the box centre sideways by tens of pixels.
 
 ``error_m`` is the 1-sigma position uncertainty: ``pixel_sigma_px`` of noise on the box's bottom centre
 through the local Jacobian, plus ``footprint_sigma`` times the radius for the unknown true footprint.
-Boxes whose reference point is outside the image (or whose bottom edge is clipped by it) are ``outside``;
-boxes whose rays never meet the floor are ``no_floor``; both get NaN positions and are skipped.
+Boxes whose reference point is outside the image (or whose bottom edge, or both sides, the border cuts)
+are ``outside``; boxes whose rays never meet the floor are ``no_floor``; both get NaN positions and are
+skipped.
 """
 
 from __future__ import annotations
@@ -29,11 +31,8 @@ from .floor import PlaneFloor
 from .footprints import Footprints
 
 OK, OUTSIDE, NO_FLOOR = "ok", "outside", "no_floor"
-CENTRE, RIGHT_EDGE, LEFT_EDGE = (
-    0,
-    1,
-    2,
-)  # which box abscissa is observed (a side cut by the border: the other)
+# Which abscissa of a box is fitted: its centre, or, when the image border cuts one side, the other edge.
+CENTRE, RIGHT_EDGE, LEFT_EDGE = 0, 1, 2
 CLIP_PX = 0.5  # a box edge this close to the image border is the border, not the object
 
 
