@@ -122,7 +122,7 @@ def build_session(scene, background: bool = False):
     frames = open_frames(frames_src) if frames_src else None
     det_spec = s.detections if s.detections == "hog" else _abs(s.detections)
     intr = setup.camera.intrinsics
-    dets, detector = open_detections(det_spec, intr.width, intr.height, frames)
+    dets, detector = open_detections(det_spec, intr.width, intr.height)
     return setup, LiveSession(setup.placer, frames, dets, detector, background=background)
 
 

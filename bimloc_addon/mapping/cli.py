@@ -65,7 +65,7 @@ def run(args) -> int:
     )
     intr = setup.camera.intrinsics
     frames = open_frames(args.video) if args.video else None
-    dets, detector = open_detections(args.detections, intr.width, intr.height, frames)
+    dets, detector = open_detections(args.detections, intr.width, intr.height)
     if dets is not None and args.first_frame is not None:
         dets.first_frame = args.first_frame
     if detector is not None and frames is None:

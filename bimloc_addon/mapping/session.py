@@ -187,8 +187,8 @@ class LiveSession:
         return self.log
 
 
-def open_detections(spec: str, width: int, height: int, frames_source=None, names=None):
-    """``spec``: a detections file/folder, ``hog`` or an ``.onnx`` model (both need ``frames_source``).
+def open_detections(spec: str, width: int, height: int, names=None):
+    """``spec``: a detections file/folder, ``hog`` or a YOLO ``.onnx`` model (the last two run on frames).
     Returns (DetectionSet or None, detector or None)."""
     from .detectors import HogPeopleDetector, YoloOnnxDetector
 
