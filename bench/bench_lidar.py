@@ -14,8 +14,10 @@ small-gicp==1.0.1 pydantic-settings python-dotenv`` (they are left out when abse
 
 from __future__ import annotations
 
+import os
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -23,7 +25,19 @@ from bench.common import ROOT, write_section
 
 N_SCANS = 200  # 20 s at 10 Hz, 20 m along the corridor past the moved column and the crate
 BENCH_PKGS = ROOT / "out" / "bench-pkgs"
+OURS = "bimloc (robust, normal-gated, degeneracy-aware)"
 COLUMN_X = (5.0, 8.5)  # sensor positions from which the moved column is in view at close range
+
+
+def _synth_sequence(folder: Path):
+    """The synth corridor's scans (``synth --preset corridor``), its map sampled from its IFC."""
+    from bimloc_addon.formats.trajectory import read_tum
+    from bimloc_addon.lidar.map import map_from_model
+    from bimloc_addon.lidar.pipeline import open_sequence
+
+    gt = read_tum(folder / "scans_gt.txt")
+    scans = list(open_sequence(folder / "scans.txt")[0])
+    return map_from_model(folder / "model.ifc", density_pts_m2=100.0), gt.timestamps, gt.poses, scans
 
 
 def _sequence():
@@ -125,55 +139,77 @@ def _accuracy(ts, gt, poses):
             "max_jump_near_deviation_m": float(jumps[near].max()), "max_jump_m": float(jumps.max())}
 
 
-def main():
-    if BENCH_PKGS.is_dir() and str(BENCH_PKGS) not in sys.path:
-        sys.path.append(str(BENCH_PKGS))
-    bim_map, ts, gt, scans = _sequence()
-    n_points = float(np.mean([len(s) for s in scans]))
-    methods = {"bimloc (robust, normal-gated, degeneracy-aware)": lambda: run_bimloc(bim_map, scans, gt[0]),
-               "open3d point-to-plane loop": lambda: run_open3d(bim_map, scans, gt[0])}
+def _methods(bim_map, scans, T0):
+    methods = {OURS: lambda: run_bimloc(bim_map, scans, T0),
+               "open3d point-to-plane loop": lambda: run_open3d(bim_map, scans, T0)}
     missing = []
     try:
         import small_gicp  # noqa: F401
 
-        methods["small_gicp PLANE_ICP"] = lambda: run_small_gicp(bim_map, scans, gt[0], "PLANE_ICP")
-        methods["small_gicp GICP"] = lambda: run_small_gicp(bim_map, scans, gt[0], "GICP")
+        methods["small_gicp PLANE_ICP"] = lambda: run_small_gicp(bim_map, scans, T0, "PLANE_ICP")
+        methods["small_gicp GICP"] = lambda: run_small_gicp(bim_map, scans, T0, "GICP")
     except ImportError as exc:
         missing.append(f"small_gicp ({exc})")
     try:
         import kiss_icp  # noqa: F401
 
-        methods["KISS-ICP (odometry, no map)"] = lambda: run_kiss_icp(scans, gt[0])
+        methods["KISS-ICP (odometry, no map)"] = lambda: run_kiss_icp(scans, T0)
     except ImportError as exc:
         missing.append(f"kiss-icp ({exc})")
-    rows, data = [], {"n_scans": N_SCANS, "points_per_scan": n_points, "methods": {}, "missing": missing}
-    base = None
-    for name, fn in methods.items():
-        print(f"  {name} ...", flush=True)
-        poses, times = fn()
-        acc = _accuracy(ts, gt, poses)
-        ms = 1e3 * float(np.median(times))
-        base = base or ms
-        data["methods"][name] = {**acc, "median_ms": ms, "mean_ms": 1e3 * float(np.mean(times)),
-                                 "p95_ms": 1e3 * float(np.percentile(times, 95))}
-        rows.append(f"| {name} | {ms:.1f} | {1e3 * np.percentile(times, 95):.1f} | {ms / base:.2f} | "
-                    f"{acc['ate_trans_rmse_m']:.4f} | {acc['ate_trans_max_m']:.4f} | "
-                    f"{acc['ate_rot_rmse_deg']:.3f} | {acc['max_jump_near_deviation_m']:.4f} |")
-    table = ("| method | median ms/scan | p95 ms | time ratio to bimloc | ATE trans RMSE m | ATE max m | "
-             "ATE rot RMSE ° | max jump near the moved column m |\n|---|---|---|---|---|---|---|---|\n"
-             + "\n".join(rows))
-    ours = data["methods"]["bimloc (robust, normal-gated, degeneracy-aware)"]
-    goals = (f"Goals: translation RMSE ≤ 0.03 m (measured {ours['ate_trans_rmse_m']:.4f}), rotation RMSE "
-             f"≤ 0.3° ({ours['ate_rot_rmse_deg']:.3f}), no jump over 0.1 m where the deviation is "
-             f"({ours['max_jump_near_deviation_m']:.4f}), ≤ 20 ms per scan ({ours['median_ms']:.1f} median). "
-             "The paper (libpointmatcher, real VLP-16 against LiDAR odometry): 0.14–0.17 m, 0.64–2.50°.")
-    notes = (f"{N_SCANS} simulated VLP-16 scans (16 beams ±15°, 0.2° azimuth, 3 cm range noise, "
-             f"{n_points:.0f} points per scan on average) along the as-built box corridor "
-             "(`lidar/simulate.py`); the map is the PLANNED corridor sampled at 50 points/m². Errors by "
-             "`metrics.evaluate` against the simulated poses (no alignment; KISS-ICP starts at the true "
-             "first pose). Times per scan exclude the first scan and include each method's own "
-             "subsampling; single-threaded where the method allows it; the machine was shared with other "
-             "jobs, so times are indicative. " + (f"Not run: {', '.join(missing)}." if missing else ""))
+    return methods, missing
+
+
+def main():
+    if BENCH_PKGS.is_dir() and str(BENCH_PKGS) not in sys.path:
+        sys.path.append(str(BENCH_PKGS))
+    sequences = {"box corridor": _sequence()}
+    synth = Path(os.environ.get("BIMLOC_SYNTH_CORRIDOR", ROOT / "out" / "demo" / "scene"))
+    if (synth / "scans.txt").is_file():
+        sequences["synth corridor"] = _synth_sequence(synth)
+    rows, data = [], {"sequences": {}}
+    for seq_name, (bim_map, ts, gt, scans) in sequences.items():
+        n_points = float(np.mean([len(s) for s in scans]))
+        methods, missing = _methods(bim_map, scans, gt[0])
+        seq = data["sequences"][seq_name] = {"n_scans": len(scans), "points_per_scan": n_points,
+                                             "methods": {}, "missing": missing}
+        base = None
+        for name, fn in methods.items():
+            print(f"  {seq_name}: {name} ...", flush=True)
+            poses, times = fn()
+            acc = _accuracy(ts, gt, poses)
+            ms = 1e3 * float(np.median(times))
+            base = base or ms
+            seq["methods"][name] = {**acc, "median_ms": ms, "mean_ms": 1e3 * float(np.mean(times)),
+                                    "p95_ms": 1e3 * float(np.percentile(times, 95))}
+            rows.append(f"| {seq_name} ({len(scans)} scans, {n_points:.0f} pts) | {name} | {ms:.1f} | "
+                        f"{1e3 * np.percentile(times, 95):.1f} | {ms / base:.2f} | "
+                        f"{acc['ate_trans_rmse_m']:.4f} | {acc['ate_trans_max_m']:.4f} | "
+                        f"{acc['ate_rot_rmse_deg']:.3f} | {acc['max_jump_near_deviation_m']:.4f} |")
+    table = ("| sequence | method | median ms/scan | p95 ms | time ratio to bimloc | ATE trans RMSE m | "
+             "ATE max m | ATE rot RMSE ° | max jump near the moved column m |\n"
+             "|---|---|---|---|---|---|---|---|---|\n" + "\n".join(rows))
+    goals = []
+    for seq_name, seq in data["sequences"].items():
+        ours = seq["methods"][OURS]
+        goals.append(f"{seq_name}: translation RMSE {ours['ate_trans_rmse_m']:.4f} m (goal ≤ 0.03), "
+                     f"rotation RMSE {ours['ate_rot_rmse_deg']:.3f}° (≤ 0.3), largest jump where the "
+                     f"deviation is {ours['max_jump_near_deviation_m']:.4f} m (≤ 0.1), "
+                     f"{ours['median_ms']:.1f} ms per scan median (≤ 20).")
+    goals = ("Goals: " + " ".join(goals) + " The paper (libpointmatcher, real VLP-16 against LiDAR "
+             "odometry): 0.14–0.17 m, 0.64–2.50°.")
+    missing = sorted({m for seq in data["sequences"].values() for m in seq["missing"]})
+    notes = " ".join("""Simulated VLP-16 scans (16 beams ±15°, 0.2° azimuth, 3 cm range noise) from the
+        AS-BUILT worlds; the maps are the PLANNED buildings. Box corridor: `lidar/simulate.py`, 20 m of walk
+        past a column moved 0.7 m and a crate, map at 50 points/m². Synth corridor: `synth --preset corridor
+        --small` (column moved 0.7 m, clutter), map from its IFC at 100 points/m², run when
+        `BIMLOC_SYNTH_CORRIDOR` (default out/demo/scene) holds one; its jump column uses the box corridor's
+        x range (5-8.5 m) and is only indicative there. Errors by `metrics.evaluate` against the simulated
+        poses, no alignment (KISS-ICP starts at the true first pose; it is odometry without the map). Times
+        per scan exclude the first scan and include each method's own subsampling; one thread where the
+        method allows it. The machine (2 cores) was shared with other jobs during the run: absolute times
+        are inflated, the ratios within one run are the comparison.""".split())
+    if missing:
+        notes += f" Not run: {', '.join(missing)}."
     write_section("lidar", "LiDAR localization in the BIM map (VLP-16, synthetic)",
                   f"{table}\n\n{goals}\n\n{notes}", data)
     print(table)

@@ -221,3 +221,16 @@ def test_cli_errors_are_one_line(tmp_path, capsys):
                "--rate", "10", "--init", str(tmp_path / "init.txt"), "--out", str(tmp_path / "t.txt")])
     assert rc == 1
     assert "000000.bin" in capsys.readouterr().err
+
+
+def test_initial_pose_from_point_pairs(tmp_path, sequence):
+    """Four picked scan points (sensor frame) and their BIM positions give the first pose (Umeyama)."""
+    from bimloc_addon.align import write_pairs
+    from bimloc_addon.transforms import apply
+
+    ts, gt, scans = sequence
+    picks = scans[0].points[[10, 5000, 12000, 20000]]
+    write_pairs(tmp_path / "pairs.json", picks, apply(gt[0], picks) + 0.01)  # 1 cm picking error
+    res = localize(planned_map(), scans[:5], pairs_path=tmp_path / "pairs.json", deviations=False)
+    assert res.init_method == "pairs"
+    assert np.max(np.linalg.norm(res.trajectory.positions - gt[:5, :3, 3], axis=1)) < 0.03

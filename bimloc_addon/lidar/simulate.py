@@ -4,7 +4,8 @@ Sensor frame: x forward, y left, z up (the ROS/Velodyne convention); beams at -1
 every 2 deg, azimuth step ``azimuth_step_deg`` (0.2 deg = 10 Hz), ranges 0.4-100 m with Gaussian noise.
 With ``motion`` (body-frame twist, rad/s and m/s) the sensor moves during the sweep: each point is
 measured from the pose at its firing time, and per-point times (s, relative to the scan timestamp at
-the sweep's start) are returned so the sweep can be deskewed.
+the sweep's start) are returned so the sweep can be deskewed. The synth scenes' VLP-16
+(``synth.lidar``) raycasts with this module too.
 """
 
 from __future__ import annotations
