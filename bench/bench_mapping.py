@@ -59,12 +59,18 @@ def latencies(mapper: ObjectMapper, n: int = 50, repeat: int = 301) -> dict:
         ),
     ):
         fn(0)
-        ts = []
+        ts, cpu = [], []
         for k in range(1, repeat + 1):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             fn(k)
             ts.append(time.perf_counter() - t0)
-        out[name] = {"median_ms": 1e3 * float(np.median(ts)), "min_ms": 1e3 * float(np.min(ts))}
+            cpu.append(time.process_time() - c0)
+        out[name] = {
+            "median_ms": 1e3 * float(np.median(ts)),
+            "min_ms": 1e3 * float(np.min(ts)),
+            "cpu_median_ms": 1e3 * float(np.median(cpu)),
+            "load_1min": os.getloadavg()[0],
+        }
     return out
 
 
@@ -143,13 +149,16 @@ def main():
         "",
     ]
     md += [
-        "| timing | median | min |",
-        "|---|---|---|",
+        f"Timings per frame; wall clock with the machine's 1-minute load at {lat['place']['load_1min']:.1f} "
+        f"on {os.cpu_count()} cores (other jobs running), and the CPU time this process used.",
+        "",
+        "| timing | wall median | wall min | CPU median |",
+        "|---|---|---|---|",
         f"| mapping latency, 50 detections (ObjectMapper.place; paper 84 ms) | "
-        f"{lat['place']['median_ms']:.3f} ms "
-        f"| {lat['place']['min_ms']:.3f} ms |",
+        f"{lat['place']['median_ms']:.3f} ms | {lat['place']['min_ms']:.3f} ms | "
+        f"{lat['place']['cpu_median_ms']:.3f} ms |",
         f"| placer step, 50 detections (place + track) | {lat['step']['median_ms']:.3f} ms | "
-        f"{lat['step']['min_ms']:.3f} ms |",
+        f"{lat['step']['min_ms']:.3f} ms | {lat['step']['cpu_median_ms']:.3f} ms |",
         "",
         "| end to end (read 1920x1080 frame, boxes, place, track) | fps | frames | positions |",
         "|---|---|---|---|",
