@@ -103,28 +103,16 @@ class BimMap:
                 "name": e.name}
 
 
-def sample_mesh(vertices, faces, face_element, density_pts_m2: float = 100.0, seed: int = 0):
-    """Area-uniform random samples of triangles: (points, outward face normals, element) arrays."""
-    v = np.asarray(vertices, dtype=np.float64)
-    f = np.asarray(faces, dtype=np.int64)
-    a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
-    cross = np.cross(b - a, c - a)
-    area = 0.5 * np.linalg.norm(cross, axis=1)
-    ok = area > 1e-12
-    rng = np.random.default_rng(seed)
-    counts = rng.poisson(area * density_pts_m2)
-    counts[~ok] = 0
-    idx = np.repeat(np.arange(len(f)), counts)
-    r1, r2 = rng.random(len(idx)), rng.random(len(idx))
-    s = np.sqrt(r1)
-    pts = (1 - s)[:, None] * a[idx] + (s * (1 - r2))[:, None] * b[idx] + (s * r2)[:, None] * c[idx]
-    nrm = cross[idx] / np.maximum(2 * area[idx], 1e-30)[:, None]
-    return pts, nrm, np.asarray(face_element, dtype=np.int32)[idx]
-
-
 def map_from_mesh(vertices, faces, face_element, elements: dict[int, ElementInfo] | None = None,
                   density_pts_m2: float = 100.0, seed: int = 0, source: str = "mesh") -> BimMap:
-    pts, nrm, el = sample_mesh(vertices, faces, face_element, density_pts_m2, seed)
+    """A map sampled from triangles wound outwards (``bim.sampling``'s systematic area-weighted samples;
+    no hidden-face removal: for a model use ``map_from_model``)."""
+    from ..bim.sampling import sample_triangles, triangle_normals_areas
+
+    normals, _ = triangle_normals_areas(np.asarray(vertices, np.float64), np.asarray(faces, np.int64))
+    pts, tri = sample_triangles(np.asarray(vertices, np.float64), np.asarray(faces, np.int64), density_pts_m2,
+                                np.random.default_rng(seed))
+    nrm, el = normals[tri], np.asarray(face_element, dtype=np.int32)[tri]
     mesh = (np.asarray(vertices, np.float64), np.asarray(faces, np.int64), np.asarray(face_element, np.int32))
     return BimMap(pts, nrm, el, elements or {}, mesh, source)
 

@@ -18,7 +18,7 @@ import numpy as np
 
 from ..errors import ConvergenceError
 from ..progress import CancelFn, ProgressFn, check_cancel, no_progress
-from ..transforms import invert, make_pose, matrix_to_rotvec, rotation_angle, rotvec_to_matrix
+from ..transforms import invert, make_pose, matrix_to_rotvec, rotvec_to_matrix
 from .icp import IcpConfig, IcpResult, register
 from .map import BimMap
 
@@ -364,9 +364,3 @@ def track(bim_map: BimMap, scans, T_init: np.ndarray, config: TrackerConfig | No
             on_scan(scan, report, T)
         progress(k + 1, total, f"scan {k + 1}: {report.state}, fitness {report.fitness:.2f}")
     return reports, np.array(stamps), np.array(poses).reshape(-1, 4, 4)
-
-
-def jump_m(T_a: np.ndarray, T_b: np.ndarray) -> tuple[float, float]:
-    """(translation m, rotation rad) between two poses."""
-    D = invert(T_a) @ T_b
-    return float(np.linalg.norm(D[:3, 3])), rotation_angle(D[:3, :3])
