@@ -221,13 +221,13 @@ class Refiner:
 
     def _edges(self, maps, T):
         """Edge alignment from T; when that moved the camera, what it sees changed: align again from T
-        with the edges visible at the first result, and keep whichever costs less on those edges."""
+        with the edges visible at the first result, and keep whichever costs less with its own visible
+        edges."""
         pe = self._visible_edges(T)
         fit = align_edges(maps, self.edge_axes, pe, self.pin, T)
         if np.linalg.norm(fit.T_wc[:3, 3] - T[:3, 3]) > 0.02:
-            pe1 = self._visible_edges(fit.T_wc)
-            again = align_edges(maps, self.edge_axes, pe1, self.pin, T)
-            if again.cost_after < edge_cost(maps, self.edge_axes, pe1, self.pin, fit.T_wc)[0]:
+            again = align_edges(maps, self.edge_axes, self._visible_edges(fit.T_wc), self.pin, T)
+            if self._edge_cost(maps, again.T_wc)[0] < self._edge_cost(maps, fit.T_wc)[0]:
                 fit = again
         return fit
 

@@ -147,7 +147,7 @@ def grid_search(maps: LineMaps, axes: np.ndarray, pe: ProjectedEdges, intr: Intr
 
 def align_edges(maps: LineMaps, axes: np.ndarray, pe: ProjectedEdges, intr: Intrinsics, T_wc: np.ndarray,
                 gates_px=(25.0, 10.0, 4.0), iterations: int = 4, min_eig_ratio: float = 1e-3,
-                starts: int = 2, max_points: int = 400) -> EdgeFit:
+                starts: int = 4, max_points: int = 400) -> EdgeFit:
     """Translation of ``T_wc`` (rotation held) matching ``pe``'s samples to the keyframe's lines of the
     same Manhattan direction (see the module docstring). Starts: the rough translation and the ``starts``
     best cells of a ±30 cm grid (10 cm), each refined on a ±5 cm grid (5 cm) and by Gauss-Newton on up to
