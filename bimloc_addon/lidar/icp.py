@@ -24,7 +24,8 @@ class IcpConfig:
     corr_start_m: float = 0.5  # correspondence search radius at the first iteration
     corr_end_m: float = 0.3  # ... shrinking geometrically to this
     tukey_start_m: float = 0.25 # Tukey width at the first iteration
-    tukey_end_m: float = 0.1  # ... shrinking to this (about 3 sigma of the range noise)
+    tukey_end_m: float = 0.06  # ... shrinking to this (2 sigma of a VLP-16's range noise: clutter on the
+    # floor, door leaves and deviations near a surface pull less; measured best on the synth corridor)
     shrink: float = 0.6  # per-iteration factor of the two schedules
     inlier_m: float = 0.1  # |point-to-plane residual| counted as an inlier for fitness and RMSE
     check_normals: bool = True
