@@ -234,3 +234,36 @@ def test_initial_pose_from_point_pairs(tmp_path, sequence):
     res = localize(planned_map(), scans[:5], pairs_path=tmp_path / "pairs.json", deviations=False)
     assert res.init_method == "pairs"
     assert np.max(np.linalg.norm(res.trajectory.positions - gt[:5, :3, 3], axis=1)) < 0.03
+
+
+def test_cli_localizes_a_ros2_bag(tmp_path, sequence):
+    from rosbags.rosbag2 import Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    from bimloc_addon.cli import main
+
+    ts, gt, scans = sequence
+    store = get_typestore(Stores.ROS2_HUMBLE)
+    T = store.types
+    fields = [T["sensor_msgs/msg/PointField"](name=n, offset=4 * k, datatype=7, count=1)
+              for k, n in enumerate("xyz")]
+    with Writer(tmp_path / "bag", version=9) as w:
+        conn = w.add_connection("/velodyne_points", "sensor_msgs/msg/PointCloud2", typestore=store)
+        for t, scan in zip(ts[:8], scans[:8], strict=True):
+            ns = int(round((100.0 + t) * 1e9))
+            data = np.frombuffer(scan.points.astype("<f4").tobytes(), np.uint8)
+            msg = T["sensor_msgs/msg/PointCloud2"](
+                header=T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=ns // 10**9,
+                                                                                         nanosec=ns % 10**9),
+                                                frame_id="velodyne"),
+                height=1, width=len(scan), fields=fields, is_bigendian=False, point_step=12,
+                row_step=12 * len(scan), data=data, is_dense=True)
+            w.write(conn, ns, store.serialize_cdr(msg, "sensor_msgs/msg/PointCloud2"))
+    write_map(tmp_path / "map.ply", planned_map(30.0))
+    write_tum(tmp_path / "init.txt", Trajectory(ts[:1] + 100.0, gt[:1]))
+    assert main(["localize-lidar", "--map", str(tmp_path / "map.ply"), "--bag", str(tmp_path / "bag"),
+                 "--topic", "/velodyne_points", "--init", str(tmp_path / "init.txt"),
+                 "--out", str(tmp_path / "traj.txt")]) == 0
+    traj = read_tum(tmp_path / "traj.txt")
+    assert np.allclose(traj.timestamps, ts[:8] + 100.0, atol=1e-6)
+    assert np.max(np.linalg.norm(traj.positions - gt[:8, :3, 3], axis=1)) < 0.03
