@@ -143,3 +143,12 @@ def test_ros_bags_round_trip_and_missing_topic(tmp_path, ros):
         list(iter_bag(path, "/points"))
     with pytest.raises(InputError, match="not sensor_msgs/msg/PointCloud2"):
         list(iter_bag(path, "/chatter"))
+
+
+def test_real_organized_pcd_with_no_returns(shared_data):
+    """PCL's office1.pcd: a binary_compressed, organized 640 x 480 Kinect cloud whose no-return pixels
+    are NaN: they are dropped and counted, the rest is read."""
+    scan = read_scan_file(shared_data / "pointclouds" / "office1.pcd")
+    assert len(scan) + scan.n_dropped == 640 * 480
+    assert scan.n_dropped > 0 and np.isfinite(scan.points).all()
+    assert 1.0 < np.median(scan.points[:, 2]) < 6.0  # a room seen by a depth camera, metres
