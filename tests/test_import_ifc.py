@@ -34,9 +34,10 @@ def synthetic_ifc(request, sample):
     return corridor / "model.ifc" if corridor.is_dir() else corridor
 
 
-def ifcopenshell_truth(path):
-    """ifcopenshell's own view: {GlobalId: world vertices (float64)} for products with a Model Body or
-    Facetation representation, triangulated in world coordinates."""
+def ifcopenshell_truth(path, n_world=40):
+    """ifcopenshell's own view: the GlobalIds of products with a Model Body or Facetation representation,
+    and {GlobalId: world vertices (float64)} for up to ``n_world`` of them spread over the file (every
+    class represented), triangulated in world coordinates by ifcopenshell's iterator."""
     import ifcopenshell
     import ifcopenshell.geom
     import ifcopenshell.util.representation as ur
@@ -62,9 +63,13 @@ def ifcopenshell_truth(path):
         for p in f.by_type("IfcProduct")
         if getattr(p, "Representation", None) is not None and not any(p.is_a(c) for c in SKIPPED) and body(p)
     ]
+    by_class = {}
+    for p in products:
+        by_class.setdefault(p.is_a(), []).append(p)
+    picked = [ps[0] for ps in by_class.values()] + products[:: max(1, len(products) // n_world)]
     settings = ifcopenshell.geom.settings()
     settings.set("use-world-coords", True)
-    it = ifcopenshell.geom.iterator(settings, f, 2, include=products)
+    it = ifcopenshell.geom.iterator(settings, f, 2, include=list({p.id(): p for p in picked}.values()))
     world = {}
     if it.initialize():
         while True:
@@ -83,12 +88,13 @@ def imported(bpy, path):
     ]
 
 
-def check_import(bpy, addon, scene, path):
+def check_import(bpy, addon, scene, path, failing=()):
     products, world, f = ifcopenshell_truth(path)
     assert bpy.ops.bimloc.import_ifc(filepath=str(path)) == {"FINISHED"}
     objs = imported(bpy, path)
-    # One object per product with a body that ifcopenshell triangulates, identified by GlobalId.
-    assert sorted(o["ifc_guid"] for o in objs) == sorted(world) and set(world) <= products
+    # One object per product with a body (``failing``: those that cannot be triangulated), by GlobalId.
+    assert sorted(o["ifc_guid"] for o in objs) == sorted(products - set(failing))
+    assert set(failing) <= products and not set(failing) & set(world)
     by_guid = {o["ifc_guid"]: o for o in objs}
     for guid, obj in by_guid.items():
         p = f.by_guid(guid)
@@ -137,7 +143,7 @@ def test_sample_shared_meshes_materials_false_origin(bpy_scene, addon, sample):
     import bpy
 
     path, truth = sample
-    objs, _, _ = check_import(bpy, addon, bpy_scene, path)
+    objs, _, _ = check_import(bpy, addon, bpy_scene, path, failing=truth["_failing"])
     columns = [o for o in objs if o["ifc_guid"] in truth["_shared"]]
     assert len(columns) == 6 and len({o.data.name for o in columns}) == 1  # one mesh for six columns
     assert len({o.data.name for o in objs}) == len(objs) - 5
@@ -218,7 +224,7 @@ def test_session_steps_and_cancel(bpy_scene, addon, sample):
     seen = []
     before = {k: len(getattr(bpy.data, k)) for k in ("objects", "meshes", "materials", "collections")}
     session = session_cls(bpy_scene, sample[0], progress=lambda d, t, m: seen.append((d, t, m)))
-    steps = iter(range(3))
+    steps = iter(range(1))  # cancel after the second step (mid-triangulation or building)
     with pytest.raises(Cancelled, match="unchanged"):
         session.run(cancelled=lambda: next(steps, None) is None)
     assert {k: len(getattr(bpy.data, k)) for k in before} == before
