@@ -25,6 +25,7 @@ from ..bimloc_addon.bim.model import DEFAULT_EXCLUDE, ModelLoader, require_ifcop
 from ..bimloc_addon.bim.report import import_report
 from ..bimloc_addon.errors import BimlocError, Cancelled
 from ..bimloc_addon.progress import ProgressFn, no_progress
+from ..panels.state import set_step_state
 from . import convert
 
 FAR_M = 1000.0  # coordinates beyond this get a false origin (float32 keeps ~0.06 mm at 1 km)
@@ -364,10 +365,14 @@ class BIMLOC_OT_import_ifc(bpy.types.Operator, ImportHelper):
         for note in rep["notes"]:
             self.report({"INFO"}, note)
         self.report({"WARNING"} if failed else {"INFO"}, msg)
+        set_step_state(context.scene, "model", "done",
+                       {"objects": rep["objects_created"] + rep["objects_updated"], "failed": failed,
+                        "without body": rep["without_body"]["count"]}, msg)
         return {"FINISHED"}
 
     def _fail(self, context, exc) -> set:
         self.report({"ERROR"}, str(exc))
+        set_step_state(context.scene, "model", "failed", message=str(exc))
         return {"CANCELLED"}
 
     def _end_ui(self, context):
