@@ -4,6 +4,7 @@ default; which outputs), edge image and projected feature edges, against the ori
 
 from __future__ import annotations
 
+import os
 import time
 
 import numpy as np
@@ -70,6 +71,14 @@ def main():
         t_full, _ = timed(scene.render, intr, T, outputs=("normal",), stride=1, repeat=7)
         t_depth, view = timed(scene.render, intr, T, outputs=(), repeat=7)
         t_norm, viewn = timed(scene.render, intr, T, outputs=("normal",), repeat=7)
+        c0 = time.process_time()
+        for _ in range(7):
+            scene.render(intr, T, outputs=("normal",))
+        cpu_norm = (time.process_time() - c0) / 7
+        c0 = time.process_time()
+        for _ in range(7):
+            _original_render(scene, intr, T)
+        cpu_orig = (time.process_time() - c0) / 7
         t_eimg, _ = timed(edge_image, viewn, repeat=7)
         t_proj, pe = timed(edges.view_edges, intr, T, view, repeat=7)
         both = ref.hit & view.hit
@@ -87,6 +96,8 @@ def main():
             "max_depth_error_m": err,
             "plane_mismatch": mism,
             "visible_edge_samples": len(pe),
+            "cpu_ms_with_normals": 1e3 * cpu_norm,
+            "cpu_ms_original": 1e3 * cpu_orig,
         }
         data["views"].append(rec)
         rows.append(
@@ -96,7 +107,15 @@ def main():
         )
     med = {
         k: float(np.median([r[k] for r in data["views"]]))
-        for k in ("ms_original", "ms_depth_ids", "ms_with_normals", "ms_edge_image", "ms_projected_edges")
+        for k in (
+            "ms_original",
+            "ms_depth_ids",
+            "ms_with_normals",
+            "ms_edge_image",
+            "ms_projected_edges",
+            "cpu_ms_with_normals",
+            "cpu_ms_original",
+        )
     }
     data["median"] = med
     table = (
@@ -108,7 +127,10 @@ def main():
         f"{len(edges.edges_world)} feature edges; "
         f"scene build {build_s:.2f} s, feature edges {edges_s:.2f} s. Median view (depth, ids, normals) "
         f"{med['ms_with_normals']:.1f} ms vs {med['ms_original']:.1f} ms originally "
-        f"({med['ms_original'] / med['ms_with_normals']:.1f}x); goal ≤ 30 ms. Differences against "
+        f"({med['ms_original'] / med['ms_with_normals']:.1f}x); CPU time (both cores summed) "
+        f"{med['cpu_ms_with_normals']:.1f} ms vs {med['cpu_ms_original']:.1f} ms; load average "
+        f"{os.getloadavg()[0]:.1f} on 2 cores during the run (other jobs), so wall times are inflated; "
+        "goal ≤ 30 ms. Differences against "
         "every-pixel casting come from coincident faces of two elements (z-fighting) and sub-stride slivers."
     )
     write_section("render", "Fast BIM views (raycast, 640x480)", table, data)
