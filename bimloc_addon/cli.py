@@ -25,7 +25,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "detect-vps": (".vp.detect_cli", "line segments and the three Manhattan vanishing points of an image"),
     "place-objects": (".mapping.cli", "place a fixed camera's detections on the BIM floor (OBJECTS.csv)"),
     "localize-lidar": (".lidar.cli", "track LiDAR scans in the BIM map; deviations per element, BCF topics"),
-    "render-keyframes": (".render.keyframes", "BIM views at poses: raycast (depth, normals, ids, edges) or Blender"),
+    "render-keyframes": (".render.keyframes", "BIM views at poses: raycast (depth, normals, ids, edges)"),
     "refine": (".vp.refine_cli", "correct rough camera poses against the BIM from their keyframes"),
 }
 
