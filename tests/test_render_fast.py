@@ -123,3 +123,15 @@ def test_fast_keyframe_files(tmp_path):
     assert np.array_equal(element.astype(int) - 1, ref.element)
     normal = cv2.imread(str(tmp_path / files["normal"]))[..., ::-1] / 127.5 - 1.0
     assert np.allclose(normal[ref.hit], ref.normal[ref.hit], atol=0.01)
+
+
+def test_ray_visibility_agrees_with_the_depth_buffer():
+    scene = scene_of(ROOM)
+    model = EdgeModel(scene)
+    by_buffer = model.view_edges(INTR, T_VIEW, scene.render(INTR, T_VIEW))
+    by_rays = model.view_edges(INTR, T_VIEW)
+    # they differ only within a pixel of silhouettes and on faces seen edge-on (the pillar's y = 0 face)
+    assert abs(len(by_rays) - len(by_buffer)) <= 0.1 * len(by_buffer)
+    a = {tuple(np.round(p, 3)) for p in by_buffer.points_world}
+    b = {tuple(np.round(p, 3)) for p in by_rays.points_world}
+    assert len(a & b) >= 0.9 * len(a)

@@ -99,10 +99,12 @@ class ProjectedEdges:
 
 def project_edges(edges_world: np.ndarray, intr: Intrinsics, T_wc: np.ndarray, view: View | None = None,
                   step_px: float = 3.0, depth_tol_rel: float = 0.02, depth_tol_m: float = 0.02,
-                  min_run_px: float = 6.0) -> ProjectedEdges:
+                  min_run_px: float = 6.0, scene: MeshScene | None = None) -> ProjectedEdges:
     """Sample the 3D edges every ~``step_px`` pixels in the view of ``intr``'s pinhole at ``T_wc``,
-    clipped to the near plane and the image, and keep the samples the depth buffer of ``view`` (a
-    raycast at the same pose) shows: z <= buffer + tol (no visibility test without a view)."""
+    clipped to the near plane and the image, and keep the samples that are seen: with ``view`` (a
+    raycast at the same pose) those not behind its depth buffer, z <= buffer (1 + rel) + tol; else with
+    ``scene`` those whose own ray from the camera meets nothing before them (the same tolerances, on
+    the ray length; far fewer rays than a view); with neither, every sample in the image."""
     pin = intr.pinhole()
     w, h = pin.width, pin.height
     R, t = T_wc[:3, :3], T_wc[:3, 3]
@@ -124,14 +126,16 @@ def project_edges(edges_world: np.ndarray, intr: Intrinsics, T_wc: np.ndarray, v
     s0, s1 = _clip_to_rect(ua, ub, np.array([-0.5, -0.5]), np.array([w - 0.5, h - 0.5]))
     keep = s1 > s0
     idx, a, b, ua, ub, s0, s1 = idx[keep], a[keep], b[keep], ua[keep], ub[keep], s0[keep], s1[keep]
-    if view is not None and len(idx):
+    occluded = (_buffer_test(view) if view is not None
+                else _ray_test(scene, T_wc) if scene is not None else None)
+    if occluded is not None and len(idx):
         # coarse pass: drop edges none of whose samples every 4 steps is visible
         rep, _, _, pc, px = _sample(a, b, ua, ub, s0, s1, K, 4 * step_px)
         seen = np.zeros(len(idx), dtype=bool)
-        seen[rep[_visible(pc, px, view, w, h, depth_tol_rel, depth_tol_m)]] = True
+        seen[rep[_visible(pc, px, occluded, w, h, depth_tol_rel, depth_tol_m)]] = True
         idx, a, b, ua, ub, s0, s1 = idx[seen], a[seen], b[seen], ua[seen], ub[seen], s0[seen], s1[seen]
     rep, start, n, pc, px = _sample(a, b, ua, ub, s0, s1, K, step_px)
-    vis = _visible(pc, px, view, w, h, depth_tol_rel, depth_tol_m)
+    vis = _visible(pc, px, occluded, w, h, depth_tol_rel, depth_tol_m)
     pts_world = pc @ R.T + t
     segs_px, segs_w = _runs(vis, rep, start, n, px, pts_world, min_run_px)
     return ProjectedEdges(pts_world[vis], px[vis], idx[rep[vis]], segs_px, segs_w)
@@ -154,16 +158,37 @@ def _sample(a, b, ua, ub, s0, s1, K, step_px):
     return rep, start, n, pc, px
 
 
-def _visible(pc, px, view, w, h, depth_tol_rel, depth_tol_m) -> np.ndarray:
-    """Samples inside the image and not behind the view's depth buffer."""
+def _visible(pc, px, occluded, w, h, depth_tol_rel, depth_tol_m) -> np.ndarray:
+    """Samples inside the image and not occluded (``occluded(pc, px, inside, rel, tol) -> mask``)."""
     vis = (px[:, 0] >= -0.5) & (px[:, 0] < w - 0.5) & (px[:, 1] >= -0.5) & (px[:, 1] < h - 0.5)
-    if view is not None:
+    if occluded is not None and vis.any():
+        vis[vis] = ~occluded(pc[vis], px[vis], depth_tol_rel, depth_tol_m)
+    return vis
+
+
+def _buffer_test(view: View):
+    """Occlusion from a view's depth buffer (z-depth at the sample's pixel)."""
+    h, w = view.depth.shape
+
+    def occluded(pc, px, rel, tol):
         ui = np.clip(np.round(px[:, 0]).astype(np.int64), 0, w - 1)
         vi = np.clip(np.round(px[:, 1]).astype(np.int64), 0, h - 1)
-        buf = view.depth[vi, ui].astype(np.float64)
-        buf = np.where(view.element[vi, ui] == NO_HIT, np.inf, buf)
-        vis &= pc[:, 2] <= buf * (1 + depth_tol_rel) + depth_tol_m
-    return vis
+        buf = np.where(view.element[vi, ui] == NO_HIT, np.inf, view.depth[vi, ui].astype(np.float64))
+        return pc[:, 2] > buf * (1 + rel) + tol
+
+    return occluded
+
+
+def _ray_test(scene: MeshScene, T_wc: np.ndarray):
+    """Occlusion by casting one ray per sample from the camera centre towards it."""
+
+    def occluded(pc, px, rel, tol):
+        dist = np.linalg.norm(pc, axis=1)
+        dirs = (pc / dist[:, None]) @ T_wc[:3, :3].T
+        t, _ = scene.cast(np.broadcast_to(T_wc[:3, 3], dirs.shape), dirs)
+        return dist > t * (1 + rel) + tol
+
+    return occluded
 
 
 def _clip_to_rect(ua: np.ndarray, ub: np.ndarray, lo: np.ndarray, hi: np.ndarray):
@@ -211,6 +236,5 @@ class EdgeModel:
 
     def view_edges(self, intr: Intrinsics, T_wc: np.ndarray, view: View | None = None,
                    **kw) -> ProjectedEdges:
-        if view is None:
-            view = self.scene.render(intr.pinhole(), T_wc, outputs=())
-        return project_edges(self.edges_world, intr, T_wc, view, **kw)
+        """Visible edge samples: against ``view``'s depth buffer when given, else by a ray per sample."""
+        return project_edges(self.edges_world, intr, T_wc, view, scene=self.scene, **kw)

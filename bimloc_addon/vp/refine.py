@@ -237,8 +237,7 @@ class Refiner:
         if key not in self._visible:
             if len(self._visible) > 8:
                 self._visible.clear()
-            view = self.scene.render(self.pin, T, outputs=())
-            self._visible[key] = self.edges.view_edges(self.pin, T, view, step_px=4.0)
+            self._visible[key] = self.edges.view_edges(self.pin, T, step_px=4.0)
         return self._visible[key]
 
     def _edge_cost(self, maps, T) -> tuple[float, int]:
