@@ -50,7 +50,9 @@ def main():
                 str(out),
             ] + (["--small"] if small else [])
             load0, cpu0, t0 = os.getloadavg()[0], _cpu_children(), time.perf_counter()
-            subprocess.run(cmd, cwd=ROOT, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            done = subprocess.run(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+            if done.returncode != 0:
+                raise RuntimeError(f"{' '.join(cmd)} failed:\n{done.stderr[-3000:]}")
             wall, cpu = time.perf_counter() - t0, _cpu_children() - cpu0
             load = (load0 + os.getloadavg()[0]) / 2
             m = json.loads((out / "manifest.json").read_text())

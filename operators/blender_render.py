@@ -24,7 +24,7 @@ def render_views(
     poses,
     out_paths,
     engine: str = "workbench",
-    samples: int = 8,
+    samples: int = 5,
     materials: dict | None = None,
     lights=(),
     ambient: float = 0.3,
@@ -39,8 +39,9 @@ def render_views(
 
     ``meshes``: dicts with ``name``, ``vertices`` (N,3 float64, BIM frame, metres), ``faces`` (M,3) and
     ``material`` (a key of ``materials``) or ``rgba``. ``materials``: name -> {"rgba", "texture" (0..1
-    relative amplitude of a procedural noise texture), "roughness"}. ``intrinsics``:
-    a pinhole ``Intrinsics`` (distortion is not rendered: render a covering pinhole and remap).
+    relative amplitude of a procedural noise texture), "roughness"}. ``intrinsics``: a pinhole
+    ``Intrinsics`` (distortion is not rendered: render a covering pinhole and remap). ``samples``: Cycles
+    samples per pixel, or Workbench anti-aliasing samples (1 = FXAA only, else 5, 8, 11, 16 or 32).
     ``poses``: camera-to-world 4x4 (OpenCV axes). ``lights``: dicts with ``position`` (BIM, m) and
     ``power_w`` (point lights; Cycles only). ``engine``: "cycles" or "workbench"; ``bounces``: Cycles
     light bounces (0 = direct light only, fastest). ``view_meshes``: optional list (one per pose) of
@@ -122,6 +123,14 @@ def render_views(
     return [str(p) for p in out_paths]
 
 
+def _workbench_aa(samples: int) -> str:
+    """Workbench anti-aliasing setting for a sample count (1: FXAA only)."""
+    for n in (5, 8, 11, 16):
+        if samples <= n:
+            return "FXAA" if samples <= 1 else str(n)
+    return "32"
+
+
 def _add_mesh(m: dict, origin, scene, materials: dict, mat_blocks: dict, seed: int, created: dict):
     """Link one engine mesh (with its material, made once per key) into ``scene``; return (object, mesh)."""
     v = np.asarray(m["vertices"], dtype=np.float64)
@@ -170,7 +179,7 @@ def _setup_render(scene, engine: str, samples: int, seed: int, exposure: float, 
         s.light, s.color_type = "STUDIO", "TEXTURE"
         s.show_cavity, s.cavity_type = True, "WORLD"
         s.show_specular_highlight = False
-        scene.display.render_aa = "8"
+        scene.display.render_aa = _workbench_aa(samples)
     else:
         raise ValueError(f"engine must be 'cycles' or 'workbench', not {engine!r}")
 

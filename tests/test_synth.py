@@ -119,19 +119,28 @@ def test_rough_poses_are_in_the_stated_ranges(synth_corridor_small):
     assert speed.max() < 1.6
 
 
-def test_degenerate_frames_are_marked_and_really_degenerate(synth_corridor_small):
-    m = _manifest(synth_corridor_small)
+def test_degenerate_frames_are_marked_and_really_degenerate(synth_corridor_small, world_scene):
+    d = synth_corridor_small
+    m = _manifest(d)
     kinds = {x["kind"] for x in m["degenerate_frames"]}
     assert kinds == {"blank_wall", "corner", "clutter"}
+    intr = read_intrinsics(d / "intrinsics.json")
+    gt = read_tum(d / "poses_gt.txt")
+    materials = np.array([mesh["material"] for mesh in as_built_from_scene(d)])  # same order as world_scene
+    rays = images.camera_rays(intr)
     for x in m["degenerate_frames"]:
-        z = cv2.imread(
-            str(synth_corridor_small / x["rgb"].replace("frames/", "depth/")), cv2.IMREAD_UNCHANGED
-        )
+        z = cv2.imread(str(d / x["rgb"].replace("frames/", "depth/")), cv2.IMREAD_UNCHANGED)
         valid = z[z > 0] / 1000.0
-        if x["kind"] == "blank_wall":
-            assert np.median(valid) < 1.0 and valid.max() < 1.0
-        else:
-            assert np.median(valid) < 4.0
+        T = gt.poses[int(np.argmin(np.abs(gt.timestamps - x["timestamp"])))]
+        d_world = rays @ T[:3, :3].T
+        _, face = world_scene.cast(np.broadcast_to(T[:3, 3], d_world.shape), d_world)
+        seen = materials[world_scene.face_element[face]]
+        if x["kind"] == "blank_wall":  # one wall fills the view, closer than 1 m
+            assert valid.max() < 1.0 and np.mean(seen == "wall") > 0.99
+        elif x["kind"] == "clutter":  # boxes that are not in the BIM fill much of the view
+            assert np.mean(seen == "clutter") > 0.3
+        else:  # a corner: walls meeting, close
+            assert np.median(valid) < 2.5 and np.mean(seen == "wall") > 0.5
     labelled = {x["timestamp"] for x in m["degenerate_frames"]}
     assert labelled == {k["timestamp"] for k in m["keyframes"] if k["degenerate"]}
 

@@ -148,7 +148,7 @@ def write(
     seed: int,
     small: bool = False,
     engine: str = "workbench",
-    samples: int = 8,
+    samples: int = 5,
     progress=no_progress,
     cancelled=None,
 ) -> dict:

@@ -21,7 +21,12 @@ def add_arguments(p):
         default="workbench",
         help="Blender render engine (workbench: fast, studio light; cycles: point lights, slower)",
     )
-    p.add_argument("--samples", type=int, default=8, help="Cycles samples per pixel")
+    p.add_argument(
+        "--samples",
+        type=int,
+        default=5,
+        help="samples per pixel (Cycles) or anti-aliasing samples (Workbench: 1 = FXAA, 5, 8, 11, 16, 32)",
+    )
 
 
 def generate(
@@ -30,7 +35,7 @@ def generate(
     seed: int = 0,
     small: bool = False,
     engine: str = "workbench",
-    samples: int = 8,
+    samples: int = 5,
     progress=None,
     cancelled=None,
 ) -> dict:

@@ -45,7 +45,7 @@ def waypoints(rooms: int) -> list[Waypoint]:
     hall_corner = (L - 4.0 + building.PART_T / 2, building.WIDTH_Y - building.EXT_T / 2)
     tail = [
         Waypoint(L - 3.0, 5.0, 0.0),
-        Waypoint(L - 2.0, 4.2, -90.0, "clutter", 1.5),
+        Waypoint(L - 2.0, 3.6, -90.0, "clutter", 1.5),
         Waypoint(L - 2.6, 8.0, _corner_yaw(L - 2.6, 8.0, *hall_corner), "corner", 1.5),
     ]
     if rooms <= 2:
@@ -72,16 +72,26 @@ def clutter_boxes(rooms: int, rng: np.random.Generator) -> list[dict]:
     """Boxes and a cart that are on site but not in the BIM: a pile in the hall, two in the corridor."""
     L = building.length(rooms)
     out = []
-    for k in range(7):
-        sx, sy, sz = rng.uniform(0.35, 0.8), rng.uniform(0.35, 0.8), rng.uniform(0.3, 0.9)
-        cx, cy = L - 2.0 + rng.uniform(-1.0, 1.0), 1.4 + rng.uniform(-0.7, 0.7)
-        base = 0.0
-        if k >= 5:  # stacked on an earlier box
-            under = out[k - 5]
-            cx, cy = under["center_m"][0], under["center_m"][1]
-            sx, sy = min(sx, under["size_m"][0]), min(sy, under["size_m"][1])
-            base = under["center_m"][2] + under["size_m"][2] / 2
-        out.append({"name": f"Clutter box {k}", "center_m": [cx, cy, base + sz / 2], "size_m": [sx, sy, sz]})
+    for k in range(6):  # a 3 x 2 pile on the floor, jittered, then three stacked on top
+        sx, sy, sz = rng.uniform(0.5, 0.8), rng.uniform(0.45, 0.7), rng.uniform(0.5, 1.0)
+        cx = L - 2.0 + (k % 3 - 1) * 0.85 + rng.uniform(-0.08, 0.08)
+        cy = (1.3 if k < 3 else 2.15) + rng.uniform(-0.08, 0.08)
+        out.append({"name": f"Clutter box {k}", "center_m": [cx, cy, sz / 2], "size_m": [sx, sy, sz]})
+    for k in range(6, 9):
+        under = out[k - 3]
+        sx, sy = (
+            min(rng.uniform(0.4, 0.7), under["size_m"][0]),
+            min(rng.uniform(0.4, 0.6), under["size_m"][1]),
+        )
+        sz = rng.uniform(0.3, 0.6)
+        base = under["size_m"][2]
+        out.append(
+            {
+                "name": f"Clutter box {k}",
+                "center_m": [under["center_m"][0], under["center_m"][1], base + sz / 2],
+                "size_m": [sx, sy, sz],
+            }
+        )
     x0 = 4.0 * (rooms // 2) + 2.4
     out.append({"name": "Clutter cart", "center_m": [x0, 4.45, 0.45], "size_m": [0.9, 0.5, 0.9]})
     out.append({"name": "Clutter crate", "center_m": [x0 + 1.0, 4.4, 0.3], "size_m": [0.6, 0.4, 0.6]})
@@ -93,7 +103,7 @@ def write(
     seed: int,
     small: bool = False,
     engine: str = "workbench",
-    samples: int = 8,
+    samples: int = 5,
     progress=no_progress,
     cancelled=None,
 ) -> dict:
@@ -206,7 +216,7 @@ def write(
     # LiDAR: VLP-16 on a trolley following the walk, level, 10 Hz.
     progress(3, 6, "LiDAR scans")
     scan_info, scan_files = _write_scans(
-        out, walk, raycaster, seed, duration_s=4.0 if small else 12.0, gap=(1.0, 3.0) if small else (5.0, 7.0)
+        out, walk, raycaster, seed, window_s=(0.0, 4.0) if small else (21.0, 33.0), gap_s=2.0
     )
 
     progress(5, 6, "manifest")
@@ -297,8 +307,12 @@ def _lights(rooms: int) -> list[dict]:
     return out
 
 
-def _write_scans(out: Path, walk: Walk, raycaster: MeshScene, seed: int, duration_s: float, gap) -> dict:
-    rel = np.arange(0.0, min(duration_s, walk.duration), 1.0 / lidar.RATE_HZ)
+def _write_scans(out: Path, walk: Walk, raycaster: MeshScene, seed: int, window_s, gap_s: float):
+    """VLP-16 scans at 10 Hz over ``window_s`` (s since the walk's start; the full corridor's window passes
+    the moved column and the cart), and the same list with ``gap_s`` seconds in its middle left out."""
+    rel = np.arange(window_s[0], min(window_s[1], walk.duration), 1.0 / lidar.RATE_HZ)
+    mid = (rel[0] + rel[-1]) / 2
+    gap = (mid - gap_s / 2, mid + gap_s / 2)
     times = T0 + rel
     poses = []
     for t in rel:
@@ -317,7 +331,7 @@ def _write_scans(out: Path, walk: Walk, raycaster: MeshScene, seed: int, duratio
     write_text(
         out / "scans.txt", header + "".join(f"{t:.6f} {n}\n" for t, n in zip(times, names, strict=True))
     )
-    in_gap = (rel >= gap[0]) & (rel < gap[1])
+    in_gap = (rel >= gap[0] - 1e-9) & (rel < gap[1] - 1e-9)
     write_text(
         out / "scans_gap.txt",
         header.replace("scans", f"scans with a {gap[1] - gap[0]:.0f} s gap", 1)
@@ -366,7 +380,8 @@ def _write_scans(out: Path, walk: Walk, raycaster: MeshScene, seed: int, duratio
         "gap_variant": {
             "file": "scans_gap.txt",
             "gap_s": float(gap[1] - gap[0]),
-            "missing_from_to": [float(T0 + gap[0]), float(T0 + gap[1])],
+            "missing_first_last": [float(times[in_gap][0]), float(times[in_gap][-1])],
+            "n_missing": int(in_gap.sum()),
             "note": "the same scans with those in the gap left out (as after a dropped link)",
         },
     }

@@ -15,6 +15,7 @@ import numpy as np
 
 from ..camera import Intrinsics
 from ..fileio import atomic_path
+from ..progress import check_cancel
 from ..render.raycast import MeshScene
 
 SHOT_GAIN_DN = 0.6
@@ -34,7 +35,7 @@ def render_camera_frames(
     tmp_dir: Path,
     seed: int,
     engine: str = "workbench",
-    samples: int = 8,
+    samples: int = 5,
     lights=(),
     ambient: float = 0.3,
     exposure: float = 0.0,
@@ -70,6 +71,7 @@ def render_camera_frames(
         progress=progress,
         cancelled=cancelled,
     )
+    check_cancel(cancelled)  # render_views stops early when cancelled
     mx, my = intr.distortion_remap(pin)
     vignette = vignetting(intr)[..., None]
     for i, (src, dst) in enumerate(zip(raw, out_paths, strict=True)):

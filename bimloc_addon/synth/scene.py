@@ -23,9 +23,9 @@ MATERIALS["marker"].update(texture=0.0)
 
 
 def planned_meshes(model: BimModel, kind_by_guid: dict[str, str]) -> list[dict]:
-    """One render mesh per IFC product (slabs: one per finish), in world coordinates."""
+    """One render mesh per IFC product (slabs: one per finish), in world coordinates, in STEP id order."""
     out = []
-    for m in model.meshes:
+    for m in sorted(model.meshes, key=lambda m: m.element.step_id):  # the iterator's order varies
         v = (
             m.vertices
             if np.allclose(m.matrix, np.eye(4))
