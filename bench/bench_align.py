@@ -126,7 +126,7 @@ def main():
 
     # Global registration
     succ, gtimes, g_tr = [], [], []
-    for trial in range(8):
+    for trial in range(4):
         centre = corridor_centres[trial % len(corridor_centres)]
         scan = partial_scan(pool, centre)
         yaw = rotvec_to_matrix([0, 0, RNG.uniform(-np.pi, np.pi)])

@@ -17,7 +17,7 @@ from .errors import ConvergenceError, GeometryError, InputError
 from .fileio import write_json
 from .progress import CancelFn, ProgressFn, check_cancel, no_progress
 
-DEFAULT_VOXELS_M = (0.25, 0.1, 0.04)
+DEFAULT_VOXELS_M = (0.5, 0.25, 0.1, 0.04)  # a 0.5 m first level escapes repeated walls
 
 
 @dataclass

@@ -29,6 +29,7 @@ def add_arguments(p):
     p.add_argument("--init", help="a TRANSFORM.json to start ICP from")
     p.add_argument("--voxels", default=",".join(map(str, align.DEFAULT_VOXELS_M)),
                    help="ICP voxel sizes, coarse to fine, metres (default %(default)s)")
+    p.add_argument("--global-voxel", type=float, default=0.15, help="FPFH/RANSAC voxel size, m")
     p.add_argument("--map-spacing", type=float, default=0.05, help="IFC sampling spacing, m")
     p.add_argument("--trajectory", help="a trajectory of the source (any format) to move with it")
     p.add_argument("--trajectory-out", help="where to write the moved trajectory (TUM)")
@@ -62,8 +63,8 @@ def run(args) -> int:
     need_map = args.icp or args.global_
     target_pts, target_nrm = load_map(args.target, args.map_spacing) if need_map else (None, None)
     if args.global_ and not args.pairs:
-        result = align.global_registration(source.points, target_pts, voxel_m=voxels[0] / 2, seed=args.seed,
-                                           target_normals=target_nrm)
+        result = align.global_registration(source.points, target_pts, voxel_m=args.global_voxel,
+                                           seed=args.seed, target_normals=target_nrm)
     if args.icp:
         init = None if result is None else result.matrix
         refined = align.icp(source.points, target_pts, target_nrm, init=init, voxels_m=voxels,

@@ -186,7 +186,7 @@ class BIMLOC_OT_align_icp(bpy.types.Operator):
             init = get_transform(cloud_obj)
             if self.use_global:
                 glob = engine.global_registration(engine.transform_points(init, source), target,
-                                                  voxel_m=voxels[0] / 2, target_normals=normals)
+                                                  voxel_m=0.15, target_normals=normals)
                 init = glob.matrix @ init
             result = engine.icp(source, target, normals, init=init, voxels_m=voxels)
         except BimlocError as exc:
