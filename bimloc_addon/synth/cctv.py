@@ -341,6 +341,8 @@ def write(
                 "bbox": "[x, y, w, h], pixel-edge coordinates",
                 "source": "min/max of the object's mesh vertices projected through the distorted camera, "
                 "clipped to the image; occlusion ignored; score 1",
+                "truncation": "the top image ray descends 8.3 deg (pitch -22 deg, half VFOV 13.7 deg): "
+                "people are cut at the image top and their boxes clipped there",
             },
         }
     )
