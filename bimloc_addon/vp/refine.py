@@ -37,6 +37,7 @@ from .segments import Segments, detect_segments, to_gray
 from .translation import align_depth, align_edges, depth_points, depth_rms, edge_axes, edge_cost, line_maps
 
 METHODS = ("direct", "seed")
+AMBIGUITY_RATIO = 1.13  # an edge fit whose rival (another translation) costs < 13% more is not trusted
 
 
 @dataclass
@@ -115,7 +116,8 @@ class Refiner:
     """One BIM (raycast scene, feature edges, dominant directions) and one camera; ``refine(...)`` per
     keyframe. ``intr`` is the keyframe camera (distortion allowed); BIM views use its pinhole."""
 
-    def __init__(self, scene: MeshScene, intr: Intrinsics, M_world: np.ndarray | None = None):
+    def __init__(self, scene: MeshScene, intr: Intrinsics, M_world: np.ndarray | None = None,
+                 max_translation_change_m: float = 0.5):
         self.scene = scene
         self.intr = intr
         self.pin = intr.pinhole()
@@ -124,6 +126,7 @@ class Refiner:
         self.edge_axes = edge_axes(self.edges.edges_world, self.M)
         self._pinhole_maps = None
         self._visible: dict = {}
+        self.max_translation_change_m = max_translation_change_m  # larger moves are taken as mislocks
 
     @classmethod
     def from_model(cls, model, intr: Intrinsics) -> Refiner:
@@ -247,12 +250,18 @@ class Refiner:
     def _translation(self, segs, key, T, res, depth, depth_scale):
         """Candidates: the rough translation, the edge fit, the depth fit and the edge fit started from the
         depth fit. One is kept only when it raises neither residual (edge cost with its own visibility;
-        depth RMS) above the rough translation's; among those the lowest sum of both relative residuals
-        wins. Without depth only the edges decide."""
+        depth RMS) above the rough translation's and moves the camera by at most
+        ``max_translation_change_m``; among those the lowest sum of both relative residuals wins.
+        Without depth only the edges decide."""
         t0 = time.perf_counter()
         maps = line_maps(segs, key.assignment)
         cands = {"rough": T}
-        cands["edges"] = self._edges(maps, T).T_wc
+        ambiguous = []
+        edge_fit = self._edges(maps, T)
+        rival_ratio = edge_fit.rival_cost / max(edge_fit.cost_after, 1e-9)
+        if rival_ratio < AMBIGUITY_RATIO:
+            ambiguous.append("edges")  # another translation explains the edges almost as well: stairs, tiles
+        cands["edges"] = edge_fit.T_wc
         pts = None
         if depth is not None:
             pts = depth_points(depth, self.intr, depth_scale)
@@ -265,11 +274,14 @@ class Refiner:
             scores[name] = {"edge_cost_px": e, "n_matched": n,
                             "depth_rms_m": depth_rms(self.scene, pts, C) if pts is not None else None}
         base = scores["rough"]
+        for name, C in cands.items():  # rough poses are off by decimetres: a metre means other structure
+            scores[name]["moved_m"] = float(np.linalg.norm(C[:3, 3] - T[:3, 3]))
         best, best_score = "rough", 2.0 if pts is not None else 1.0
         for name, sc in scores.items():
             worse_edges = (sc["edge_cost_px"] >= base["edge_cost_px"]
                            or sc["n_matched"] < 0.5 * base["n_matched"])
-            if name == "rough" or worse_edges:
+            if (name == "rough" or worse_edges or name in ambiguous
+                    or sc["moved_m"] > self.max_translation_change_m):
                 continue
             total = sc["edge_cost_px"] / max(base["edge_cost_px"], 1e-9)
             if pts is not None:
@@ -281,7 +293,10 @@ class Refiner:
         why = ", ".join(f"{n}: {sc['edge_cost_px']:.2f} px"
                         + (f" / {sc['depth_rms_m']:.4f} m" if pts is not None else "")
                         for n, sc in scores.items())
+        if ambiguous:
+            why += f"; edge fit ambiguous (a translation {rival_ratio:.2f}x as costly lies elsewhere)"
         res.stages["translation"] = {"accepted": best != "rough", "chosen": best, "candidates": scores,
+                                     "edge_rival_ratio": rival_ratio if np.isfinite(rival_ratio) else None,
                                      "why": f"kept {best} ({why})"}
         res.ms["translation"] = 1e3 * (time.perf_counter() - t0)
         return cands[best]

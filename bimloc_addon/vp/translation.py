@@ -88,6 +88,7 @@ class EdgeFit:
     n_matched: int
     iterations: int
     weak_direction: np.ndarray | None  # world unit direction no edge constrained (left as it was)
+    rival_cost: float = float("inf")  # best cost of a result more than AMBIGUOUS_M away from this one
 
 
 def edge_cost(maps: LineMaps, axes: np.ndarray, pe: ProjectedEdges, intr: Intrinsics, T_wc: np.ndarray,
@@ -145,6 +146,9 @@ def grid_search(maps: LineMaps, axes: np.ndarray, pe: ProjectedEdges, intr: Intr
     return offsets[order], cost[order]
 
 
+AMBIGUOUS_M = 0.08  # two edge fits this far apart are different answers (repeated structure)
+
+
 def align_edges(maps: LineMaps, axes: np.ndarray, pe: ProjectedEdges, intr: Intrinsics, T_wc: np.ndarray,
                 gates_px=(25.0, 10.0, 4.0), iterations: int = 4, min_eig_ratio: float = 1e-3,
                 starts: int = 4, max_points: int = 400) -> EdgeFit:
@@ -157,7 +161,7 @@ def align_edges(maps: LineMaps, axes: np.ndarray, pe: ProjectedEdges, intr: Intr
     trunc = 4 * gates_px[-1] + 4
     coarse, _ = grid_search(maps, axes, pe, intr, T0, 0.3, 0.1, truncate_px=trunc, top=starts)
     sub = pe.subset(np.random.default_rng(0).choice(len(pe), size=min(max_points, len(pe)), replace=False))
-    best = None
+    results = []
     for offset in np.vstack([np.zeros(3), coarse]):
         T = T0.copy()
         T[:3, 3] += offset
@@ -165,8 +169,11 @@ def align_edges(maps: LineMaps, axes: np.ndarray, pe: ProjectedEdges, intr: Intr
         T[:3, 3] += fine[0]
         T, it, weak, n_used = _gauss_newton(maps, axes, sub, intr, T, gates_px, iterations, min_eig_ratio)
         cost, _ = edge_cost(maps, axes, pe, intr, T)
-        if best is None or cost < best.cost_after:
-            best = EdgeFit(T, cost0, cost, n_used, it, weak)
+        results.append(EdgeFit(T, cost0, cost, n_used, it, weak))
+    best = min(results, key=lambda f: f.cost_after)
+    rivals = [f.cost_after for f in results
+              if np.linalg.norm(f.T_wc[:3, 3] - best.T_wc[:3, 3]) > AMBIGUOUS_M]
+    best.rival_cost = min(rivals, default=float("inf"))
     return best
 
 
