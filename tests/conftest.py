@@ -53,8 +53,8 @@ def addon():
 
 @pytest.fixture
 def bpy_scene(addon):
-    """An empty scene: every object, mesh, camera, collection, material and image removed (a factory
-    reset would disable the add-on, see ENVIRONMENT.md)."""
+    """An empty scene: every object, mesh, camera, collection, material and image removed and the
+    add-on's scene settings reset (a factory reset would disable the add-on, see ENVIRONMENT.md)."""
     import bpy
 
     for coll in (bpy.data.objects, bpy.data.meshes, bpy.data.cameras, bpy.data.collections,
@@ -66,4 +66,7 @@ def bpy_scene(addon):
     for key in list(scene.keys()):
         if key.startswith("bimloc_"):
             del scene[key]
+    for prop in ("bimloc", "bimloc_steps"):  # registered settings and workflow states back to defaults
+        if hasattr(scene, prop):
+            scene.property_unset(prop)
     return scene
