@@ -27,7 +27,8 @@ def machine() -> str:
                 break
     except OSError:
         pass
-    return f"{cpu}, {os.cpu_count()} cores, {platform.system()} {platform.release()}, Python {platform.python_version()}"
+    system = f"{platform.system()} {platform.release()}"
+    return f"{cpu}, {os.cpu_count()} cores, {system}, Python {platform.python_version()}"
 
 
 def write_section(name: str, title: str, markdown: str, data: dict) -> None:
@@ -38,7 +39,8 @@ def write_section(name: str, title: str, markdown: str, data: dict) -> None:
     (RESULTS / f"{name}.json").write_text(json.dumps(data, indent=1, default=str) + "\n")
     body = (f"<!-- bench:{name} -->\n## {title}\n\n_Machine: {data['machine']}; run {stamp}; "
             f"`python -m bench {name}`._\n\n{markdown.strip()}\n<!-- /bench:{name} -->")
-    text = BENCHMARKS.read_text() if BENCHMARKS.exists() else "# BIMLoc benchmarks\n\nWritten by `make bench`.\n"
+    header = "# BIMLoc benchmarks\n\nWritten by `make bench`.\n"
+    text = BENCHMARKS.read_text() if BENCHMARKS.exists() else header
     pattern = re.compile(rf"<!-- bench:{re.escape(name)} -->.*?<!-- /bench:{re.escape(name)} -->", re.S)
     text = pattern.sub(lambda _: body, text) if pattern.search(text) else text.rstrip() + "\n\n" + body + "\n"
     BENCHMARKS.write_text(text)

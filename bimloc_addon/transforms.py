@@ -128,7 +128,8 @@ def rotation_from_yaw_pitch_roll(yaw: float, pitch: float, roll: float) -> np.nd
 
 
 def yaw_pitch_roll_from_rotation(R_wc: np.ndarray) -> tuple[float, float, float]:
-    """Inverse of rotation_from_yaw_pitch_roll (radians); yaw/roll are ill-defined when looking straight up/down."""
+    """Inverse of rotation_from_yaw_pitch_roll (radians); yaw and roll are ill-defined when looking
+    straight up or down."""
     fwd = R_wc[:, 2]
     yaw = float(np.arctan2(fwd[1], fwd[0]))
     pitch = float(np.arcsin(np.clip(fwd[2], -1.0, 1.0)))

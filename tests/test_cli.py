@@ -32,7 +32,8 @@ def test_unknown_command_and_bad_input_are_one_clear_line(tmp_path):
 
 
 def test_batch_form_runs_in_bpy_with_same_arguments(tmp_path):
-    args = ("camera-info", "--width", "1920", "--height", "1080", "--hfov-deg", "47", "--out", str(tmp_path / "k.json"))
+    args = ("camera-info", "--width", "1920", "--height", "1080", "--hfov-deg", "47",
+            "--out", str(tmp_path / "k.json"))
     plain, batch = run_cli(*args), run_cli(*args, batch=True)
     assert plain.returncode == 0 and batch.returncode == 0, batch.stderr
     assert json.loads(plain.stdout)["fx"] == json.loads(batch.stdout)["fx"]

@@ -86,7 +86,10 @@ def _read_yaml(path: Path, text: str) -> Intrinsics:
         K = _fs_matrix(fs, ("camera_matrix", "K", "k"))
         D = _fs_matrix(fs, ("distortion_coefficients", "D", "d"))
         model_node = fs.getNode("distortion_model")
-        ros_model = model_node.string() if not model_node.empty() else ("plumb_bob" if D is not None else "none")
+        if not model_node.empty():
+            ros_model = model_node.string()
+        else:
+            ros_model = "plumb_bob" if D is not None else "none"
     finally:
         fs.release()
     if width is None or height is None or K is None:

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
+from .file_list import read_file_list, timestamp_named
 from .trajectory import Trajectory
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp")
@@ -35,41 +36,11 @@ def list_images(folder) -> list[tuple[float, Path]]:
     if not folder.is_dir():
         raise InputError(f"{folder}: image folder does not exist")
     index = folder / "rgb.txt"
-    out = []
     if index.is_file():
-        for lineno, line in enumerate(index.read_text(encoding="utf-8", errors="replace").splitlines(), 1):
-            s = line.strip()
-            if not s or s.startswith("#"):
-                continue
-            parts = s.split()
-            if len(parts) < 2:
-                raise InputError(f"{index}:{lineno}: expected 'timestamp filename', got {s!r}")
-            try:
-                t = float(parts[0])
-            except ValueError:
-                raise InputError(f"{index}:{lineno}: non-numeric timestamp {parts[0]!r}") from None
-            if not np.isfinite(t):
-                raise InputError(f"{index}:{lineno}: NaN or infinite timestamp")
-            if out and t <= out[-1][0]:
-                raise InputError(f"{index}:{lineno}: timestamp {t!r} is not after the previous one; "
-                                 "timestamps must be sorted and unique")
-            out.append((t, folder / parts[1]))
-        if not out:
-            raise InputError(f"{index}: no images listed")
-        return out
-    for p in folder.iterdir():
-        if p.suffix.lower() in IMAGE_SUFFIXES:
-            try:
-                out.append((float(p.stem), p))
-            except ValueError:
-                raise InputError(f"{p}: image name is not a timestamp in seconds and {folder} has no "
-                                 "rgb.txt") from None
+        return read_file_list(index, "image", must_exist=False)  # read later, naming the file
+    out = timestamp_named(folder, IMAGE_SUFFIXES, "image")
     if not out:
         raise InputError(f"{folder}: no images ({', '.join(IMAGE_SUFFIXES)}) and no rgb.txt")
-    out.sort()
-    for (a, pa), (b, _) in zip(out, out[1:], strict=False):
-        if b == a:
-            raise InputError(f"{pa}: two images have the timestamp {a!r}")
     return out
 
 

@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
+from ..formats.file_list import read_file_list
 
 SCAN_SUFFIXES = (".pcd", ".ply", ".bin")
 TIME_FIELDS = ("time", "t", "timestamp", "offset_time")  # offset_time (Ouster/Livox) is in ns
@@ -155,27 +156,7 @@ def list_scan_folder(folder, rate_hz: float | None = None) -> list[tuple[float, 
 
 
 def _read_scan_index(index: Path) -> list[tuple[float, Path]]:
-    pairs = []
-    for lineno, line in enumerate(index.read_text(encoding="utf-8", errors="replace").splitlines(), 1):
-        s = line.strip()
-        if not s or s.startswith("#"):
-            continue
-        parts = s.split()
-        if len(parts) < 2:
-            raise InputError(f"{index}:{lineno}: expected 'timestamp filename', got {s!r}")
-        try:
-            t = float(parts[0])
-        except ValueError:
-            raise InputError(f"{index}:{lineno}: timestamp {parts[0]!r} is not a number") from None
-        f = index.parent / parts[1]
-        if not f.is_file():
-            raise InputError(f"{index}:{lineno}: scan file {parts[1]!r} does not exist")
-        if pairs and t <= pairs[-1][0]:
-            raise InputError(f"{index}:{lineno}: timestamp {t!r} is not after the previous one")
-        pairs.append((t, f))
-    if not pairs:
-        raise InputError(f"{index}: no scans listed")
-    return pairs
+    return read_file_list(index, "scan file")
 
 
 def iter_scan_folder(folder, rate_hz: float | None = None) -> Iterator[Scan]:
