@@ -8,7 +8,8 @@ accepted only when its own residual improves; a flagged frame (too few lines, on
 keeps its rough pose. ``seed``: the paper's iterative correction (``seed.py``).
 
 Frames: poses camera-to-world ``T_wc`` (OpenCV axes, BIM frame, metres); pixels of ``intr.pinhole()``.
-Agreement figures between the keyframe and the BIM view at a pose: Δd (px) is the mean distance of the
+Agreement figures between the keyframe and the BIM view rendered at a pose (VPs detected in both images,
+as the paper measures them): Δd (px) is the mean distance of the
 VPs finite in both (within 10 image widths of the centre), ``delta_vp_deg`` the mean angle between the
 three corresponding directions, Δθ (deg) the angle between the two horizons (the VL of the vertical
 direction), atan((m_bim − m_key)/(1 + m_bim·m_key)) for slopes m.
@@ -24,8 +25,9 @@ import numpy as np
 from ..camera import Intrinsics
 from ..render.edges import EdgeModel
 from ..render.raycast import MeshScene
+from ..render.shade import shaded_image
 from ..transforms import make_pose, rotvec_to_matrix
-from .bim_directions import dominant_directions, predicted_vps
+from .bim_directions import dominant_directions
 from .manhattan import (
     ManhattanResult,
     Thresholds,
@@ -87,20 +89,26 @@ def vp_records(vps) -> list[dict]:
             for vp in sorted(vps, key=lambda v: -v.confidence)]
 
 
-def agreement(key: ManhattanResult, T_wc: np.ndarray, M: np.ndarray, intr: Intrinsics) -> dict:
-    """Δd, delta_vp_deg and Δθ between the keyframe's VPs/VLs and those the BIM predicts at ``T_wc``."""
-    vps, vls = predicted_vps(T_wc[:3, :3], M, intr)
+def agreement(key: ManhattanResult, bim: ManhattanResult) -> dict:
+    """Δd, delta_vp_deg and Δθ between the keyframe's VPs/VLs and those DETECTED in the BIM view rendered
+    at a pose (the paper's measurement; not the analytic prediction, which the direct method matches by
+    construction). All three are None when the BIM view has too few lines to measure."""
+    out = {"vps_keyframe": vp_records(key.vps), "vps_bim": vp_records(bim.vps), "bim_flag": bim.flag_reason,
+           "delta_d_px": None, "delta_vp_deg": None, "delta_theta_deg": None}
+    if bim.flagged:
+        return out
     dists, angles = [], []
     for k in range(3):
-        kv, bv = key.vps[k], vps[k]
+        kv, bv = key.vps[k], bim.vps[k]
         c = abs(float(np.dot(kv.dir_cam, bv.dir_cam)))
         angles.append(np.degrees(np.arccos(min(c, 1.0))))
         if kv.px is not None and bv.px is not None:
             dists.append(float(np.linalg.norm(kv.px - bv.px)))
-    theta = _vl_angle_deg(key.vls[2], vls[2])
-    return {"vps_keyframe": vp_records(key.vps), "vps_bim": vp_records(vps),
-            "delta_d_px": float(np.mean(dists)) if dists else None,
-            "delta_vp_deg": float(np.mean(angles)), "delta_theta_deg": None if theta is None else abs(theta)}
+    theta = _vl_angle_deg(key.vls[2], bim.vls[2])
+    out.update({"delta_d_px": float(np.mean(dists)) if dists else None,
+                "delta_vp_deg": float(np.mean(angles)),
+                "delta_theta_deg": None if theta is None else abs(theta)})
+    return out
 
 
 def _rotation_cost(segs: Segments, R_cam_from_manhattan: np.ndarray, scale_deg: float = 1.5) -> float:
@@ -159,6 +167,19 @@ class Refiner:
         t2 = time.perf_counter()
         return segs, key, {"lines": 1e3 * (t1 - t0), "vps": 1e3 * (t2 - t1)}
 
+    def bim_vps(self, T_wc: np.ndarray) -> ManhattanResult:
+        """VPs detected in the fast shaded BIM view rendered at ``T_wc`` (the paper's BIM side)."""
+        gray = shaded_image(self.scene.render(self.pin, T_wc, outputs=("normal",)))
+        return estimate_from_pose(detect_segments(gray, self.pin), T_wc[:3, :3], self.M)
+
+    def measure(self, key: ManhattanResult, T_wc: np.ndarray, res: FrameResult) -> dict:
+        """The keyframe/BIM-view agreement at ``T_wc``; its time goes to ``res.ms["evaluate"]``, which is
+        measurement, not part of the correction."""
+        t0 = time.perf_counter()
+        out = agreement(key, self.bim_vps(T_wc))
+        res.ms["evaluate"] = res.ms.get("evaluate", 0.0) + 1e3 * (time.perf_counter() - t0)
+        return out
+
     def refine(self, image, T_rough: np.ndarray, timestamp: float = 0.0, depth=None,
                depth_scale: float = 1000.0, method: str = "direct") -> FrameResult:
         if method == "seed":
@@ -168,7 +189,7 @@ class Refiner:
         segs, key, ms = self.detect(image, T_rough)
         res = FrameResult(timestamp, T_rough.copy(), T_rough.copy(), ms=ms, n_segments=len(segs),
                           segments=segs, assignment=key.assignment)
-        res.agreement_before = agreement(key, T_rough, self.M, self.pin)
+        res.agreement_before = self.measure(key, T_rough, res)
         partial = self._one_direction(key, T_rough) if key.flagged else None
         if key.flagged and partial is None:
             res.flagged, res.reason = True, key.flag_reason
@@ -197,7 +218,7 @@ class Refiner:
         if partial is None:
             T = self._translation(segs, key, T, res, depth, depth_scale)
         res.T_refined = T
-        res.agreement_after = agreement(key, T, self.M, self.pin)
+        res.agreement_after = self.measure(key, T, res)
         return res
 
     def _one_direction(self, key: ManhattanResult, T_rough: np.ndarray) -> np.ndarray | None:

@@ -125,7 +125,8 @@ class RefineRun:
         load_ms = 1e3 * (time.perf_counter() - t0)
         t1 = time.perf_counter()
         res = self.refiner.refine(image, T, t, depth, self.depth_scale, self.method)
-        res.ms["total"] = 1e3 * (time.perf_counter() - t1)
+        # Correction time: the agreement measurement (BIM renders for Δd/Δθ) is reported on its own.
+        res.ms["total"] = 1e3 * (time.perf_counter() - t1) - res.ms.get("evaluate", 0.0)
         res.ms["load"] = load_ms
         res.association = how
         res.image = str(path)
@@ -163,29 +164,30 @@ class RefineRun:
         frames = [{**r.report(), "image": r.image, "association": r.association} for r in self.results]
         ok = [f for f in frames if not f["flagged"] and not f["partial"]]  # the paper's figures: full fits
 
-        def mean(key):
-            vals = [f[key] for f in ok if f[key] is not None]
-            return float(np.mean(vals)) if vals else None
+        def paired(quantity):
+            """Means before and after over the full fits where both were measured, and the cut in %."""
+            pairs = [(f[f"{quantity}_before"], f[f"{quantity}_after"]) for f in ok
+                     if f[f"{quantity}_before"] is not None and f[f"{quantity}_after"] is not None]
+            if not pairs:
+                return None, None, None
+            b, a = np.mean(pairs, axis=0)
+            return float(b), float(a), (100.0 * (1.0 - a / b) if b else None)
 
-        def reduction(before, after):
-            b, a = mean(before), mean(after)
-            return None if not b else 100.0 * (1.0 - a / b)
-
+        d_b, d_a, d_cut = paired("delta_d_px")
+        t_b, t_a, t_cut = paired("delta_theta_deg")
+        v_b, v_a, v_cut = paired("delta_vp_deg")
         totals = [f["ms"]["total"] for f in frames]
         summary = {"method": self.method, "n_keyframes": len(self.items) + len(self.skipped),
                    "n_refined": len(ok), "n_partial": sum(f["partial"] for f in frames),
                    "n_flagged": sum(f["flagged"] for f in frames), "n_skipped": len(self.skipped),
                    "skipped": self.skipped,
                    "flag_reasons": sorted({f["reason"] for f in frames if f["flagged"]}),
-                   "mean_delta_d_px_before": mean("delta_d_px_before"),
-                   "mean_delta_d_px_after": mean("delta_d_px_after"),
-                   "delta_d_reduction_pct": reduction("delta_d_px_before", "delta_d_px_after"),
-                   "mean_delta_theta_deg_before": mean("delta_theta_deg_before"),
-                   "mean_delta_theta_deg_after": mean("delta_theta_deg_after"),
-                   "delta_theta_reduction_pct": reduction("delta_theta_deg_before", "delta_theta_deg_after"),
-                   "mean_delta_vp_deg_before": mean("delta_vp_deg_before"),
-                   "mean_delta_vp_deg_after": mean("delta_vp_deg_after"),
-                   "delta_vp_reduction_pct": reduction("delta_vp_deg_before", "delta_vp_deg_after"),
+                   "mean_delta_d_px_before": d_b, "mean_delta_d_px_after": d_a,
+                   "delta_d_reduction_pct": d_cut,
+                   "mean_delta_theta_deg_before": t_b, "mean_delta_theta_deg_after": t_a,
+                   "delta_theta_reduction_pct": t_cut,
+                   "mean_delta_vp_deg_before": v_b, "mean_delta_vp_deg_after": v_a,
+                   "delta_vp_reduction_pct": v_cut,
                    "median_ms_per_keyframe": float(np.median(totals)) if totals else None}
         return {"frames": frames, "summary": summary}
 

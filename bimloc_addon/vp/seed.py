@@ -56,7 +56,7 @@ def seed_refine(refiner, image, T_rough: np.ndarray, timestamp: float = 0.0, ren
     """Correct ``T_rough`` from one keyframe by the paper's loop; returns a ``refine.FrameResult``."""
     import cv2
 
-    from .refine import FrameResult, agreement
+    from .refine import FrameResult
 
     pin = refiner.pin
     if render_gray is None:
@@ -65,7 +65,7 @@ def seed_refine(refiner, image, T_rough: np.ndarray, timestamp: float = 0.0, ren
     segs, key, ms = refiner.detect(image, T_rough)
     res = FrameResult(timestamp, T_rough.copy(), T_rough.copy(), ms=ms, n_segments=len(segs),
                       segments=segs, assignment=key.assignment)
-    res.agreement_before = agreement(key, T_rough, refiner.M, pin)
+    res.agreement_before = refiner.measure(key, T_rough, res)
     if key.flagged:
         res.flagged, res.reason = True, key.flag_reason
         res.agreement_after = res.agreement_before
@@ -128,5 +128,5 @@ def seed_refine(refiner, image, T_rough: np.ndarray, timestamp: float = 0.0, ren
     res.stages["seed"] = {"accepted": True, "steps": res.steps, "history": history,
                           "why": f"{res.steps} render-detect-correct steps"}
     res.ms.update({"render": ms_render, "bim_vps": ms_detect})
-    res.agreement_after = agreement(key, T, refiner.M, pin)
+    res.agreement_after = refiner.measure(key, T, res)
     return res
