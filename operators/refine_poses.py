@@ -18,6 +18,7 @@ from bpy.props import EnumProperty, FloatProperty, StringProperty
 from ..bimloc_addon.errors import BimlocError
 from ..bimloc_addon.vp.overlay import write_overlay
 from ..bimloc_addon.vp.refine_run import prepare, write_outputs
+from ..panels.state import set_step_state
 from . import convert
 
 ROUGH, REFINED = "Rough", "Refined"
@@ -121,11 +122,15 @@ class BIMLOC_OT_refine_poses(bpy.types.Operator):
         return True
 
     def _finish(self) -> set:
+        scene = bpy.context.scene
         try:
             n_ok, n_flagged = self._job.finish()
         except BimlocError as exc:
             self.report({"ERROR"}, str(exc))
+            set_step_state(scene, "refine", "failed", message=str(exc))
             return {"CANCELLED"}
+        set_step_state(scene, "refine", "done", {"refined": n_ok, "flagged": n_flagged},
+                       f"poses in {self._job.out}")
         self.report({"INFO"}, f"refined {n_ok} keyframes, {n_flagged} flagged (kept rough) -> "
                               f"{self._job.out}")
         return {"FINISHED"}

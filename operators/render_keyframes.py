@@ -14,6 +14,7 @@ from ..bimloc_addon.fileio import write_json
 from ..bimloc_addon.formats.intrinsics import read_intrinsics
 from ..bimloc_addon.formats.trajectory import read_tum
 from ..bimloc_addon.render.keyframes import render_keyframes
+from ..panels.state import set_step_state
 
 
 class BIMLOC_OT_render_keyframes(bpy.types.Operator):
@@ -48,9 +49,12 @@ class BIMLOC_OT_render_keyframes(bpy.types.Operator):
             write_json(f"{out}/keyframes.json", {"engine": self.engine, "frames": records})
         except BimlocError as exc:
             self.report({"ERROR"}, str(exc))
+            set_step_state(context.scene, "keyframes", "failed", message=str(exc))
             return {"CANCELLED"}
         finally:
             wm.progress_end()
+        set_step_state(context.scene, "keyframes", "done", {"keyframes": len(records), "engine": self.engine},
+                       f"rendered into {out}")
         self.report({"INFO"}, f"{len(records)} keyframes ({self.engine}) -> {out}")
         return {"FINISHED"}
 
