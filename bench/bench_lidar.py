@@ -14,6 +14,7 @@ small-gicp==1.0.1 pydantic-settings python-dotenv`` (they are left out when abse
 
 from __future__ import annotations
 
+import json
 import os
 import sys
 import time
@@ -37,7 +38,10 @@ def _synth_sequence(folder: Path):
 
     gt = read_tum(folder / "scans_gt.txt")
     scans = list(open_sequence(folder / "scans.txt")[0])
-    return map_from_model(folder / "model.ifc", density_pts_m2=100.0), gt.timestamps, gt.poses, scans
+    manifest = json.loads((folder / "manifest.json").read_text())
+    moved = [d["planned_center_m"][:2] for d in manifest["deviations"] if d["kind"] == "moved"]
+    return (map_from_model(folder / "model.ifc", density_pts_m2=100.0), gt.timestamps, gt.poses, scans,
+            np.array(moved[0]) if moved else None)
 
 
 def _sequence():
@@ -50,7 +54,7 @@ def _sequence():
     bim_map = map_from_mesh(v, f, fe, info, density_pts_m2=50.0)
     ts, gt = corridor_walk(N_SCANS, speed_m_s=1.0, start_x=1.0)
     world = MeshScene(*box_corridor(as_built=True)[:3])
-    return bim_map, ts, gt, simulate_sequence(world, ts, gt, seed=0)
+    return bim_map, ts, gt, simulate_sequence(world, ts, gt, seed=0), None
 
 
 def _predict(poses):
@@ -126,17 +130,23 @@ def run_kiss_icp(scans, T0):
     return np.array(poses), np.array(times[1:])
 
 
-def _accuracy(ts, gt, poses):
+def _accuracy(ts, gt, poses, deviation_xy=None, near_m: float = 2.5):
+    """ATE figures and the largest frame-to-frame error jump where the sensor is near the moved
+    element (within ``near_m`` of its planned centre; the box corridor's column span without one)."""
     from bimloc_addon.formats.trajectory import Trajectory
     from bimloc_addon.metrics import evaluate
 
     ev = evaluate(Trajectory(ts, gt), Trajectory(ts, poses))
     err = poses[:, :3, 3] - gt[:, :3, 3]
-    near = (gt[1:, 0, 3] > COLUMN_X[0]) & (gt[1:, 0, 3] < COLUMN_X[1])
+    if deviation_xy is None:
+        near = (gt[1:, 0, 3] > COLUMN_X[0]) & (gt[1:, 0, 3] < COLUMN_X[1])
+    else:
+        near = np.linalg.norm(gt[1:, :2, 3] - deviation_xy, axis=1) < near_m
     jumps = np.linalg.norm(np.diff(err, axis=0), axis=1)
     return {"ate_trans_rmse_m": ev["ate_trans_m"]["rmse"], "ate_trans_max_m": ev["ate_trans_m"]["max"],
             "ate_rot_rmse_deg": ev["ate_rot_deg"]["rmse"], "ate_rot_max_deg": ev["ate_rot_deg"]["max"],
-            "max_jump_near_deviation_m": float(jumps[near].max()), "max_jump_m": float(jumps.max())}
+            "max_jump_near_deviation_m": float(jumps[near].max()) if near.any() else float("nan"),
+            "max_jump_m": float(jumps.max())}
 
 
 def _methods(bim_map, scans, T0):
@@ -167,7 +177,7 @@ def main():
     if (synth / "scans.txt").is_file():
         sequences["synth corridor"] = _synth_sequence(synth)
     rows, data = [], {"sequences": {}}
-    for seq_name, (bim_map, ts, gt, scans) in sequences.items():
+    for seq_name, (bim_map, ts, gt, scans, deviation_xy) in sequences.items():
         n_points = float(np.mean([len(s) for s in scans]))
         methods, missing = _methods(bim_map, scans, gt[0])
         seq = data["sequences"][seq_name] = {"n_scans": len(scans), "points_per_scan": n_points,
@@ -176,7 +186,7 @@ def main():
         for name, fn in methods.items():
             print(f"  {seq_name}: {name} ...", flush=True)
             poses, times = fn()
-            acc = _accuracy(ts, gt, poses)
+            acc = _accuracy(ts, gt, poses, deviation_xy)
             ms = 1e3 * float(np.median(times))
             base = base or ms
             seq["methods"][name] = {**acc, "median_ms": ms, "mean_ms": 1e3 * float(np.mean(times)),

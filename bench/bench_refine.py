@@ -55,6 +55,18 @@ def errors(gt, T) -> tuple[float, float]:
     )
 
 
+def true_vp_distance(refiner, T, T_gt) -> float | None:
+    """Mean pixel distance between the VPs a camera at T sees and the keyframe's TRUE VPs (at T_gt),
+    over the VPs finite in both: the paper's Δd with exact keyframe VPs instead of detected ones."""
+    from bimloc_addon.vp.bim_directions import predicted_vps
+
+    a, _ = predicted_vps(T[:3, :3], refiner.M, refiner.pin)
+    b, _ = predicted_vps(T_gt[:3, :3], refiner.M, refiner.pin)
+    d = [float(np.linalg.norm(u.px - v.px)) for u, v in zip(a, b, strict=True)
+         if u.px is not None and v.px is not None]
+    return float(np.mean(d)) if d else None
+
+
 def run_method(folder: Path, refiner, method: str, depth: bool):
     """Refine a sequence; returns per-frame rows and the report summary."""
     from bimloc_addon.formats.trajectory import read_tum
@@ -76,7 +88,7 @@ def run_method(folder: Path, refiner, method: str, depth: bool):
     for _ in range(run.total):
         c0 = time.process_time()
         res = run.step()
-        cpu_ms = 1e3 * (time.process_time() - c0)
+        cpu_ms = 1e3 * (time.process_time() - c0) - res.ms.get("evaluate", 0.0)  # without the Δd measurement
         T_gt, _ = gt.pose_at(res.timestamp)
         r0, t0 = errors(T_gt, res.T_rough)
         r1, t1 = errors(T_gt, res.T_refined)
@@ -95,6 +107,8 @@ def run_method(folder: Path, refiner, method: str, depth: bool):
                 "cpu_ms": cpu_ms,
                 "steps": res.steps,
                 "dd": (res.agreement_before.get("delta_d_px"), res.agreement_after.get("delta_d_px")),
+                "dd_true": (true_vp_distance(refiner, res.T_rough, T_gt),
+                            true_vp_distance(refiner, res.T_refined, T_gt)),
                 "dth": (
                     res.agreement_before.get("delta_theta_deg"),
                     res.agreement_after.get("delta_theta_deg"),
@@ -185,6 +199,7 @@ def summarise(rows) -> dict:
         "n_worse_than_rough": len(worse),
         "n_degenerate_worse": sum(bool(r["degenerate"]) for r in worse),
         "dd_reduction_pct": reduction("dd"),
+        "dd_true_reduction_pct": reduction("dd_true"),
         "dth_reduction_pct": reduction("dth"),
         "rot_before_median_deg": pct([r["rot_before_deg"] for r in full], 50),
         "rot_median_deg": pct([r["rot_after_deg"] for r in full], 50),
@@ -228,14 +243,15 @@ def main():
     seed_ms = stats["seed (in-process)"]["ms_median"]
     direct_ms = stats["direct"]["ms_median"]
     lines = [
-        "| variant | keyframes (full / partial / flagged) | Δd cut | Δθ cut | rot. error median / p90 (°) "
-        "| transl. error median / p90 (cm) | ms per keyframe (wall / CPU) | steps |",
-        "|---|---|---|---|---|---|---|---|",
+        "| variant | keyframes (full / partial / flagged) | Δd cut | Δd cut vs true VPs | Δθ cut "
+        "| rot. error median / p90 (°) | transl. error median / p90 (cm) | ms per keyframe (wall / CPU) "
+        "| steps |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for name, s in stats.items():
         lines.append(
             f"| {name} | {s['n_full']} / {s['n_partial']} / {s['n_flagged']} | "
-            f"{s['dd_reduction_pct']:.1f}% | "
+            f"{s['dd_reduction_pct']:.1f}% | {s['dd_true_reduction_pct']:.1f}% | "
             f"{s['dth_reduction_pct']:.1f}% | {s['rot_median_deg']:.3f} / {s['rot_p90_deg']:.3f} | "
             f"{100 * s['tr_median_m']:.1f} / {100 * s['tr_p90_m']:.1f} | {s['ms_median']:.0f} / "
             f"{s['cpu_ms_median']:.0f} | {s['steps_mean'] or 0:.1f} |"
@@ -243,12 +259,16 @@ def main():
     if fr["s_per_keyframe"]:
         lines.append(
             f"| seed, fresh bpy process per step ({len(fr['frames'])} keyframes, seed {SEEDS[0]}) "
-            "| – | – | – | "
+            "| – | – | – | – | "
             f"{np.median([f['rot_after_deg'] for f in fr['frames']]):.3f} (median) | – | "
             f"{1e3 * fr['s_per_keyframe']:.0f} / – | {np.mean([f['steps'] for f in fr['frames']]):.1f} |"
         )
     d = stats["direct"]
     text = "\n".join(lines) + (
+        "\n\nΔd and Δθ compare the keyframe's detected VPs and horizon with those detected in the fast BIM "
+        "render at the pose, as the paper measures them (means over the fully refined keyframes); 'vs true "
+        "VPs' measures Δd against the keyframe's exact VPs (from poses_gt.txt), free of detection noise. "
+        "Times exclude that measurement (its renders)."
         f"\n\nSequences: `synth --preset corridor --small` seeds {list(SEEDS)}, {d['n']} keyframes (640x480, "
         f"OpenCV distortion, Workbench renders of the as-built model with a moved column and clutter; the "
         f"rough poses are 2–5° / 0.1–0.3 m off). Errors are against poses_gt.txt over the fully refined "
