@@ -130,9 +130,10 @@ def run_kiss_icp(scans, T0):
     return np.array(poses), np.array(times[1:])
 
 
-def _accuracy(ts, gt, poses, deviation_xy=None, near_m: float = 2.5):
-    """ATE figures and the largest frame-to-frame error jump where the sensor is near the moved
-    element (within ``near_m`` of its planned centre; the box corridor's column span without one)."""
+def _accuracy(ts, gt, poses, deviation_xy=None, near_m: float = 2.0):
+    """ATE figures and the largest frame-to-frame error jump where the sensor is nearest the moved
+    element (within ``near_m`` of its closest approach to the planned centre; the box corridor's column
+    span without one)."""
     from bimloc_addon.formats.trajectory import Trajectory
     from bimloc_addon.metrics import evaluate
 
@@ -141,7 +142,8 @@ def _accuracy(ts, gt, poses, deviation_xy=None, near_m: float = 2.5):
     if deviation_xy is None:
         near = (gt[1:, 0, 3] > COLUMN_X[0]) & (gt[1:, 0, 3] < COLUMN_X[1])
     else:
-        near = np.linalg.norm(gt[1:, :2, 3] - deviation_xy, axis=1) < near_m
+        dist = np.linalg.norm(gt[1:, :2, 3] - deviation_xy, axis=1)
+        near = dist < dist.min() + near_m
     jumps = np.linalg.norm(np.diff(err, axis=0), axis=1)
     return {"ate_trans_rmse_m": ev["ate_trans_m"]["rmse"], "ate_trans_max_m": ev["ate_trans_m"]["max"],
             "ate_rot_rmse_deg": ev["ate_rot_deg"]["rmse"], "ate_rot_max_deg": ev["ate_rot_deg"]["max"],
@@ -210,14 +212,14 @@ def main():
     missing = sorted({m for seq in data["sequences"].values() for m in seq["missing"]})
     notes = " ".join("""Simulated VLP-16 scans (16 beams ±15°, 0.2° azimuth, 3 cm range noise) from the
         AS-BUILT worlds; the maps are the PLANNED buildings. Box corridor: `lidar/simulate.py`, 20 m of walk
-        past a column moved 0.7 m and a crate, map at 50 points/m². Synth corridor: `synth --preset corridor
-        --small` (column moved 0.7 m, clutter), map from its IFC at 100 points/m², run when
-        `BIMLOC_SYNTH_CORRIDOR` (default out/demo/scene) holds one; its jump column uses the box corridor's
-        x range (5-8.5 m) and is only indicative there. Errors by `metrics.evaluate` against the simulated
+        past a column moved 0.7 m and a crate, map at 50 points/m². Synth corridor: `synth --preset corridor`
+        (column moved 0.7 m, clutter; `--small` for out/demo/scene), map from its IFC at 100 points/m², run
+        when `BIMLOC_SYNTH_CORRIDOR` (default out/demo/scene) holds one; its jump check covers the scans
+        within 2 m of the walk's closest approach to the moved column. A scan a tracker declares lost keeps
+        the previous pose in these figures. Errors by `metrics.evaluate` against the simulated
         poses, no alignment (KISS-ICP starts at the true first pose; it is odometry without the map). Times
         per scan exclude the first scan and include each method's own subsampling; one thread where the
-        method allows it. The machine (2 cores) was shared with other jobs during the run: absolute times
-        are inflated, the ratios within one run are the comparison.""".split())
+        method allows it. Ratios within one run are the comparison.""".split())
     if missing:
         notes += f" Not run: {', '.join(missing)}."
     write_section("lidar", "LiDAR localization in the BIM map (VLP-16, synthetic)",
