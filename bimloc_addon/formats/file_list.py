@@ -41,9 +41,11 @@ def read_file_list(index, what: str = "file", must_exist: bool = True) -> list[t
     return out
 
 
-def timestamp_named(folder, suffixes: tuple[str, ...], what: str = "file") -> list[tuple[float, Path]]:
+def timestamp_named(folder, suffixes: tuple[str, ...], what: str = "file",
+                    strict: bool = True) -> list[tuple[float, Path]]:
     """(timestamp s, path) of the files in ``folder`` with one of ``suffixes``, named by their timestamp,
-    sorted; an error names the first file whose name is not a timestamp, or two equal timestamps."""
+    sorted. An error names two equal timestamps and, when ``strict``, the first file whose name is not a
+    timestamp (else such files are skipped)."""
     folder = Path(folder)
     out = []
     for p in folder.iterdir():
@@ -51,7 +53,8 @@ def timestamp_named(folder, suffixes: tuple[str, ...], what: str = "file") -> li
             try:
                 out.append((float(p.stem), p))
             except ValueError:
-                raise InputError(f"{p}: {what} name is not a timestamp in seconds") from None
+                if strict:
+                    raise InputError(f"{p}: {what} name is not a timestamp in seconds") from None
     out.sort()
     for (a, pa), (b, _) in zip(out, out[1:], strict=False):
         if b == a:

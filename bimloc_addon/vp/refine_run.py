@@ -12,50 +12,34 @@ bracketing poses unless they have keyframes of their own.
 
 from __future__ import annotations
 
-import re
 import time
 from pathlib import Path
 
 import numpy as np
 
 from ..errors import InputError
+from ..formats.file_list import read_file_list, timestamp_named
 from ..formats.trajectory import Trajectory, read_tum, write_tum
 from ..progress import CancelFn, ProgressFn, check_cancel, no_progress
 from ..transforms import invert
 from .refine import METHODS, Refiner
 
 IMAGE_EXTS = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp")
-_TS_NAME = re.compile(r"^(\d+(?:\.\d+)?)$")
-
-
-def _read_list(path: Path) -> list[tuple[float, Path]]:
-    out = []
-    for lineno, line in enumerate(path.read_text(encoding="utf-8", errors="replace").splitlines(), 1):
-        s = line.strip()
-        if not s or s.startswith("#"):
-            continue
-        parts = s.split()
-        try:
-            out.append((float(parts[0]), path.parent / parts[1]))
-        except (ValueError, IndexError):
-            raise InputError(f"{path}:{lineno}: expected 'timestamp filename', got {s!r}") from None
-    return out
 
 
 def list_frames(folder, list_name: str = "rgb.txt") -> list[tuple[float, Path]]:
-    """(timestamp s, image path) of a keyframe folder, sorted by time."""
+    """(timestamp s, image path) of a keyframe folder, sorted by time: ``list_name`` or timestamp names."""
     folder = Path(folder)
     if not folder.is_dir():
         raise InputError(f"{folder}: keyframe folder does not exist")
     listing = folder / list_name
     if listing.is_file():
-        frames = _read_list(listing)
-    else:
-        frames = [(float(p.stem), p) for p in folder.iterdir()
-                  if p.suffix.lower() in IMAGE_EXTS and _TS_NAME.match(p.stem)]
+        frames = read_file_list(listing, "image")
+    else:  # other images in the folder (overlays, thumbnails) are not keyframes
+        frames = timestamp_named(folder, IMAGE_EXTS, "image", strict=False)
     if not frames:
         raise InputError(f"{folder}: no {list_name} and no images named by their timestamp")
-    return sorted(frames, key=lambda f: f[0])
+    return frames
 
 
 def depth_for(frames, depth_dir) -> dict[float, Path]:
@@ -64,7 +48,7 @@ def depth_for(frames, depth_dir) -> dict[float, Path]:
     listing = depth_dir / "depth.txt"
     out = {}
     if listing.is_file():
-        entries = _read_list(listing)
+        entries = read_file_list(listing, "depth image")
         ts = np.array([e[0] for e in entries])
         for t, _ in frames:
             i = int(np.argmin(np.abs(ts - t))) if len(ts) else -1
