@@ -9,18 +9,10 @@ from bimloc_addon import align, cli
 from bimloc_addon.errors import GeometryError, InputError
 from bimloc_addon.formats.clouds import PointCloud, read_cloud, write_cloud
 from bimloc_addon.formats.trajectory import Trajectory, read_tum, write_tum
+from bimloc_addon.meshes import box_mesh as box
 from bimloc_addon.transforms import axis_rotation, make_pose, nearest_rotation, rotation_angle
 
 RNG = np.random.default_rng(21)
-
-
-def box(lo, hi):
-    """Vertices and outward triangles of an axis-aligned box."""
-    (x0, y0, z0), (x1, y1, z1) = lo, hi
-    v = np.array([[x, y, z] for x in (x0, x1) for y in (y0, y1) for z in (z0, z1)], dtype=float)
-    quads = [(0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3)]
-    f = [(a, b, c) for a, b, c, d in quads] + [(a, c, d) for a, b, c, d in quads]
-    return v, np.array(f)
 
 
 def room_scene():

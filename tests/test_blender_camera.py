@@ -53,7 +53,8 @@ def test_false_origin_keeps_precision(bpy_scene, addon):
     intr = Intrinsics(640, 480, 600, 600, 320, 240)
     cam = convert.new_camera_object("Geo", intr, T, bpy_scene, bpy_scene.collection)
     assert np.abs(np.array(cam.matrix_world.translation) - (T[:3, 3] - origin)).max() < 1e-6
-    assert np.abs(convert.pose_from_blender_matrix(cam.matrix_world, bpy_scene)[:3, 3] - T[:3, 3]).max() < 1e-6
+    back = convert.pose_from_blender_matrix(cam.matrix_world, bpy_scene)
+    assert np.abs(back[:3, 3] - T[:3, 3]).max() < 1e-6
 
 
 def test_add_camera_operator(bpy_scene, tmp_path):

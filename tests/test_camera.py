@@ -185,8 +185,8 @@ distortion_coefficients:
 @pytest.mark.parametrize("content,match", [
     ('{"width": 640}', "width"),
     ('{"width": 640, "height": 480, "fx": 1}', "fx, fy, cx, cy"),
-    ('{"width": 640, "height": 480, "fx": 500, "fy": 500, "cx": 1, "cy": 1,\n "distortion": {"model": "kb8"}}',
-     "distortion model"),
+    ('{"width": 640, "height": 480, "fx": 500, "fy": 500, "cx": 1, "cy": 1,\n'
+     ' "distortion": {"model": "kb8"}}', "distortion model"),
     ('{"width": 640,\n "height": }', ":2: not valid JSON"),
 ])
 def test_bad_intrinsics_name_the_file(tmp_path, content, match):

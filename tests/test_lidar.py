@@ -113,7 +113,7 @@ def test_degenerate_corridor_is_detected_and_the_prediction_kept():
     """A plain 300 m corridor: no feature along x within the VLP-16's 100 m range. Along x the pose is
     the prediction's: without a prior the sensor seems to stand still (motion along a featureless
     corridor is unobservable); an odometry prior carries it."""
-    from bimloc_addon.lidar.simulate import _box
+    from bimloc_addon.meshes import box_mesh as _box
 
     parts = [_box((-150, -0.2, -0.2), (150, 2.2, 0)), _box((-150, -0.2, 3.0), (150, 2.2, 3.2)),
              _box((-150, -0.2, 0), (150, 0, 3)), _box((-150, 2.0, 0), (150, 2.2, 3))]

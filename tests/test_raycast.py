@@ -3,16 +3,9 @@
 import numpy as np
 
 from bimloc_addon.camera import Intrinsics
+from bimloc_addon.meshes import box_mesh as box
 from bimloc_addon.render.raycast import MeshScene
 from bimloc_addon.transforms import look_at
-
-
-def box(lo, hi):
-    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
-    v = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
-    f = np.array([[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1],
-                  [2, 3, 7], [2, 7, 6], [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]])
-    return v, f
 
 
 def test_depth_normal_element_of_a_wall_far_from_origin():

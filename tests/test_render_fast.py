@@ -5,33 +5,12 @@ import cv2
 import numpy as np
 
 from bimloc_addon.camera import Intrinsics
+from bimloc_addon.meshes import box_mesh as box
 from bimloc_addon.render.edges import EdgeModel, edge_image, feature_edges
 from bimloc_addon.render.raycast import MeshScene
 from bimloc_addon.transforms import look_at
 
 INTR = Intrinsics(320, 240, 250.0, 250.0, 159.5, 119.5)
-
-
-def box(lo, hi):
-    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
-    v = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
-    f = np.array(
-        [
-            [0, 1, 3],
-            [0, 3, 2],
-            [4, 6, 7],
-            [4, 7, 5],
-            [0, 4, 5],
-            [0, 5, 1],
-            [2, 3, 7],
-            [2, 7, 6],
-            [0, 2, 6],
-            [0, 6, 4],
-            [1, 5, 7],
-            [1, 7, 3],
-        ]
-    )
-    return v, f
 
 
 def scene_of(boxes):

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..meshes import box_mesh
 from ..render.raycast import MeshScene
 
 VLP16_ELEVATIONS_DEG = np.arange(-15.0, 16.0, 2.0)
@@ -61,35 +62,27 @@ MOVED_COLUMN = "Column 0"
 MOVED_OFFSET = np.array([0.7, 0.0, 0.0])
 
 
-def _box(lo, hi):
-    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
-    v = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
-    f = np.array([[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1],
-                  [2, 3, 7], [2, 7, 6], [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]])
-    return v, f
-
-
 def box_corridor(as_built: bool, length_m: float = CORRIDOR_LENGTH_M):
     """A corridor (y in [0, 2], clear height 3 m) with door gaps every 4 m into rooms, three columns and,
     ``as_built``, column 0 moved by MOVED_OFFSET and a 0.8 x 0.6 x 1 m crate of clutter. Outward-facing
     boxes, 0.2 m walls and slabs. Returns (vertices, faces, face_element, elements) with ``elements``
     {index: (name, ifc_class, guid)}; clutter faces have element -1."""
-    parts = [("Floor slab", "IfcSlab", _box((-1, -3.4, -0.2), (length_m + 1, 5.4, 0))),
-             ("Ceiling slab", "IfcSlab", _box((-1, -3.4, 3.0), (length_m + 1, 5.4, 3.2)))]
+    parts = [("Floor slab", "IfcSlab", box_mesh((-1, -3.4, -0.2), (length_m + 1, 5.4, 0))),
+             ("Ceiling slab", "IfcSlab", box_mesh((-1, -3.4, 3.0), (length_m + 1, 5.4, 3.2)))]
     for side, y0 in (("south", -0.2), ("north", 2.0)):
         for k in range(int(length_m // 4)):
-            wall = _box((4.0 * k, y0, 0), (4.0 * k + 3.0, y0 + 0.2, 3.0))
+            wall = box_mesh((4.0 * k, y0, 0), (4.0 * k + 3.0, y0 + 0.2, 3.0))
             parts.append((f"Wall {side} {k}", "IfcWall", wall))
-    parts += [("Wall west", "IfcWall", _box((-0.2, -3.2, 0), (0, 5.2, 3))),
-              ("Wall east", "IfcWall", _box((length_m, -3.2, 0), (length_m + 0.2, 5.2, 3))),
-              ("Wall rooms south", "IfcWall", _box((0, -3.2, 0), (length_m, -3.0, 3))),
-              ("Wall rooms north", "IfcWall", _box((0, 5.0, 0), (length_m, 5.2, 3)))]
+    parts += [("Wall west", "IfcWall", box_mesh((-0.2, -3.2, 0), (0, 5.2, 3))),
+              ("Wall east", "IfcWall", box_mesh((length_m, -3.2, 0), (length_m + 0.2, 5.2, 3))),
+              ("Wall rooms south", "IfcWall", box_mesh((0, -3.2, 0), (length_m, -3.0, 3))),
+              ("Wall rooms north", "IfcWall", box_mesh((0, 5.0, 0), (length_m, 5.2, 3)))]
     for k, (x, y) in enumerate(((6.0, 1.6), (14.0, 1.6), (19.0, 0.0))):  # no symmetry for global init
         dx = MOVED_OFFSET if (as_built and k == 0) else np.zeros(3)
-        column = _box(np.array((x, y, 0)) + dx, np.array((x + 0.3, y + 0.4, 3.0)) + dx)
+        column = box_mesh(np.array((x, y, 0)) + dx, np.array((x + 0.3, y + 0.4, 3.0)) + dx)
         parts.append((f"Column {k}", "IfcColumn", column))
     if as_built:
-        parts.append(("clutter", None, _box((10.0, 0.2, 0), (10.8, 0.8, 1.0))))
+        parts.append(("clutter", None, box_mesh((10.0, 0.2, 0), (10.8, 0.8, 1.0))))
     verts, faces, owner, elements, n = [], [], [], {}, 0
     for i, (name, ifc_class, (v, f)) in enumerate(parts):
         e = -1 if ifc_class is None else i
