@@ -29,8 +29,12 @@ def test_import_cloud_decimates_and_references_file(bpy_scene, tmp_path):
     obj.data.color_attributes["Col"].data.foreach_get("color_srgb", col)
     assert np.allclose(col.reshape(-1, 4)[:, :3], [1, 0, 0], atol=1 / 255)
     # The modifier turns vertices into points (what the viewport and Cycles draw).
-    geo = obj.evaluated_get(bpy.context.evaluated_depsgraph_get()).evaluated_geometry()
-    assert len(geo.pointcloud.points) == 5000
+    evaluated = obj.evaluated_get(bpy.context.evaluated_depsgraph_get())
+    if hasattr(evaluated, "evaluated_geometry"):  # Blender 4.3+
+        assert len(evaluated.evaluated_geometry().pointcloud.points) == 5000
+    else:  # 4.2 LTS exposes no evaluated geometry components to Python: check the node that does it
+        nodes = next(m for m in obj.modifiers if m.type == "NODES").node_group.nodes
+        assert any(n.bl_idname == "GeometryNodeMeshToPoints" for n in nodes)
     assert np.array(obj["bimloc_transform"]).reshape(4, 4).tolist() == np.eye(4).tolist()
 
 
