@@ -522,6 +522,11 @@ class ModelLoader:
                 self.model.failures.append({"guid": p.GlobalId, "ifc_class": p.is_a(), "name": p.Name or "",
                                             "reason": _failure_reason(p)})
         self.model.timings_s["triangulate"] = self._t_geom
+        # The multithreaded iterator yields shapes in a varying order: order by STEP id so element indices
+        # (maps, element ids in views) are the same on every run.
+        self.model.meshes.sort(key=lambda m: m.element.step_id)
+        for i, m in enumerate(self.model.meshes):
+            m.element.index = i
         if not self.model.meshes:
             raise GeometryError(f"{self.path}: none of the {self.total} products with a body representation "
                                 "could be triangulated (first reason: "
