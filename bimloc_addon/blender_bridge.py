@@ -7,10 +7,12 @@ aliased to the engine already imported here, so there is one engine (one set of 
 
 from __future__ import annotations
 
+import atexit
 import importlib
 import importlib.abc
 import importlib.util
 import os
+import shutil
 import sys
 import tempfile
 from pathlib import Path
@@ -61,6 +63,7 @@ def blender_layer():
         sys.meta_path.insert(0, _EngineAlias(f"{module_name}.bimloc_addon"))
     repo_dir = Path(tempfile.mkdtemp(prefix="bimloc-ext-"))
     os.symlink(ROOT, repo_dir / EXTENSION_ID)
+    atexit.register(shutil.rmtree, repo_dir, True)  # removes the link, never the checkout it points to
     prefs = bpy.context.preferences.extensions
     repo = next((r for r in prefs.repos if r.module == DEV_REPO), None)
     if repo is None:

@@ -1,6 +1,8 @@
 """Shared fixtures. Blender tests use the real bpy module with the add-on enabled from this checkout."""
 
+import atexit
 import os
+import shutil
 import sys
 import tempfile
 from pathlib import Path
@@ -10,7 +12,10 @@ import pytest
 ROOT = Path(__file__).resolve().parent.parent
 SHARED_DATA = (ROOT.parent / "shared" / "data").resolve()
 # Keep Blender's user configuration out of the user's home (must be set before bpy is imported).
-os.environ.setdefault("BLENDER_USER_RESOURCES", tempfile.mkdtemp(prefix="bimloc-blender-user-"))
+if "BLENDER_USER_RESOURCES" not in os.environ:
+    _user_resources = tempfile.mkdtemp(prefix="bimloc-blender-user-")
+    os.environ["BLENDER_USER_RESOURCES"] = _user_resources
+    atexit.register(shutil.rmtree, _user_resources, True)
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
