@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from bench.bench_vp_detect import room_image
 from bimloc_addon.camera import Intrinsics
 from bimloc_addon.errors import InputError
 from bimloc_addon.transforms import pose_from_yaw_pitch_roll
@@ -11,42 +12,6 @@ from bimloc_addon.vp.segments import detect_segments, max_line_bend_px, segments
 PINHOLE = Intrinsics(640, 480, 500.0, 500.0, 319.5, 239.5)
 BARREL = Intrinsics(640, 480, 500.0, 500.0, 319.5, 239.5, "opencv", (-0.28, 0.07, 0.0, 0.0, 0.0))
 MILD = Intrinsics(640, 480, 500.0, 500.0, 319.5, 239.5, "opencv", (-0.05, 0.01, 0.0, 0.0, 0.0))
-
-
-def tiled_room(intr_pin: Intrinsics, T_wc, lo=(-2.0, -1.5, 0.0), hi=(20.0, 1.5, 3.0), tile_m=0.5,
-               noise=2.0, seed=0) -> np.ndarray:
-    """uint8 image of the inside of an axis-aligned box whose faces are tiled (pinhole camera)."""
-    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
-    u, v = np.meshgrid(np.arange(intr_pin.width, dtype=float), np.arange(intr_pin.height, dtype=float))
-    d = np.stack([(u - intr_pin.cx) / intr_pin.fx, (v - intr_pin.cy) / intr_pin.fy, np.ones_like(u)], -1)
-    d = d @ T_wc[:3, :3].T
-    o = T_wc[:3, 3]
-    t_best, gray = np.full(u.shape, np.inf), np.zeros(u.shape)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        for axis in range(3):
-            a, b = [i for i in range(3) if i != axis]
-            for bound, shade in ((lo[axis], 0.35 + 0.1 * axis), (hi[axis], 0.55 + 0.1 * axis)):
-                t = (bound - o[axis]) / d[..., axis]
-                t = np.where(t > 1e-6, t, np.inf)
-                p = o + np.where(np.isfinite(t), t, 0.0)[..., None] * d
-                tile = (np.floor(p[..., a] / tile_m) + np.floor(p[..., b] / tile_m)) % 2
-                closer = t < t_best
-                t_best = np.where(closer, t, t_best)
-                gray = np.where(closer, shade + 0.25 * tile, gray)
-    img = gray * 255 + np.random.default_rng(seed).normal(scale=noise, size=gray.shape)
-    return np.clip(img, 0, 255).astype(np.uint8)
-
-
-def room_image(intr: Intrinsics, T_wc, **kw) -> np.ndarray:
-    """The tiled room as the (possibly distorted) camera ``intr`` records it."""
-    import cv2
-
-    pin = intr.covering_pinhole()
-    img = tiled_room(pin, T_wc, **kw)
-    if not intr.has_distortion:
-        return img
-    mx, my = intr.distortion_remap(pin)
-    return cv2.remap(img, mx, my, cv2.INTER_LINEAR)
 
 
 POSE = pose_from_yaw_pitch_roll([2.0, 0.3, 1.5], np.radians(20.0), np.radians(-6.0), np.radians(3.0))
