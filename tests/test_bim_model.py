@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from bimloc_addon.bim.model import DEFAULT_EXCLUDE, load_model
-from bimloc_addon.bim.sample_ifc import SITE_ORIGIN_M, write_sample_ifc
+from bimloc_addon.bim.sample_ifc import SITE_ORIGIN_M, write_bad_ifc_files, write_sample_ifc
 from bimloc_addon.errors import GeometryError, InputError
 
 SHARED_IFC = ["AC20-FZK-Haus.ifc", "duplex.ifc", "IfcOpenHouse_IFC4.ifc", "House.ifc", "SmallModelIfc2x3.ifc"]
@@ -139,27 +139,8 @@ def test_annotations_are_not_failures(shared_models):
     assert {p["ifc_class"] for p in model.without_body} == {"IfcAnnotation"} and len(model.without_body) == 14
 
 
-def _bad_files(tmp_path, sample_path):
-    text = sample_path.read_text()
-    (tmp_path / "notes.ifc").write_text("these are not the droids\n")
-    (tmp_path / "truncated.ifc").write_text(text[: len(text) // 3])
-    (tmp_path / "schema.ifc").write_text(text.replace("FILE_SCHEMA(('IFC4'))", "FILE_SCHEMA(('IFC9'))"))
-    import ifcopenshell.api
-
-    f = ifcopenshell.api.run("project.create_file", version="IFC4")
-    ifcopenshell.api.run("root.create_entity", f, ifc_class="IfcProject", name="Empty")
-    f.write(str(tmp_path / "empty.ifc"))
-    return {
-        "missing.ifc": "does not exist",
-        "notes.ifc": "not an IFC",
-        "truncated.ifc": "truncated",
-        "schema.ifc": "schema",
-        "empty.ifc": "no products with a body",
-    }
-
-
 def test_bad_input(tmp_path, sample):
-    for name, message in _bad_files(tmp_path, sample[0]).items():
+    for name, message in write_bad_ifc_files(tmp_path, sample[0]).items():
         with pytest.raises((InputError, GeometryError), match=message) as info:
             load_model(tmp_path / name)
         assert name in str(info.value)

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from bimloc_addon import cli
-from bimloc_addon.bim.sample_ifc import SITE_ORIGIN_M, write_sample_ifc
+from bimloc_addon.bim.sample_ifc import SITE_ORIGIN_M, write_bad_ifc_files, write_sample_ifc
 
 pytestmark = pytest.mark.blender
 
@@ -257,29 +257,10 @@ def test_report_counts(bpy_scene, addon, sample, tmp_path):
         bpy.data.objects.remove(o)
 
 
-def _bad_inputs(tmp_path, sample_path):
-    import ifcopenshell.api
-
-    text = sample_path.read_text()
-    (tmp_path / "notes.ifc").write_text("not an ifc\n")
-    (tmp_path / "truncated.ifc").write_text(text[: len(text) // 2])
-    (tmp_path / "schema.ifc").write_text(text.replace("FILE_SCHEMA(('IFC4'))", "FILE_SCHEMA(('IFC9'))"))
-    f = ifcopenshell.api.run("project.create_file", version="IFC4")
-    ifcopenshell.api.run("root.create_entity", f, ifc_class="IfcProject", name="Empty")
-    f.write(str(tmp_path / "empty.ifc"))
-    return {
-        "missing.ifc": "does not exist",
-        "notes.ifc": "not an IFC",
-        "truncated.ifc": "truncated",
-        "schema.ifc": "unknown IFC schema",
-        "empty.ifc": "no products with a body",
-    }
-
-
 def test_bad_input_changes_nothing(bpy_scene, addon, sample, tmp_path):
     import bpy
 
-    for name, message in _bad_inputs(tmp_path, sample[0]).items():
+    for name, message in write_bad_ifc_files(tmp_path, sample[0]).items():
         before = {k: len(getattr(bpy.data, k)) for k in ("objects", "meshes", "materials", "collections")}
         with pytest.raises(RuntimeError, match=message) as info:
             bpy.ops.bimloc.import_ifc(filepath=str(tmp_path / name))

@@ -191,3 +191,24 @@ def write_sample_ifc(path, site_origin_m=SITE_ORIGIN_M) -> dict:
     Path(path).parent.mkdir(parents=True, exist_ok=True)
     f.write(str(path))
     return truth
+
+
+def write_bad_ifc_files(folder, sample_path) -> dict[str, str]:
+    """Broken inputs beside each other in ``folder`` (from a sample written by write_sample_ifc):
+    file name -> the cause its error message must state. ``missing.ifc`` is not written."""
+    import ifcopenshell.api
+
+    folder, text = Path(folder), Path(sample_path).read_text()
+    (folder / "notes.ifc").write_text("not an ifc\n")
+    (folder / "truncated.ifc").write_text(text[: len(text) // 2])
+    (folder / "schema.ifc").write_text(text.replace("FILE_SCHEMA(('IFC4'))", "FILE_SCHEMA(('IFC9'))"))
+    f = ifcopenshell.api.run("project.create_file", version="IFC4")
+    ifcopenshell.api.run("root.create_entity", f, ifc_class="IfcProject", name="Empty")
+    f.write(str(folder / "empty.ifc"))
+    return {
+        "missing.ifc": "does not exist",
+        "notes.ifc": "not an IFC",
+        "truncated.ifc": "truncated",
+        "schema.ifc": "unknown IFC schema",
+        "empty.ifc": "no products with a body",
+    }
