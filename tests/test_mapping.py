@@ -35,6 +35,17 @@ DISTORTION = (
 )  # barrel distortion of a wide CCTV lens: ~60 px at the corners
 
 
+def place_objects(*args) -> subprocess.CompletedProcess:
+    """Run the ``place-objects`` command in a fresh Python."""
+    return subprocess.run(
+        [sys.executable, "-m", "bimloc_addon", "place-objects", *args],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+
+
 def cctv_camera(distorted: bool, yaw_deg: float = 20.0):
     """The paper's camera: 1920x1080, HFOV 47 deg, 1.87 m high, pitched down 22 deg."""
     intr = Intrinsics.from_fov(
@@ -312,23 +323,13 @@ def test_place_objects_cli_writes_objects_csv(tmp_path):
         boxes = np.vstack([people_boxes(intr, T, xy, rng, 0.3), [[2500, 10, 2600, 100]]])
         frames.append(FrameDetections(f, boxes, ["person"] * 4, None, None, 0.2 * f))
     write_coco(tmp_path / "det.json", DetectionSet(frames, 1920, 1080))
-    out = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "bimloc_addon",
-            "place-objects",
-            "--camera",
-            str(cam),
-            "--detections",
-            str(tmp_path / "det.json"),
-            "--out",
-            str(tmp_path / "objects.csv"),
-        ],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=120,
+    out = place_objects(
+        "--camera",
+        str(cam),
+        "--detections",
+        str(tmp_path / "det.json"),
+        "--out",
+        str(tmp_path / "objects.csv"),
     )
     assert out.returncode == 0, out.stderr
     assert "skipped frame 0 box 3" in out.stdout
@@ -349,45 +350,20 @@ def test_place_objects_cli_writes_objects_csv(tmp_path):
     (tmp_path / "pts.csv").write_text(
         "u_px,v_px,x,y,z\n" + "".join(f"{u},{v},{x},{y},0\n" for (u, v), (x, y) in zip(px, xy, strict=True))
     )
-    out = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "bimloc_addon",
-            "place-objects",
-            "--camera",
-            str(cam),
-            "--detections",
-            str(tmp_path / "det.json"),
-            "--out",
-            str(tmp_path / "o2.csv"),
-            "--calibration",
-            str(tmp_path / "pts.csv"),
-        ],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=120,
+    out = place_objects(
+        "--camera",
+        str(cam),
+        "--detections",
+        str(tmp_path / "det.json"),
+        "--out",
+        str(tmp_path / "o2.csv"),
+        "--calibration",
+        str(tmp_path / "pts.csv"),
     )
     assert out.returncode == 0, out.stderr
     assert "solvePnP on 28 surveyed points" in out.stdout
-    out = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "bimloc_addon",
-            "place-objects",
-            "--camera",
-            str(cam),
-            "--detections",
-            str(tmp_path / "det.json"),
-            "--out",
-            str(tmp_path / "o3.csv"),
-        ],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=120,
+    out = place_objects(
+        "--camera", str(cam), "--detections", str(tmp_path / "det.json"), "--out", str(tmp_path / "o3.csv")
     )
     assert out.returncode == 1 and "no camera pose" in out.stderr and "Traceback" not in out.stderr
 
@@ -436,45 +412,20 @@ def test_place_objects_with_the_hog_detector_on_frames(tmp_path):
     (tmp_path / "frames").mkdir()
     for k in range(3):
         cv2.imwrite(str(tmp_path / "frames" / f"{k:03d}.png"), np.full((360, 640, 3), 90, np.uint8))
-    out = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "bimloc_addon",
-            "place-objects",
-            "--camera",
-            str(tmp_path / "camera.json"),
-            "--detections",
-            "hog",
-            "--video",
-            str(tmp_path / "frames"),
-            "--out",
-            str(tmp_path / "o.csv"),
-        ],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=120,
+    out = place_objects(
+        "--camera",
+        str(tmp_path / "camera.json"),
+        "--detections",
+        "hog",
+        "--video",
+        str(tmp_path / "frames"),
+        "--out",
+        str(tmp_path / "o.csv"),
     )
     assert out.returncode == 0, out.stderr
     assert json.loads((tmp_path / "o.json").read_text())["n_frames"] == 3
-    out = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "bimloc_addon",
-            "place-objects",
-            "--camera",
-            str(tmp_path / "camera.json"),
-            "--detections",
-            "hog",
-            "--out",
-            str(tmp_path / "o.csv"),
-        ],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=120,
+    out = place_objects(
+        "--camera", str(tmp_path / "camera.json"), "--detections", "hog", "--out", str(tmp_path / "o.csv")
     )
     assert out.returncode == 1 and "--video" in out.stderr
 
