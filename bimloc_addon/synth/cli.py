@@ -1,4 +1,7 @@
-"""``synth --preset corridor|cctv|large --seed N --out DIR [--small]``: write a synthetic scene."""
+"""``synth --preset corridor|cctv|large|walk --seed N --out DIR [--small]``: write a synthetic scene.
+
+``--preset walk`` also takes ``--model FILE.ifc`` (required) and ``--storey``, ``--keyframes``,
+``--scans``, ``--look``, ``--as-built``, ``--gap-s`` (see synth.walk_preset.write_walk)."""
 
 from __future__ import annotations
 
@@ -7,7 +10,7 @@ from pathlib import Path
 
 from ..errors import InputError
 
-PRESETS = ("corridor", "cctv", "large")
+PRESETS = ("corridor", "cctv", "large", "walk")
 
 
 def add_arguments(p):
@@ -18,15 +21,28 @@ def add_arguments(p):
     p.add_argument(
         "--engine",
         choices=("workbench", "cycles"),
-        default="workbench",
-        help="Blender render engine (workbench: fast, studio light; cycles: point lights, slower)",
+        default=None,
+        help="Blender render engine (workbench: fast, studio light; cycles: lights, slower); default "
+        "workbench, cycles for --preset walk",
     )
     p.add_argument(
         "--samples",
         type=int,
-        default=5,
-        help="samples per pixel (Cycles) or anti-aliasing samples (Workbench: 1 = FXAA, 5, 8, 11, 16, 32)",
+        default=None,
+        help="samples per pixel (Cycles) or anti-aliasing samples (Workbench: 1 = FXAA, 5, 8, 11, 16, 32); "
+        "default 5 (walk: 5 Workbench, 16 Cycles)",
     )
+    w = p.add_argument_group("--preset walk")
+    w.add_argument("--model", help="IFC file to walk through (walk: required)")
+    w.add_argument("--storey", help="storey name (exact, case-insensitive or part of it) or 0-based index")
+    w.add_argument("--keyframes", type=int, help="number of keyframes, evenly over the walk (default: 1/s)")
+    w.add_argument("--scans", type=int, help="number of VLP-16 scans at 10 Hz (default 120, small 30)")
+    w.add_argument("--look", choices=("as-is", "pale", "textured"), default="as-is",
+                   help="surface look: the IFC's styles, low-contrast pastel paint, or textured")
+    w.add_argument("--as-built", default="",
+                   help="comma-separated as-built deviations: "
+                   "moved-wall,furniture,people,missing-floor,ceiling")
+    w.add_argument("--gap-s", type=float, default=2.0, help="seconds left out of scans_gap.txt (0: none)")
 
 
 def generate(
@@ -38,12 +54,22 @@ def generate(
     samples: int = 5,
     progress=None,
     cancelled=None,
+    **walk,
 ) -> dict:
-    """Write the scene of ``preset`` into ``out`` and return its manifest."""
+    """Write the scene of ``preset`` into ``out`` and return its manifest. ``walk``: the keyword
+    arguments of ``walk_preset.write_walk`` (``model`` the IFC path, required for preset walk)."""
     from ..progress import no_progress
 
     progress = progress or no_progress
     out = Path(out)
+    if preset == "walk":
+        from .walk_preset import write_walk
+
+        if not walk.get("model"):
+            raise InputError("preset walk needs model=FILE.ifc")
+        walk.setdefault("samples", None if samples == 5 else samples)
+        return write_walk(walk.pop("model"), out, seed=seed, small=small, engine=engine,
+                          progress=progress, cancelled=cancelled, **walk)
     if preset == "corridor":
         from .corridor import write
     elif preset == "cctv":
@@ -52,6 +78,8 @@ def generate(
         from .large import write
     else:
         raise InputError(f"unknown preset {preset!r}; expected one of {PRESETS}")
+    engine = engine or "workbench"
+    samples = 5 if samples is None else samples
     kw = {} if preset == "large" else {"engine": engine, "samples": samples, "cancelled": cancelled}
     return write(out, seed, small=small, progress=progress, **kw)
 
@@ -60,6 +88,20 @@ def run(args) -> int:
     from ..progress import ProgressLine
 
     t0 = time.perf_counter()
+    if args.preset == "walk":
+        from .walk_preset import write_walk
+
+        if not args.model:
+            raise InputError("synth --preset walk needs --model FILE.ifc")
+        m = write_walk(
+            args.model, args.out, seed=args.seed, small=args.small, engine=args.engine or "cycles",
+            samples=args.samples, look=args.look,
+            as_built=[s.strip() for s in args.as_built.split(",") if s.strip()],
+            keyframes=args.keyframes, scans=args.scans, storey=args.storey, gap_s=args.gap_s or None,
+            progress=ProgressLine(),
+        )
+        print(f"synth walk: {len(m['files'])} files in {args.out} ({time.perf_counter() - t0:.1f} s)")
+        return 0
     m = generate(args.preset, args.out, args.seed, args.small, args.engine, args.samples, ProgressLine())
     print(f"synth {args.preset}: {len(m['files'])} files in {args.out} ({time.perf_counter() - t0:.1f} s)")
     return 0

@@ -86,14 +86,36 @@ def clutter_mesh(c: dict) -> dict:
     }
 
 
+BOX_KINDS = {"clutter": "clutter", "floor_plane": "floor", "suspended_ceiling": "ceiling"}
+
+
+def person_mesh_at(d: dict) -> dict:
+    """Render mesh of a standing person (tapered body and head) from a ``kind: person`` entry."""
+    from .world import cylinder_mesh, merge_meshes
+
+    x, y, z = d["position_m"]
+    s = float(d.get("height_m", 1.76)) / 1.76
+    body = cylinder_mesh((x, y), z, z + 1.5 * s, 0.17, 0.22, segments=16)
+    head = cylinder_mesh((x, y), z + 1.52 * s, z + 1.76 * s, 0.11, 0.09, segments=12)
+    v, f = merge_meshes([body, head])
+    return {"name": d["name"], "vertices": v, "faces": f, "material": "person", "guid": None,
+            "ifc_class": None}
+
+
 def as_built(planned: list[dict], deviations: list[dict]) -> list[dict]:
-    """Apply the manifest's ``deviations`` (kind "moved": guid + offset_m; kind "clutter": a box)."""
+    """Apply the manifest's ``deviations``: kind "moved" (guid + offset_m), "removed" (guid: not
+    rendered), "clutter" / "floor_plane" / "suspended_ceiling" (a box: center_m, size_m) and "person"
+    (position_m on the floor, height_m)."""
     out = list(planned)
     for d in deviations:
         if d["kind"] == "moved":
             out = moved(out, d["guid"], d["offset_m"])
-        elif d["kind"] == "clutter":
-            out.append(clutter_mesh(d))
+        elif d["kind"] == "removed":
+            out = [m for m in out if m.get("guid") != d["guid"]]
+        elif d["kind"] in BOX_KINDS:
+            out.append({**clutter_mesh(d), "material": BOX_KINDS[d["kind"]]})
+        elif d["kind"] == "person":
+            out.append(person_mesh_at(d))
     return out
 
 

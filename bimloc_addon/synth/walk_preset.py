@@ -1,0 +1,489 @@
+"""Preset ``walk``: a person with a hand-held RGB-D camera and a VLP-16 walking through ANY IFC model.
+
+``write_walk(model_path, out_dir, ...)`` picks a storey (``storey`` or the one with the most walkable
+area under a slab), builds its floor plan (``floorplan``), plans a route through its rooms and doorways
+(``route``), walks it at a person's pace with turns (``walk.Walk``, camera 1.5 m above the floor), and
+writes the same layout as the corridor preset: model.ifc (a copy of the input, never changed),
+keyframes rendered by Blender, aligned depth, GT and rough poses, VLP-16 scans along the same route and a
+manifest. As-built switches (``walk_world``) change only the rendered and scanned world.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import shutil
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from ..bim.model import load_model
+from ..camera import Intrinsics
+from ..errors import GeometryError, InputError
+from ..formats.intrinsics import intrinsics_to_dict, write_intrinsics
+from ..formats.trajectory import Trajectory, write_tum
+from ..progress import no_progress
+from ..render.raycast import MeshScene
+from ..transforms import axis_rotation, make_pose, rotation_error_rad
+from . import images, lidar
+from .floorplan import floor_plan, resolve_storey
+from .manifest import base_manifest, file_list, prepare_out, write_manifest
+from .route import route
+from .scene import as_built, combined, planned_meshes
+from .walk import Walk, Waypoint, rough_poses
+from .walk_world import SWITCHES, as_built_deviations, kind_of
+
+T0 = 1765700000.0
+INTRINSICS = Intrinsics(
+    640, 480, 605.0, 605.0, 322.3, 237.8, "opencv", (-0.092, 0.061, 0.0004, -0.0003, -0.012)
+)
+CAMERA_HEIGHT_M = 1.5
+SCAN_HEIGHT_M = 1.2
+PITCH_DEG = -4.0
+SCAN_INIT_OFFSET = {"translation_m": [0.15, -0.10, 0.02], "yaw_deg": 2.0}
+TURN_MIN_DEG = 8.0
+
+
+def pick_storey(model, space_model, storey: str | None):
+    """(FloorPlan, [(storey, free m2, reason)]) : the named storey, else the one with the most free
+    area among those with a slab above (falling back to all)."""
+    tried, plans = [], []
+    for name, elev in resolve_storey(model, storey):
+        try:
+            p = floor_plan(model, name, elev, space_model=space_model)
+        except GeometryError as exc:
+            if storey is not None:
+                raise
+            tried.append({"storey": name, "free_m2": 0.0, "note": str(exc).split(": ", 1)[-1]})
+            continue
+        plans.append(p)
+        tried.append(
+            {"storey": name, "free_m2": round(p.free_area_m2, 2), "ceiling": p.ceiling_z is not None}
+        )
+    if not plans:
+        raise GeometryError(f"{model.path}: no storey has walkable space: {tried}")
+    covered = [p for p in plans if p.ceiling_z is not None] or plans
+    return max(covered, key=lambda p: p.free_area_m2), tried
+
+
+def waypoints(poly: np.ndarray, stop_idx, look_deg: float = 60.0) -> list[Waypoint]:
+    """Walk the legs of ``poly``; turn in place at corners, look around (+look, then on) at stops."""
+    heads = [float(np.degrees(np.arctan2(*(b - a)[::-1]))) for a, b in zip(poly[:-1], poly[1:], strict=True)]
+    wp = [Waypoint(*poly[0], heads[0])]
+    stops = set(stop_idx[1:-1])
+    for k in range(1, len(poly) - 1):
+        x, y = poly[k]
+        wp.append(Waypoint(x, y, heads[k - 1]))
+        if k in stops:
+            wp.append(Waypoint(x, y, heads[k - 1] + look_deg, "", 0.5))
+            wp.append(Waypoint(x, y, heads[k - 1] - look_deg * 0.5, "", 0.3))
+        if abs(_wrap(heads[k] - heads[k - 1])) > TURN_MIN_DEG or k in stops:
+            wp.append(Waypoint(x, y, heads[k]))
+    wp.append(Waypoint(*poly[-1], heads[-1]))
+    return wp
+
+
+def _wrap(a):
+    return (a + 180.0) % 360.0 - 180.0
+
+
+def write_walk(
+    model_path,
+    out_dir,
+    seed: int = 0,
+    small: bool = False,
+    engine: str = "workbench",
+    samples: int | None = None,
+    look: str = "as-is",
+    as_built: list[str] | tuple = (),
+    keyframes: int | None = None,
+    scans: int | None = None,
+    storey: str | None = None,
+    gap_s: float | None = 2.0,
+    progress=no_progress,
+    cancelled=None,
+) -> dict:
+    """Write a walk through ``model_path`` into ``out_dir``; returns the manifest (see walk_api.md)."""
+    return _write(
+        model_path,
+        out_dir,
+        seed,
+        small,
+        engine,
+        samples,
+        look,
+        list(as_built),
+        keyframes,
+        scans,
+        storey,
+        gap_s,
+        progress,
+        cancelled,
+    )
+
+
+def _write(
+    model_path,
+    out,
+    seed,
+    small,
+    engine,
+    samples,
+    look,
+    switches,
+    n_key,
+    n_scans,
+    storey,
+    gap_s,
+    progress,
+    cancelled,
+):
+    model_path = Path(model_path)
+    if not model_path.is_file():
+        raise InputError(f"{model_path}: IFC model not found (synth --preset walk --model FILE.ifc)")
+    if look not in ("as-is", "pale", "textured"):
+        raise InputError(f"--look must be as-is, pale or textured, not {look!r}")
+    bad = sorted(set(switches) - set(SWITCHES))
+    if bad:
+        raise InputError(f"unknown --as-built switch(es) {bad}; choose from {', '.join(SWITCHES)}")
+    rng = np.random.default_rng(seed)
+    steps = 7
+    progress(0, steps, f"loading {model_path.name}")
+    full = load_model(model_path, exclude_classes=("IfcOpeningElement",), cancelled=cancelled)
+    model = dataclasses.replace(full, meshes=[m for m in full.meshes if m.element.ifc_class != "IfcSpace"])
+    if not model.meshes:
+        raise GeometryError(f"{model_path}: no element with geometry to walk through")
+    progress(1, steps, "floor plan and route")
+    plan, tried = pick_storey(model, full, storey)
+    poly, stop_idx = route(plan, 3 if small else 8, rng)
+    if small:
+        poly, stop_idx = _shorten(poly, stop_idx, 8.0)
+    walk = Walk(
+        waypoints(poly, stop_idx),
+        height_m=plan.floor_z + CAMERA_HEIGHT_M,
+        pitch_deg=PITCH_DEG,
+        speed_m_s=1.0,
+        turn_deg_s=60.0,
+        seed=seed,
+    )
+
+    deviations, skipped = as_built_deviations(model, plan, poly, switches, rng)
+    kinds = {m.element.guid: kind_of(m.element.ifc_class) for m in model.meshes}
+    planned = planned_meshes(model, kinds)
+    world = as_built(planned, deviations)
+    V, F, owner = combined(world)
+    raycaster = MeshScene(V, F, owner)
+
+    out = prepare_out(out)
+    shutil.copyfile(model_path, out / "model.ifc")
+
+    # keyframes: evenly over the walk (or one a second), GT and rough poses
+    if n_key is None:
+        n_key = 6 if small else max(2, int(walk.duration))
+    rel = np.linspace(0.25, walk.duration - 0.25, max(int(n_key), 1))
+    times = T0 + rel
+    gt = np.array([walk.pose(t) for t in rel])
+    labels = [walk.state(t)[3] for t in rel]
+    rough, errors = rough_poses(gt, rel, seed)
+    intr = INTRINSICS.scaled(0.5) if small else INTRINSICS
+    names = [f"{t:.6f}" for t in times]
+    write_tum(
+        out / "poses_gt.txt",
+        Trajectory(times, gt),
+        "ground-truth camera-to-world poses (OpenCV axes), BIM frame",
+    )
+    write_tum(
+        out / "poses_rough.txt",
+        Trajectory(times, rough),
+        "rough camera-to-world poses: ground truth with SLAM-like drift and noise (2-5 deg, 0.1-0.3 m)",
+    )
+    write_intrinsics(out / "intrinsics.json", intr)
+    _write_list(out / "rgb.txt", "rgb", times, [f"frames/{n}.png" for n in names])
+    _write_list(out / "depth.txt", "depth", times, [f"depth/{n}.png" for n in names])
+
+    progress(2, steps, "rendering keyframes with Blender")
+    samples = samples if samples is not None else (5 if engine == "workbench" else 16)
+    lights = _lights(plan, poly)
+    tmp = Path(tempfile.mkdtemp(prefix="bimloc-walk-"))
+    try:
+        render_info = images.render_camera_frames(
+            world,
+            intr,
+            gt,
+            [out / "frames" / f"{n}.png" for n in names],
+            tmp,
+            seed,
+            engine=engine,
+            samples=samples,
+            lights=lights,
+            ambient=0.15,
+            cancelled=cancelled,
+            progress=lambda d, t, m: progress(2, steps, f"rendering keyframe {d}/{t}"),
+        )
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+    progress(3, steps, "depth images")
+    rays = images.camera_rays(intr)
+    key_entries, degenerate = [], []
+    for i, (n, T) in enumerate(zip(names, gt, strict=True)):
+        z = images.depth_image(raycaster, intr, T, rays)
+        images.write_png(
+            out / "depth" / f"{n}.png", images.depth_png_mm(z, np.random.default_rng([seed, i, 23]))
+        )
+        hit = z > 0
+        entry = {
+            "timestamp": float(times[i]),
+            "rgb": f"frames/{n}.png",
+            "depth": f"depth/{n}.png",
+            "degenerate": labels[i] or None,
+            "median_depth_m": round(float(np.median(z[hit])), 4) if hit.any() else None,
+            "rough_error_deg": round(
+                float(np.degrees(rotation_error_rad(gt[i][:3, :3], rough[i][:3, :3]))), 4
+            ),
+            "rough_error_m": round(float(np.linalg.norm(gt[i][:3, 3] - rough[i][:3, 3])), 4),
+        }
+        key_entries.append(entry)
+        if labels[i]:
+            degenerate.append(
+                {k: entry[k] for k in ("timestamp", "rgb", "median_depth_m")} | {"kind": labels[i]}
+            )
+
+    progress(4, steps, "LiDAR scans")
+    moved = next((d for d in deviations if d["kind"] == "moved"), None)
+    n_scans = (30 if small else 120) if n_scans is None else int(n_scans)
+    scan_info, scan_files, scan_text = _write_scans(out, walk, plan, raycaster, seed, n_scans, gap_s, moved)
+
+    progress(5, steps, "manifest")
+    manifest = base_manifest("walk", seed, small)
+    manifest["generator"] = (
+        f"python -m bimloc_addon synth --preset walk --model {model_path.name} --seed {seed}"
+        + (" --small" if small else "")
+        + (f" --storey {plan.storey}" if storey else "")
+        + (f" --as-built {','.join(switches)}" if switches else "")
+        + f" --engine {engine} --look {look}"
+    )
+    manifest["conventions"]["as_built"] = (
+        "model.ifc plus the 'deviations' below (scene.as_built applies them)"
+    )
+    manifest.update(
+        {
+            "model": {
+                "file": "model.ifc",
+                "source_name": model_path.name,
+                "schema": model.schema,
+                "units": "metre",
+                "storeys": [{"name": n, "elevation_m": e} for n, e in model.storeys],
+                "triangulated_elements": len(model.meshes),
+                "triangles": int(sum(len(m.faces) for m in model.meshes)),
+                "triangulation_failures": len(model.failures),
+                "repaired_attributes": model.repaired_attributes,
+                "as_planned": "model.ifc triangulated with bimloc_addon.bim.model.load_model",
+                "element_kinds": kinds,
+            },
+            "storey": {
+                "name": plan.storey,
+                "elevation_m": plan.elevation_m,
+                "floor_z_m": round(plan.floor_z, 4),
+                "ceiling_z_m": None if plan.ceiling_z is None else round(plan.ceiling_z, 4),
+                "footprint_source": plan.footprint_source,
+                "free_area_m2": round(plan.free_area_m2, 2),
+                "spaces": [s["name"] for s in plan.spaces],
+                "candidates": tried,
+            },
+            "route": {
+                "polyline_xy_m": [[round(float(x), 4), round(float(y), 4)] for x, y in poly],
+                "stops": [int(s) for s in stop_idx],
+                "length_m": round(float(np.linalg.norm(np.diff(poly, axis=0), axis=1).sum()), 3),
+                "duration_s": round(float(walk.duration), 3),
+                "min_clearance_m": round(float(plan.clearance_at(_samples(poly)).min()), 3),
+                "planner": "shortest clear grid path (bimloc_addon.synth.route), 0.4 m from obstacles",
+            },
+            "as_built": {"switches": switches, "skipped": skipped},
+            "deviations": deviations,
+            "camera": {
+                "intrinsics": intrinsics_to_dict(intr),
+                "model": "hand-held RGB-D camera (D435i-like) at ~1.5 m above the floor",
+                "n_keyframes": len(times),
+                "height_m": CAMERA_HEIGHT_M,
+                "mean_pitch_deg": PITCH_DEG,
+                "gait_bob": "2 cm vertical, 0.8 deg pitch/roll",
+                "rendering": {
+                    **render_info,
+                    "renderer": "Blender (bpy)",
+                    "look": look,
+                    "distortion": images.DISTORTION_NOTE,
+                    "sensor_noise": images.NOISE_NOTE,
+                    "lights": len(lights),
+                },
+            },
+            "rough_poses": {
+                "file": "poses_rough.txt",
+                "angle_deg_range": [2.0, 5.0],
+                "offset_m_range": [0.1, 0.3],
+                "model": "T_rough = [R_err R_gt | t_gt + d]: error angle and offset drift smoothly (periods "
+                "20-60 s) with per-frame jitter, clamped to the ranges; mostly about the vertical",
+                "max_error_deg": float(errors[:, 0].max()),
+                "min_error_deg": float(errors[:, 0].min()),
+                "max_error_m": float(errors[:, 1].max()),
+                "min_error_m": float(errors[:, 1].min()),
+            },
+            "depth": {
+                "file": "depth.txt",
+                "dir": "depth",
+                "encoding": "16-bit PNG, millimetres, 0 = no measurement",
+                "scale": 1000.0,
+                "kind": "z-depth along the optical axis",
+                "aligned_to": "rgb (same intrinsics and distortion, pixel for pixel)",
+                "source": "open3d raycast of the as-built mesh",
+                "noise": "Gaussian, sigma = 0.0025 * z^2 m",
+                "range_m": [0.2, 8.0],
+            },
+            "lidar": scan_info,
+            "keyframes": key_entries,
+            "degenerate_frames": degenerate,
+        }
+    )
+    written = [
+        "model.ifc",
+        "intrinsics.json",
+        "poses_gt.txt",
+        "poses_rough.txt",
+        "rgb.txt",
+        "depth.txt",
+        *scan_text,
+        *scan_files,
+    ]
+    written += [f"frames/{n}.png" for n in names] + [f"depth/{n}.png" for n in names]
+    manifest["files"] = file_list(out, written)
+    write_manifest(out, manifest)
+    progress(steps, steps, "done")
+    return manifest
+
+
+def _samples(poly):
+    from .walk_world import route_samples
+
+    return route_samples(poly)
+
+
+def _shorten(poly, stop_idx, max_m):
+    """The route cut after ``max_m`` metres (small walks)."""
+    d = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(poly, axis=0), axis=1))])
+    if d[-1] <= max_m:
+        return poly, stop_idx
+    k = int(np.searchsorted(d, max_m))
+    u = (max_m - d[k - 1]) / (d[k] - d[k - 1])
+    end = poly[k - 1] + u * (poly[k] - poly[k - 1])
+    new = np.vstack([poly[:k], end])
+    return new, [s for s in stop_idx if s < k] + [k]
+
+
+def _lights(plan, poly) -> list[dict]:
+    """Ceiling point lights every ~3 m along the route (Cycles)."""
+    z = (plan.ceiling_z - 0.2) if plan.ceiling_z is not None else plan.floor_z + 2.4
+    pts = _samples(poly)[::60]
+    return [{"position": [float(x), float(y), z], "power_w": 120.0, "radius_m": 0.3} for x, y in pts]
+
+
+def _write_list(path: Path, kind: str, times, files) -> None:
+    from ..fileio import write_text
+
+    lines = [f"# {kind} keyframes of a BIMLoc synthetic walk", "# timestamp filename"]
+    lines += [f"{t:.6f} {f}" for t, f in zip(times, files, strict=True)]
+    write_text(path, "\n".join(lines) + "\n")
+
+
+def _write_scans(out: Path, walk: Walk, plan, raycaster: MeshScene, seed: int, n: int, gap_s, moved):
+    """``n`` VLP-16 scans at 10 Hz (a trolley at 1.2 m following the walk, level), over the part of the
+    walk that passes closest to the moved wall (else its middle); with ``gap_s`` also scans_gap.txt."""
+    from ..fileio import write_text
+
+    text = ["scans.txt", "scans_gt.txt", "scans_init.txt"]
+    if n <= 0:
+        return {"n_scans": 0}, [], []
+    span = (n - 1) / lidar.RATE_HZ
+    t_all = np.arange(0.0, walk.duration, 0.1)
+    if moved is not None:
+        c = np.asarray(moved["planned_center_m"][:2])
+        centre = t_all[np.argmin([np.hypot(*(np.array(walk.state(t)[:2]) - c)) for t in t_all])]
+    else:
+        centre = walk.duration / 2
+    start = float(np.clip(centre - span / 2, 0.0, max(0.0, walk.duration - span)))
+    rel = start + np.arange(n) / lidar.RATE_HZ
+    times = T0 + rel
+    poses = []
+    for t in rel:
+        x, y, yaw, _ = walk.state(t)
+        poses.append(make_pose(axis_rotation("z", yaw), (x, y, plan.floor_z + SCAN_HEIGHT_M)))
+    poses = np.array(poses)
+    names = [f"scans/{t:.6f}.pcd" for t in times]
+    counts = []
+    for i, (T, name) in enumerate(zip(poses, names, strict=True)):
+        pts, inten, rg = lidar.scan(raycaster, T, np.random.default_rng([seed, i, 31]))
+        lidar.write_pcd(out / name, pts, inten, rg)
+        counts.append(len(pts))
+    header = "# VLP-16 scans of a BIMLoc synthetic walk (binary PCD, sensor frame)\n# timestamp filename\n"
+    write_text(
+        out / "scans.txt", header + "".join(f"{t:.6f} {m}\n" for t, m in zip(times, names, strict=True))
+    )
+    write_tum(
+        out / "scans_gt.txt", Trajectory(times, poses), "ground-truth VLP-16 sensor-to-world poses, BIM frame"
+    )
+    dT = make_pose(
+        axis_rotation("z", np.radians(SCAN_INIT_OFFSET["yaw_deg"])), SCAN_INIT_OFFSET["translation_m"]
+    )
+    init = poses[0].copy()
+    init[:3, :3] = dT[:3, :3] @ init[:3, :3]
+    init[:3, 3] += dT[:3, 3]
+    write_tum(
+        out / "scans_init.txt",
+        Trajectory(times[:1], init[None]),
+        "initial VLP-16 pose: the first ground-truth pose perturbed (see manifest lidar.init)",
+    )
+    info = {
+        "model": "Velodyne VLP-16",
+        "file": "scans.txt",
+        "dir": "scans",
+        "gt": "scans_gt.txt",
+        "rate_hz": lidar.RATE_HZ,
+        "n_scans": len(times),
+        "window_s": [round(float(rel[0]), 3), round(float(rel[-1]), 3)],
+        "elevations_deg": lidar.ELEVATIONS_DEG.tolist(),
+        "azimuth_step_deg": lidar.AZIMUTH_STEP_DEG,
+        "range_noise_m": lidar.RANGE_NOISE_M,
+        "range_m": [lidar.MIN_RANGE_M, lidar.MAX_RANGE_M],
+        "height_m": SCAN_HEIGHT_M,
+        "sensor_frame": "x forward, y left, z up (Velodyne); level, following the camera walk",
+        "pcd_fields": {
+            "x y z": "float32 m, sensor frame",
+            "intensity": "float32 0..100 (incidence)",
+            "ring": "uint16, 0 = lowest beam (-15 deg) .. 15 = highest (+15 deg)",
+        },
+        "motion_distortion": "none (each scan from one pose)",
+        "world": "as-built (deviations)",
+        "points_per_scan": {"min": int(min(counts)), "max": int(max(counts))},
+        "init": {
+            "file": "scans_init.txt",
+            "perturbation": SCAN_INIT_OFFSET,
+            "applied_as": "R = Rz(yaw_deg) R_gt, t = t_gt + translation_m",
+        },
+    }
+    if gap_s and rel[-1] - rel[0] > gap_s + 0.2:
+        mid = (rel[0] + rel[-1]) / 2
+        gap = (mid - gap_s / 2, mid + gap_s / 2)
+        in_gap = (rel >= gap[0] - 1e-9) & (rel < gap[1] - 1e-9)
+        write_text(
+            out / "scans_gap.txt",
+            header.replace("scans", f"scans with a {gap_s:g} s gap", 1)
+            + "".join(f"{t:.6f} {m}\n" for t, m, g in zip(times, names, in_gap, strict=True) if not g),
+        )
+        text.append("scans_gap.txt")
+        info["gap_variant"] = {
+            "file": "scans_gap.txt",
+            "gap_s": float(gap_s),
+            "missing_first_last": [float(times[in_gap][0]), float(times[in_gap][-1])],
+            "n_missing": int(in_gap.sum()),
+            "note": "the same scans with those in the gap left out (as after a dropped link)",
+        }
+    return info, names, text
