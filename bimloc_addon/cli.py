@@ -16,7 +16,7 @@ from .errors import BimlocError
 COMMANDS: dict[str, tuple[str, str]] = {
     "demo": (".demo", "run the whole pipeline on the built-in synthetic scene"),
     "run": (".project_cli", "run a batch project (TOML: inputs and steps); steps that are fresh are skipped"),
-    "synth": (".synth.cli", "write a synthetic scene with ground truth (presets: corridor, cctv, large, walk)"),
+    "synth": (".synth.cli", "write a synthetic scene with ground truth (presets: corridor, cctv, large)"),
     "camera-info": (".camera_cli", "read intrinsics (JSON, OpenCV/ROS YAML, FOVs) and print them as JSON"),
     "import-ifc": (".bim.import_cli", "IFC into a .blend: an object per product, collections by storey"),
     "bim-map": (".bim.map_cli", "sample an IFC into a localization map (points, normals, element per point)"),

@@ -42,6 +42,8 @@ SCAN_HEIGHT_M = 1.2
 PITCH_DEG = -4.0
 SCAN_INIT_OFFSET = {"translation_m": [0.15, -0.10, 0.02], "yaw_deg": 2.0}
 TURN_MIN_DEG = 8.0
+CLOUD_FILE = "cloud_gt.ply"
+CLOUD_VOXEL_M = 0.05
 
 
 def pick_storey(model, space_model, storey: str | None):
@@ -386,6 +388,19 @@ def _lights(plan, poly) -> list[dict]:
     return [{"position": [float(x), float(y), z], "power_w": 120.0, "radius_m": 0.3} for x, y in pts]
 
 
+def _write_cloud(path: Path, pts: np.ndarray) -> None:
+    """Binary little-endian PLY (float32 x y z) of ``pts`` voxel-downsampled to CLOUD_VOXEL_M."""
+    from ..fileio import atomic_path
+
+    key = np.floor(pts / CLOUD_VOXEL_M).astype(np.int64)
+    _, first = np.unique(key, axis=0, return_index=True)
+    p = pts[np.sort(first)].astype("<f4")
+    head = f"ply\nformat binary_little_endian 1.0\nelement vertex {len(p)}\n"
+    head += "property float x\nproperty float y\nproperty float z\nend_header\n"
+    with atomic_path(path, suffix=".ply") as tmp:
+        tmp.write_bytes(head.encode("ascii") + p.tobytes())
+
+
 def _write_list(path: Path, kind: str, times, files) -> None:
     from ..fileio import write_text
 
@@ -418,11 +433,14 @@ def _write_scans(out: Path, walk: Walk, plan, raycaster: MeshScene, seed: int, n
         poses.append(make_pose(axis_rotation("z", yaw), (x, y, plan.floor_z + SCAN_HEIGHT_M)))
     poses = np.array(poses)
     names = [f"scans/{t:.6f}.pcd" for t in times]
-    counts = []
+    counts, world_pts = [], []
     for i, (T, name) in enumerate(zip(poses, names, strict=True)):
         pts, inten, rg = lidar.scan(raycaster, T, np.random.default_rng([seed, i, 31]))
         lidar.write_pcd(out / name, pts, inten, rg)
         counts.append(len(pts))
+        world_pts.append(pts.astype(np.float64) @ T[:3, :3].T + T[:3, 3])
+    _write_cloud(out / CLOUD_FILE, np.vstack(world_pts))
+    text.append(CLOUD_FILE)
     header = "# VLP-16 scans of a BIMLoc synthetic walk (binary PCD, sensor frame)\n# timestamp filename\n"
     write_text(
         out / "scans.txt", header + "".join(f"{t:.6f} {m}\n" for t, m in zip(times, names, strict=True))
@@ -462,6 +480,12 @@ def _write_scans(out: Path, walk: Walk, plan, raycaster: MeshScene, seed: int, n
         },
         "motion_distortion": "none (each scan from one pose)",
         "world": "as-built (deviations)",
+        "cloud": {
+            "file": CLOUD_FILE,
+            "frame": "world (BIM), m",
+            "voxel_m": CLOUD_VOXEL_M,
+            "what": "all scans placed by their GT poses, voxel-downsampled (binary PLY x y z)",
+        },
         "points_per_scan": {"min": int(min(counts)), "max": int(max(counts))},
         "init": {
             "file": "scans_init.txt",
