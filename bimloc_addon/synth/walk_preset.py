@@ -31,12 +31,15 @@ from .manifest import base_manifest, file_list, prepare_out, write_manifest
 from .route import route
 from .scene import as_built, combined, planned_meshes
 from .walk import Walk, Waypoint, rough_poses
+from .walk_views import ViewChecker, clutter_pile, find_degenerate
 from .walk_world import SWITCHES, as_built_deviations, kind_of
 
 T0 = 1765700000.0
 INTRINSICS = Intrinsics(
     640, 480, 605.0, 605.0, 322.3, 237.8, "opencv", (-0.092, 0.061, 0.0004, -0.0003, -0.012)
 )
+FISHEYE = Intrinsics(640, 480, 380.0, 380.0, 321.1, 238.4, "fisheye", (-0.012, 0.018, -0.009, 0.002))
+LENSES = {"opencv": INTRINSICS, "fisheye": FISHEYE, "none": INTRINSICS.pinhole()}
 CAMERA_HEIGHT_M = 1.5
 SCAN_HEIGHT_M = 1.2
 PITCH_DEG = -4.0
@@ -68,21 +71,39 @@ def pick_storey(model, space_model, storey: str | None):
     return max(covered, key=lambda p: p.free_area_m2), tried
 
 
-def waypoints(poly: np.ndarray, stop_idx, look_deg: float = 60.0) -> list[Waypoint]:
-    """Walk the legs of ``poly``; turn in place at corners, look around (+look, then on) at stops."""
+def waypoints(poly: np.ndarray, stop_idx, look_deg: float = 60.0, detours=None) -> list[Waypoint]:
+    """Walk the legs of ``poly``; turn in place at corners, look around (+look, then on) at stops;
+    ``detours`` {vertex: [Waypoint, ...]} are walked on arriving at that vertex."""
+    detours = detours or {}
     heads = [float(np.degrees(np.arctan2(*(b - a)[::-1]))) for a, b in zip(poly[:-1], poly[1:], strict=True)]
-    wp = [Waypoint(*poly[0], heads[0])]
+    wp = [Waypoint(*poly[0], heads[0]), *detours.get(0, [])]
     stops = set(stop_idx[1:-1])
     for k in range(1, len(poly) - 1):
         x, y = poly[k]
         wp.append(Waypoint(x, y, heads[k - 1]))
+        wp += detours.get(k, [])
         if k in stops:
             wp.append(Waypoint(x, y, heads[k - 1] + look_deg, "", 0.5))
             wp.append(Waypoint(x, y, heads[k - 1] - look_deg * 0.5, "", 0.3))
-        if abs(_wrap(heads[k] - heads[k - 1])) > TURN_MIN_DEG or k in stops:
+        if abs(_wrap(heads[k] - heads[k - 1])) > TURN_MIN_DEG or k in stops or k in detours:
             wp.append(Waypoint(x, y, heads[k]))
     wp.append(Waypoint(*poly[-1], heads[-1]))
+    wp += detours.get(len(poly) - 1, [])
     return wp
+
+
+def detour(p, spot, view_yaw: float, label: str, dwell_s: float = 1.5) -> list[Waypoint]:
+    """From route point ``p`` to ``spot``, hold ``view_yaw`` for ``dwell_s`` (labelled), and back."""
+    if np.linalg.norm(np.subtract(spot, p)) < 0.05:
+        return [Waypoint(*p, view_yaw, label, dwell_s)]
+    hd = float(np.degrees(np.arctan2(spot[1] - p[1], spot[0] - p[0])))
+    return [
+        Waypoint(*p, hd),
+        Waypoint(*spot, hd),
+        Waypoint(*spot, view_yaw, label, dwell_s),
+        Waypoint(*spot, hd + 180.0),
+        Waypoint(*p, hd + 180.0),
+    ]
 
 
 def _wrap(a):
@@ -102,47 +123,29 @@ def write_walk(
     scans: int | None = None,
     storey: str | None = None,
     gap_s: float | None = 2.0,
+    degenerate: bool = True,
+    lens: str = "opencv",
     progress=no_progress,
     cancelled=None,
 ) -> dict:
-    """Write a walk through ``model_path`` into ``out_dir``; returns the manifest (see walk_api.md)."""
+    """Write a walk through ``model_path`` into ``out_dir``; returns the manifest (see walk_api.md).
+
+    ``degenerate``: add the deliberately degenerate keyframes (blank wall, corner, clutter pile);
+    ``lens``: "opencv" (radial-tangential), "fisheye" (OpenCV equidistant) or "none"."""
     return _write(
-        model_path,
-        out_dir,
-        seed,
-        small,
-        engine,
-        samples,
-        look,
-        list(as_built),
-        keyframes,
-        scans,
-        storey,
-        gap_s,
-        progress,
-        cancelled,
-    )
+        model_path, out_dir, seed=seed, small=small, engine=engine, samples=samples, look=look,
+        switches=list(as_built), n_key=keyframes, n_scans=scans, storey=storey, gap_s=gap_s,
+        degenerate=degenerate, lens=lens, progress=progress, cancelled=cancelled,
+    )  # fmt: skip
 
 
-def _write(
-    model_path,
-    out,
-    seed,
-    small,
-    engine,
-    samples,
-    look,
-    switches,
-    n_key,
-    n_scans,
-    storey,
-    gap_s,
-    progress,
-    cancelled,
-):
+def _write(model_path, out, *, seed, small, engine, samples, look, switches, n_key, n_scans, storey, gap_s,
+           degenerate, lens, progress, cancelled):  # fmt: skip
     model_path = Path(model_path)
     if not model_path.is_file():
         raise InputError(f"{model_path}: IFC model not found (synth --preset walk --model FILE.ifc)")
+    if lens not in LENSES:
+        raise InputError(f"lens must be one of {', '.join(LENSES)}, not {lens!r}")
     if look not in ("as-is", "pale", "textured"):
         raise InputError(f"--look must be as-is, pale or textured, not {look!r}")
     bad = sorted(set(switches) - set(SWITCHES))
@@ -160,34 +163,90 @@ def _write(
     poly, stop_idx = route(plan, 3 if small else 8, rng)
     if small:
         poly, stop_idx = _shorten(poly, stop_idx, 8.0)
+    intr = LENSES[lens].scaled(0.5) if small else LENSES[lens]
+    deviations, skipped = as_built_deviations(model, plan, poly, switches, rng)
+    kinds = {m.element.guid: kind_of(m.element.ifc_class) for m in model.meshes}
+    planned = planned_meshes(model, kinds)
+    planned_scene = MeshScene(*combined(planned))
+    z_cam = plan.floor_z + CAMERA_HEIGHT_M
+
+    def built(devs):
+        w = as_built(planned, devs)
+        return w, MeshScene(*combined(w)), np.array([m["material"] for m in w])
+
+    world, raycaster, mats = built(deviations)
+    detours, degenerate_plan = {}, {}
+    if degenerate:
+        progress(1, steps, "degenerate views")
+        checker = ViewChecker(planned_scene, raycaster, mats, intr)
+        pile = clutter_pile(checker, plan, poly, _samples(poly), z_cam, rng)
+        if pile is not None:
+            k, yaw, boxes = pile
+            deviations += boxes
+            world, raycaster, mats = built(deviations)
+            detours.setdefault(k, []).extend(detour(poly[k], poly[k], yaw, "clutter"))
+            degenerate_plan["clutter"] = {"vertex": k, "yaw_deg": round(yaw, 2)}
+        else:
+            degenerate_plan["clutter"] = "skipped: no route vertex has 1.5 m of free floor before a wall"
+        checker = ViewChecker(planned_scene, raycaster, mats, intr)
+        for kind in ("blank_wall", "corner"):
+            found = find_degenerate(checker, plan, poly, kind, z_cam, PITCH_DEG, rng)
+            if found is None:
+                degenerate_plan[kind] = "skipped: no such view reachable from the route"
+                continue
+            k, spot, yaw = found
+            detours.setdefault(k, []).extend(detour(poly[k], spot, yaw, kind))
+            degenerate_plan[kind] = {
+                "vertex": k,
+                "spot_xy_m": [round(float(x), 4) for x in spot],
+                "yaw_deg": round(yaw, 2),
+            }
     walk = Walk(
-        waypoints(poly, stop_idx),
-        height_m=plan.floor_z + CAMERA_HEIGHT_M,
+        waypoints(poly, stop_idx, detours=detours),
+        height_m=z_cam,
         pitch_deg=PITCH_DEG,
         speed_m_s=1.0,
         turn_deg_s=60.0,
         seed=seed,
     )
 
-    deviations, skipped = as_built_deviations(model, plan, poly, switches, rng)
-    kinds = {m.element.guid: kind_of(m.element.ifc_class) for m in model.meshes}
-    planned = planned_meshes(model, kinds)
-    world = as_built(planned, deviations)
-    V, F, owner = combined(world)
-    raycaster = MeshScene(V, F, owner)
-
     out = prepare_out(out)
     shutil.copyfile(model_path, out / "model.ifc")
 
-    # keyframes: evenly over the walk (or one a second), GT and rough poses
+    # keyframes: every labelled (degenerate) dwell's middle, the rest evenly over the walk
     if n_key is None:
         n_key = 6 if small else max(2, int(walk.duration))
-    rel = np.linspace(0.25, walk.duration - 0.25, max(int(n_key), 1))
+    held = sorted((t0 + t1) / 2 for t0, t1, a, b in walk.segments if a is b and a.label)
+    n_even = max(int(n_key) - len(held), 1)
+    even = np.linspace(0.25, walk.duration - 0.25, n_even + len(held))
+    even = [t for t in even if all(abs(t - h) > 0.6 for h in held)][:n_even]
+    rel = np.array(sorted([*held, *even]))
+    checker = ViewChecker(planned_scene, raycaster, mats, intr)
+    gt, labels, views, dropped = [], [], [], 0
+    keep = []
+    for t in rel:
+        T = walk.pose(t)
+        label = walk.state(t)[3]
+        vps = checker.vanishing_directions(T)
+        if not label and len(vps) < 2:  # glance aside until two vanishing directions show
+            for dyaw in (15, -15, 30, -30, 45, -45, 60, -60, 90, -90, 135, -135, 180):
+                T2 = T.copy()
+                T2[:3, :3] = axis_rotation("z", np.radians(dyaw)) @ T[:3, :3]
+                vps = checker.vanishing_directions(T2)
+                if len(vps) >= 2:
+                    T = T2
+                    break
+            else:
+                dropped += 1
+                continue
+        keep.append(t)
+        gt.append(T)
+        labels.append(label)
+        views.append(vps)
+    rel = np.array(keep)
+    gt = np.array(gt)
     times = T0 + rel
-    gt = np.array([walk.pose(t) for t in rel])
-    labels = [walk.state(t)[3] for t in rel]
     rough, errors = rough_poses(gt, rel, seed)
-    intr = INTRINSICS.scaled(0.5) if small else INTRINSICS
     names = [f"{t:.6f}" for t in times]
     write_tum(
         out / "poses_gt.txt",
@@ -239,6 +298,7 @@ def _write(
             "rgb": f"frames/{n}.png",
             "depth": f"depth/{n}.png",
             "degenerate": labels[i] or None,
+            "vanishing_directions": views[i],
             "median_depth_m": round(float(np.median(z[hit])), 4) if hit.any() else None,
             "rough_error_deg": round(
                 float(np.degrees(rotation_error_rad(gt[i][:3, :3], rough[i][:3, :3]))), 4
@@ -307,6 +367,11 @@ def _write(
                 "intrinsics": intrinsics_to_dict(intr),
                 "model": "hand-held RGB-D camera (D435i-like) at ~1.5 m above the floor",
                 "n_keyframes": len(times),
+                "lens": lens,
+                "keyframe_check": "every keyframe not labelled degenerate shows >= 2 vanishing directions of"
+                " BIM edges (synth.walk_views); frames that did not were turned (yaw) until they did, or dropped",
+                "dropped_keyframes": dropped,
+                "degenerate_views": degenerate_plan,
                 "height_m": CAMERA_HEIGHT_M,
                 "mean_pitch_deg": PITCH_DEG,
                 "gait_bob": "2 cm vertical, 0.8 deg pitch/roll",

@@ -176,7 +176,7 @@ def people(plan: FloorPlan, samples, rng, n: int) -> list[dict]:
             "position_m": [float(x), float(y), plan.floor_z],
             "height_m": PERSON_HEIGHT_M,
         }
-        for k, (x, y) in enumerate(_spots(plan, samples, rng, n, (0.5, 10.0), 0.7, 2.5, 1.0))
+        for k, (x, y) in enumerate(_spots(plan, samples, rng, n, (0.5, 10.0), 1.2, 3.0, 1.0))
     ]
 
 
