@@ -369,7 +369,7 @@ def _write(model_path, out, *, seed, small, engine, samples, look, switches, n_k
                 "n_keyframes": len(times),
                 "lens": lens,
                 "keyframe_check": "every keyframe not labelled degenerate shows >= 2 vanishing directions of"
-                " BIM edges (synth.walk_views); frames that did not were turned (yaw) until they did, or dropped",
+                " BIM edges (synth.walk_views); others were turned (yaw) until they did, or dropped",
                 "dropped_keyframes": dropped,
                 "degenerate_views": degenerate_plan,
                 "height_m": CAMERA_HEIGHT_M,
