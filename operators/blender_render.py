@@ -43,7 +43,8 @@ def render_views(
     ``Intrinsics`` (distortion is not rendered: render a covering pinhole and remap). ``samples``: Cycles
     samples per pixel, or Workbench anti-aliasing samples (1 = FXAA only, else 5, 8, 11, 16 or 32).
     ``poses``: camera-to-world 4x4 (OpenCV axes). ``lights``: dicts with ``position`` (BIM, m) and
-    ``power_w`` (point lights; Cycles only). ``engine``: "cycles" or "workbench"; ``bounces``: Cycles
+    ``power_w``, optionally ``type`` ("POINT", default, with ``radius_m``; or "AREA", a panel facing
+    down, with ``size_m`` (x, y)) (Cycles only). ``engine``: "cycles" or "workbench"; ``bounces``: Cycles
     light bounces (0 = direct light only, fastest). ``view_meshes``: optional list (one per pose) of
     further meshes shown only in that view (people walking, say). Returns the paths.
     """
@@ -80,9 +81,14 @@ def render_views(
         for m in meshes:
             _add_mesh(m, origin, scene, materials, mat_blocks, seed, created)
         for i, light in enumerate(lights):
-            ld = bpy.data.lights.new(f"bimloc_light_{i}", "POINT")
+            kind = str(light.get("type", "POINT")).upper()
+            ld = bpy.data.lights.new(f"bimloc_light_{i}", kind)
             ld.energy = float(light.get("power_w", 100.0))
-            ld.shadow_soft_size = float(light.get("radius_m", 0.1))
+            if kind == "AREA":  # a soft panel facing down (-Z), size_m across
+                ld.shape = "RECTANGLE"
+                ld.size, ld.size_y = (float(x) for x in light.get("size_m", (1.0, 1.0)))
+            else:
+                ld.shadow_soft_size = float(light.get("radius_m", 0.1))
             created["lights"].append(ld)
             lo = bpy.data.objects.new(f"bimloc_light_{i}", ld)
             lo.location = tuple(np.asarray(light["position"], dtype=np.float64) - origin)

@@ -42,8 +42,15 @@ def render_camera_frames(
     view_meshes=None,
     progress=None,
     cancelled=None,
+    post=None,
+    jpeg_quality: int | None = None,
+    materials=None,
 ) -> dict:
-    """Render with Blender through the add-on, distort, add noise, write 8-bit PNGs. Returns render info."""
+    """Render with Blender through the add-on, distort, add noise, write 8-bit PNGs. Returns render info.
+
+    ``post(i, img)``: applied to each pinhole render (float32 BGR 0..255) before the distortion remap
+    (motion blur, exposure); ``jpeg_quality``: JPEG-compress each frame at that quality after the noise
+    (the file stays PNG, holding the JPEG's decoded pixels)."""
     import importlib
 
     import cv2
@@ -62,7 +69,7 @@ def render_camera_frames(
         raw,
         engine=engine,
         samples=samples,
-        materials=MATERIALS,
+        materials=MATERIALS if materials is None else materials,
         lights=lights,
         ambient=ambient,
         exposure=exposure,
@@ -78,8 +85,14 @@ def render_camera_frames(
         img = cv2.imread(str(src), cv2.IMREAD_COLOR)
         if img is None:
             raise RuntimeError(f"Blender did not write {src}")
+        if post is not None:
+            img = np.clip(post(i, img.astype(np.float32)), 0, 255).astype(np.uint8)
         img = cv2.remap(img, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE) * vignette
-        write_png(dst, add_sensor_noise(img, np.random.default_rng([seed, i, 17])))
+        img = add_sensor_noise(img, np.random.default_rng([seed, i, 17]))
+        if jpeg_quality is not None:
+            ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, int(jpeg_quality)])
+            img = cv2.imdecode(buf, cv2.IMREAD_COLOR)
+        write_png(dst, img)
         src.unlink()
     return {"engine": engine, "samples": samples, "render_intrinsics_pinhole": _pin_dict(pin)}
 

@@ -31,6 +31,7 @@ from .manifest import base_manifest, file_list, prepare_out, write_manifest
 from .route import route
 from .scene import as_built, combined, planned_meshes
 from .walk import Walk, Waypoint, rough_poses
+from .walk_look import LOOKS, restyle
 from .walk_views import ViewChecker, clutter_pile, find_degenerate
 from .walk_world import SWITCHES, as_built_deviations, kind_of
 
@@ -41,6 +42,9 @@ INTRINSICS = Intrinsics(
 FISHEYE = Intrinsics(640, 480, 380.0, 380.0, 321.1, 238.4, "fisheye", (-0.012, 0.018, -0.009, 0.002))
 LENSES = {"opencv": INTRINSICS, "fisheye": FISHEYE, "none": INTRINSICS.pinhole()}
 CAMERA_HEIGHT_M = 1.5
+AMBIENT = 0.25
+EXPOSURE_S = 1.0 / 60.0
+JPEG_QUALITY = 88
 SCAN_HEIGHT_M = 1.2
 PITCH_DEG = -4.0
 SCAN_INIT_OFFSET = {"translation_m": [0.15, -0.10, 0.02], "yaw_deg": 2.0}
@@ -146,7 +150,7 @@ def _write(model_path, out, *, seed, small, engine, samples, look, switches, n_k
         raise InputError(f"{model_path}: IFC model not found (synth --preset walk --model FILE.ifc)")
     if lens not in LENSES:
         raise InputError(f"lens must be one of {', '.join(LENSES)}, not {lens!r}")
-    if look not in ("as-is", "pale", "textured"):
+    if look not in LOOKS:
         raise InputError(f"--look must be as-is, pale or textured, not {look!r}")
     bad = sorted(set(switches) - set(SWITCHES))
     if bad:
@@ -262,44 +266,23 @@ def _write(model_path, out, *, seed, small, engine, samples, look, switches, n_k
     _write_list(out / "rgb.txt", "rgb", times, [f"frames/{n}.png" for n in names])
     _write_list(out / "depth.txt", "depth", times, [f"depth/{n}.png" for n in names])
 
-    progress(2, steps, "rendering keyframes with Blender")
-    samples = samples if samples is not None else (5 if engine == "workbench" else 16)
-    lights = _lights(plan, poly)
-    tmp = Path(tempfile.mkdtemp(prefix="bimloc-walk-"))
-    try:
-        render_info = images.render_camera_frames(
-            world,
-            intr,
-            gt,
-            [out / "frames" / f"{n}.png" for n in names],
-            tmp,
-            seed,
-            engine=engine,
-            samples=samples,
-            lights=lights,
-            ambient=0.15,
-            cancelled=cancelled,
-            progress=lambda d, t, m: progress(2, steps, f"rendering keyframe {d}/{t}"),
-        )
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
-
-    progress(3, steps, "depth images")
+    progress(2, steps, "depth images")
     rays = images.camera_rays(intr)
-    key_entries, degenerate = [], []
+    key_entries, degenerate, med = [], [], []
     for i, (n, T) in enumerate(zip(names, gt, strict=True)):
         z = images.depth_image(raycaster, intr, T, rays)
         images.write_png(
             out / "depth" / f"{n}.png", images.depth_png_mm(z, np.random.default_rng([seed, i, 23]))
         )
         hit = z > 0
+        med.append(float(np.median(z[hit])) if hit.any() else 3.0)
         entry = {
             "timestamp": float(times[i]),
             "rgb": f"frames/{n}.png",
             "depth": f"depth/{n}.png",
             "degenerate": labels[i] or None,
             "vanishing_directions": views[i],
-            "median_depth_m": round(float(np.median(z[hit])), 4) if hit.any() else None,
+            "median_depth_m": round(med[-1], 4) if hit.any() else None,
             "rough_error_deg": round(
                 float(np.degrees(rotation_error_rad(gt[i][:3, :3], rough[i][:3, :3]))), 4
             ),
@@ -310,6 +293,52 @@ def _write(model_path, out, *, seed, small, engine, samples, look, switches, n_k
             degenerate.append(
                 {k: entry[k] for k in ("timestamp", "rgb", "median_depth_m")} | {"kind": labels[i]}
             )
+
+    progress(3, steps, "rendering keyframes with Blender")
+    samples = samples if samples is not None else (5 if engine == "workbench" else 16)
+    lights = _lights(plan, poly)
+    render_world, materials = restyle(world, model, look, np.random.default_rng([seed, 41]))
+    pin = intr.covering_pinhole()
+    ev = _exposures(rel, seed)
+    blur = [_blur_vector(walk, t, T, pin, d) for t, T, d in zip(rel, gt, med, strict=True)]
+    for e, b_px, ev_i in zip(key_entries, blur, ev, strict=True):
+        e["exposure_ev"] = round(float(ev_i), 3)
+        e["motion_blur_px"] = round(float(np.hypot(*b_px)), 2)
+
+    def post(i, img):
+        return _motion_blur(img, blur[i]) * 2.0 ** ev[i]
+
+    tmp = Path(tempfile.mkdtemp(prefix="bimloc-walk-"))
+    try:
+        render_info = images.render_camera_frames(
+            render_world,
+            intr,
+            gt,
+            [out / "frames" / f"{n}.png" for n in names],
+            tmp,
+            seed,
+            engine=engine,
+            samples=samples,
+            lights=lights,
+            ambient=AMBIENT,
+            cancelled=cancelled,
+            progress=lambda d, t, m: progress(3, steps, f"rendering keyframe {d}/{t}"),
+            post=post,
+            jpeg_quality=JPEG_QUALITY,
+            materials=materials,
+        )
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    render_info.update(
+        {
+            "look": look,
+            "lights": f"{len(lights)} ceiling area lights (soft), ambient sky {AMBIENT}",
+            "motion_blur": f"linear, the image motion of the median-depth point over {EXPOSURE_S} s "
+            "(keyframes[].motion_blur_px)",
+            "exposure": "auto-exposure drift: gain 2^ev per frame (keyframes[].exposure_ev)",
+            "jpeg_quality": JPEG_QUALITY,
+        }
+    )
 
     progress(4, steps, "LiDAR scans")
     moved = next((d for d in deviations if d["kind"] == "moved"), None)
@@ -447,10 +476,46 @@ def _shorten(poly, stop_idx, max_m):
 
 
 def _lights(plan, poly) -> list[dict]:
-    """Ceiling point lights every ~3 m along the route (Cycles)."""
-    z = (plan.ceiling_z - 0.2) if plan.ceiling_z is not None else plan.floor_z + 2.4
+    """Soft ceiling panels (1.2 x 0.6 m area lights facing down) every ~3 m along the route (Cycles)."""
+    z = (plan.ceiling_z - 0.35) if plan.ceiling_z is not None else plan.floor_z + 2.3
     pts = _samples(poly)[::60]
-    return [{"position": [float(x), float(y), z], "power_w": 120.0, "radius_m": 0.3} for x, y in pts]
+    return [
+        {"type": "AREA", "position": [float(x), float(y), z], "power_w": 150.0, "size_m": (1.2, 0.6)}
+        for x, y in pts
+    ]
+
+
+def _exposures(rel: np.ndarray, seed: int) -> np.ndarray:
+    """Per-keyframe exposure change (EV): a slow auto-exposure drift (+-0.35 EV) plus jitter."""
+    rng = np.random.default_rng([seed, 43])
+    ev = 0.35 * np.sin(2 * np.pi * rel / rng.uniform(12.0, 20.0) + rng.uniform(0, 2 * np.pi))
+    return np.clip(ev + rng.normal(0.0, 0.08, len(rel)), -0.5, 0.5)
+
+
+def _blur_vector(walk: Walk, t: float, T: np.ndarray, pin: Intrinsics, depth_m: float) -> np.ndarray:
+    """Pinhole image motion (px) of the point at ``depth_m`` on the optical axis over the exposure."""
+    from ..transforms import invert
+
+    p = T[:3, :3] @ np.array([0.0, 0.0, depth_m]) + T[:3, 3]
+    ends = []
+    for dt in (-EXPOSURE_S / 2, EXPOSURE_S / 2):
+        Tt = T @ invert(walk.pose(t)) @ walk.pose(t + dt)  # the walk's motion applied to this keyframe
+        px, _ = pin.project_world(Tt, p[None])
+        ends.append(px[0])
+    return ends[1] - ends[0]
+
+
+def _motion_blur(img: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Average of the image along the motion vector ``v`` (px): a line kernel."""
+    import cv2
+
+    n = int(np.ceil(np.hypot(*v)))
+    if n < 1:
+        return img
+    k = np.zeros((2 * n + 1, 2 * n + 1), np.float32)
+    for s in np.linspace(-0.5, 0.5, 4 * n + 1):
+        k[int(round(n + s * v[1])), int(round(n + s * v[0]))] += 1.0
+    return cv2.filter2D(img, -1, k / k.sum(), borderType=cv2.BORDER_REPLICATE)
 
 
 def _write_cloud(path: Path, pts: np.ndarray) -> None:
