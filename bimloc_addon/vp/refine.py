@@ -135,6 +135,8 @@ class Refiner:
         self._pinhole_maps = None
         self._visible: dict = {}
         self.max_translation_change_m = max_translation_change_m  # larger moves are taken as mislocks
+        self.measure_agreement = True  # Δd/Δθ against the rendered BIM view (measurement, not correction)
+        self.edge_step_px = 4.0  # spacing of the BIM edge samples in the image
 
     @classmethod
     def from_model(cls, model, intr: Intrinsics) -> Refiner:
@@ -175,6 +177,8 @@ class Refiner:
     def measure(self, key: ManhattanResult, T_wc: np.ndarray, res: FrameResult) -> dict:
         """The keyframe/BIM-view agreement at ``T_wc``; its time goes to ``res.ms["evaluate"]``, which is
         measurement, not part of the correction."""
+        if not self.measure_agreement:
+            return {}
         t0 = time.perf_counter()
         out = agreement(key, self.bim_vps(T_wc))
         res.ms["evaluate"] = res.ms.get("evaluate", 0.0) + 1e3 * (time.perf_counter() - t0)
@@ -247,26 +251,26 @@ class Refiner:
         """Edge alignment from T; when that moved the camera, what it sees changed: align again from T
         with the edges visible at the first result, and keep whichever costs less with its own visible
         edges."""
-        pe = self._visible_edges(T)
+        pe = self.visible_edges(T)
         fit = align_edges(maps, self.edge_axes, pe, self.pin, T)
         if np.linalg.norm(fit.T_wc[:3, 3] - T[:3, 3]) > 0.02:
-            again = align_edges(maps, self.edge_axes, self._visible_edges(fit.T_wc), self.pin, T)
+            again = align_edges(maps, self.edge_axes, self.visible_edges(fit.T_wc), self.pin, T)
             if self._edge_cost(maps, again.T_wc)[0] < self._edge_cost(maps, fit.T_wc)[0]:
                 fit = again
         return fit
 
-    def _visible_edges(self, T):
+    def visible_edges(self, T):
         """Feature-edge samples visible at T (the last few poses are remembered: a frame asks again)."""
         key = T.tobytes()
         if key not in self._visible:
             if len(self._visible) > 8:
                 self._visible.clear()
-            self._visible[key] = self.edges.view_edges(self.pin, T, step_px=4.0)
+            self._visible[key] = self.edges.view_edges(self.pin, T, step_px=self.edge_step_px)
         return self._visible[key]
 
     def _edge_cost(self, maps, T) -> tuple[float, int]:
         """Edge cost at T with the edges visible from T."""
-        return edge_cost(maps, self.edge_axes, self._visible_edges(T), self.pin, T)
+        return edge_cost(maps, self.edge_axes, self.visible_edges(T), self.pin, T)
 
     def _translation(self, segs, key, T, res, depth, depth_scale):
         """Candidates: the rough translation, the edge fit, the depth fit and the edge fit started from the

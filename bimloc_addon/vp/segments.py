@@ -23,6 +23,10 @@ from ..camera import Intrinsics
 from ..errors import InputError
 
 UNDISTORT_MODES = ("auto", "points", "image")
+CONTRAST_MODES = ("auto", "none")
+CONTRAST_TARGET = 20.0  # grey levels per px: the 99th-percentile gradient a normal photo reaches
+LOW_CONTRAST_GAIN = 2.0  # above this stretch the image is low contrast: LSD runs at the coarser scale
+LOW_CONTRAST_SCALE = 0.5
 
 
 @dataclass
@@ -115,6 +119,28 @@ def to_gray(image) -> np.ndarray:
     return np.clip(np.asarray(img, dtype=np.float64) * 255.0 + 0.5, 0, 255).astype(np.uint8)
 
 
+def contrast_gain(gray: np.ndarray, target: float = CONTRAST_TARGET, max_gain: float = 8.0) -> float:
+    """Gain that brings the image's 99th-percentile gradient magnitude (Sobel, grey levels per px, on
+    every second pixel) up to ``target``; 1 for images that reach it (every York Urban photo does)."""
+    import cv2
+
+    g = gray[::2, ::2].astype(np.float32)
+    gx = cv2.Sobel(g, cv2.CV_32F, 1, 0, ksize=3)
+    gy = cv2.Sobel(g, cv2.CV_32F, 0, 1, ksize=3)
+    m = cv2.magnitude(gx, gy).ravel() / 8.0 * 0.5  # /8: Sobel's weights; 0.5: the half-resolution grid
+    k = int(0.99 * (len(m) - 1))
+    p99 = float(np.partition(m, k)[k]) if len(m) else 0.0
+    return float(np.clip(target / max(p99, 1e-3), 1.0, max_gain))
+
+
+def stretch_contrast(gray: np.ndarray, gain: float) -> np.ndarray:
+    """The image's grey levels scaled by ``gain`` about their median (uint8, clipped)."""
+    import cv2
+
+    med = float(np.median(gray[::4, ::4]))
+    return cv2.convertScaleAbs(gray, alpha=gain, beta=128.0 - gain * med) if gain > 1.0 else gray
+
+
 def normals_from_endpoints(px_pinhole: np.ndarray, intr: Intrinsics) -> np.ndarray:
     """(N, 3) unit great-circle normals of segments given by pinhole-pixel endpoints (N, 4)."""
     p = np.asarray(px_pinhole, dtype=np.float64).reshape(-1, 4)
@@ -134,7 +160,8 @@ def segments_from_endpoints(px_pinhole, intr: Intrinsics, px=None) -> Segments:
 
 
 def detect_segments(image, intr: Intrinsics, min_length_px: float = 20.0, undistort: str = "auto",
-                    refine: str = "std", max_bend_px: float = 8.0, scale: float = 0.8) -> Segments:
+                    refine: str = "std", max_bend_px: float = 8.0, scale: float = 0.8,
+                    contrast: str = "auto") -> Segments:
     """LSD line segments of an image taken by the camera ``intr``, undistorted into ``intr.pinhole()``.
 
     ``min_length_px``: drop segments shorter than this in the pinhole image (short ones carry little
@@ -152,6 +179,13 @@ def detect_segments(image, intr: Intrinsics, min_length_px: float = 20.0, undist
     8 px default.
     ``refine``: LSD's ``"std"`` (fast) or ``"adv"`` (also gives NFA). ``scale``: LSD's
     internal image scale (cv2's default 0.8; 0.5 halves the time).
+    ``contrast``: ``"auto"`` stretches a low-contrast image (pale paint under soft light: wall edges of a
+    few grey levels, below LSD's fixed gradient threshold of ~5 levels) by ``contrast_gain`` before LSD,
+    and where the gain exceeds ``LOW_CONTRAST_GAIN`` runs LSD at ``LOW_CONTRAST_SCALE`` (its stronger
+    smoothing keeps the stretched sensor noise from breaking the weak edges up). Images that reach the
+    target gradient (every York Urban photo) are untouched. Measured on fast-raycast keyframes of the
+    duplex IFC with the contrast cut to a fifth (12 frames): 0 → 53 segments per frame, 12 → 0 frames
+    flagged, BIM edges covered 0% → 33% (the normal-contrast frames: 58%). ``"none"``: LSD as is.
     """
     import cv2
 
@@ -167,6 +201,13 @@ def detect_segments(image, intr: Intrinsics, min_length_px: float = 20.0, undist
         mode = undistort
         if mode == "auto":
             mode = "image" if max_line_bend_px(intr) > max_bend_px else "points"
+    if contrast not in CONTRAST_MODES:
+        raise InputError(f"contrast must be one of {CONTRAST_MODES}, not {contrast!r}")
+    if contrast == "auto":
+        gain = contrast_gain(gray)
+        gray = stretch_contrast(gray, gain)
+        if gain > LOW_CONTRAST_GAIN:
+            scale = min(scale, LOW_CONTRAST_SCALE)
     if mode == "image":
         m1, m2, cover = _undistort_maps(intr)
         gray = cv2.remap(gray, m1, m2, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
