@@ -36,7 +36,16 @@ from .manhattan import (
     rotation_wc_from_manhattan,
 )
 from .segments import Segments, detect_segments, to_gray
-from .translation import align_depth, align_edges, depth_points, depth_rms, edge_axes, edge_cost, line_maps
+from .translation import (
+    align_depth,
+    align_edges,
+    depth_points,
+    depth_rms,
+    edge_axes,
+    line_maps,
+    segment_samples,
+    two_way_cost,
+)
 
 METHODS = ("direct", "seed")
 AMBIGUITY_RATIO = 1.13  # an edge fit whose rival (another translation) costs < 13% more is not trusted
@@ -247,42 +256,44 @@ class Refiner:
             return None
         return rotvec_to_matrix(axis / s * angle) @ prior
 
-    def _edges(self, maps, T):
-        """Edge alignment from T; when that moved the camera, what it sees changed: align again from T
-        with the edges visible at the first result, and keep whichever costs less with its own visible
-        edges."""
-        pe = self.visible_edges(T)
-        fit = align_edges(maps, self.edge_axes, pe, self.pin, T)
-        if np.linalg.norm(fit.T_wc[:3, 3] - T[:3, 3]) > 0.02:
-            again = align_edges(maps, self.edge_axes, self.visible_edges(fit.T_wc), self.pin, T)
-            if self._edge_cost(maps, again.T_wc)[0] < self._edge_cost(maps, fit.T_wc)[0]:
-                fit = again
-        return fit
-
     def visible_edges(self, T):
-        """Feature-edge samples visible at T (the last few poses are remembered: a frame asks again)."""
+        """Feature-edge samples visible at T, from one visibility pass (``EdgeModel.visible_edges``); the
+        last few poses are remembered."""
         key = T.tobytes()
         if key not in self._visible:
             if len(self._visible) > 8:
                 self._visible.clear()
-            self._visible[key] = self.edges.view_edges(self.pin, T, step_px=self.edge_step_px)
+            self._visible[key] = self.edges.visible_edges(self.pin, T, step_px=self.edge_step_px)
         return self._visible[key]
-
-    def _edge_cost(self, maps, T) -> tuple[float, int]:
-        """Edge cost at T with the edges visible from T."""
-        return edge_cost(maps, self.edge_axes, self.visible_edges(T), self.pin, T)
 
     def _translation(self, segs, key, T, res, depth, depth_scale):
         """Candidates: the rough translation, the edge fit, the depth fit and the edge fit started from the
-        depth fit. One is kept only when it raises neither residual (edge cost with its own visibility;
-        depth RMS) above the rough translation's and moves the camera by at most
-        ``max_translation_change_m``; among those the lowest sum of both relative residuals wins.
-        Without depth only the edges decide."""
+        depth fit. The BIM edges visible at the rough pose (ONE visibility pass per keyframe: rough poses
+        are off by decimetres, which changes little of what is seen) are scored two-way
+        (``two_way_cost``: BIM edges -> segments and segments -> BIM edges). A candidate is kept only when
+        it raises neither residual (two-way edge cost; depth RMS) above the rough translation's, keeps
+        half the matched BIM samples, has no rival fit within ``AMBIGUITY_RATIO`` of its cost elsewhere
+        and moves the camera by at most ``max_translation_change_m``; among those the lowest sum of the
+        relative residuals wins. Without depth only the edges decide."""
         t0 = time.perf_counter()
         maps = line_maps(segs, key.assignment)
+        samples = segment_samples(segs, key.assignment)
+        pe = self.visible_edges(T)
+
+        memo = {}
+
+        def two_way(C):
+            k = C.tobytes()
+            if k not in memo:
+                memo[k] = two_way_cost(maps, samples, self.edge_axes, pe, self.pin, C)
+            return memo[k]
+
+        def score(C):
+            return two_way(C)[0]
+
         cands = {"rough": T}
         ambiguous = []
-        edge_fit = self._edges(maps, T)
+        edge_fit = align_edges(maps, self.edge_axes, pe, self.pin, T, score=score)
         rival_ratio = edge_fit.rival_cost / max(edge_fit.cost_after, 1e-9)
         if rival_ratio < AMBIGUITY_RATIO:
             ambiguous.append("edges")  # another translation explains the edges almost as well: stairs, tiles
@@ -292,10 +303,11 @@ class Refiner:
             pts = depth_points(depth, self.intr, depth_scale)
             fit = align_depth(self.scene, pts, T)
             cands["depth_icp"] = fit.T_wc
-            cands["depth_icp+edges"] = self._edges(maps, fit.T_wc).T_wc
+            cands["depth_icp+edges"] = align_edges(maps, self.edge_axes, pe, self.pin, fit.T_wc,
+                                                   score=score).T_wc
         scores = {}
         for name, C in cands.items():
-            e, n = self._edge_cost(maps, C)
+            e, n = two_way(C)
             scores[name] = {"edge_cost_px": e, "n_matched": n,
                             "depth_rms_m": depth_rms(self.scene, pts, C) if pts is not None else None}
         base = scores["rough"]

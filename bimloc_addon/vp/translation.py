@@ -25,17 +25,18 @@ from .segments import Segments
 
 @dataclass
 class LineMaps:
-    """Per Manhattan direction: for every pixel, the nearest keyframe segment (index, -1 none) and the
-    distance to its raster (px), computed on a grid ``scale`` times coarser than the image."""
+    """Per Manhattan direction: for every cell of a grid ``scale`` times coarser than the image, the
+    nearest keyframe segment (index, -1 none) and the distance to its raster (image px)."""
 
-    nearest: list[np.ndarray]  # 3 x (H, W) int32 segment index
-    distance: list[np.ndarray]  # 3 x (H, W) float32 px
+    nearest: list[np.ndarray]  # 3 x (h, w) int32 segment index
+    distance: list[np.ndarray]  # 3 x (h, w) float32 image px
     normals: np.ndarray  # (S, 2) unit image normals of the segments' lines
     offsets: np.ndarray  # (S,) line offsets: normal . p = offset on the line
     scale: int = 2
 
     def lookup(self, axis: int, u: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Nearest segment and distance (px) at integer pixels inside the image."""
+        u, v = u // self.scale, v // self.scale
         return self.nearest[axis][v, u], self.distance[axis][v, u]
 
 
@@ -56,18 +57,18 @@ def line_maps(segs: Segments, assignment: np.ndarray, scale: int = 2) -> LineMap
         ids = np.flatnonzero(assignment == k)
         raster = np.full((h, w), -1, dtype=np.int32)
         for i in ids:
-            x1, y1, x2, y2 = np.round(p[i] / scale).astype(np.int64)
+            x1, y1, x2, y2 = np.floor(p[i] / scale).astype(np.int64)  # the cells lookup() reads
             cv2.line(raster, (int(x1), int(y1)), (int(x2), int(y2)), int(i), 1)
         free = (raster < 0).astype(np.uint8)
         if free.all():
-            nearest.append(np.full((H, W), -1, dtype=np.int32))
-            distance.append(np.full((H, W), np.inf, dtype=np.float32))
+            nearest.append(np.full((h, w), -1, dtype=np.int32))
+            distance.append(np.full((h, w), np.inf, dtype=np.float32))
             continue
         dist, labels = cv2.distanceTransformWithLabels(free, cv2.DIST_L2, 3, labelType=cv2.DIST_LABEL_PIXEL)
         zero_idx = np.flatnonzero(free.ravel() == 0)  # labels number the zero pixels in scan order
         near = raster.ravel()[zero_idx[labels.ravel() - 1]].reshape(h, w)
-        nearest.append(cv2.resize(near, (W, H), interpolation=cv2.INTER_NEAREST))
-        distance.append(cv2.resize(dist * float(scale), (W, H), interpolation=cv2.INTER_NEAREST))
+        nearest.append(near)
+        distance.append(dist * float(scale))
     return LineMaps(nearest, distance, normals, offsets, scale)
 
 
@@ -106,6 +107,67 @@ def edge_cost(maps: LineMaps, axes: np.ndarray, pe: ProjectedEdges, intr: Intrin
         if sel.any():
             dist[sel] = np.minimum(maps.lookup(a, ui[sel], vi[sel])[1], truncate_px)
     return float(dist.mean()), int((dist < truncate_px).sum())
+
+
+@dataclass
+class SegmentSamples:
+    """Points every ~``step_px`` along the keyframe's segments assigned to a Manhattan direction."""
+
+    px: np.ndarray  # (N, 2) pinhole pixels
+    axis: np.ndarray  # (N,) direction of each point's segment
+
+
+def segment_samples(segs: Segments, assignment: np.ndarray, step_px: float = 4.0) -> SegmentSamples:
+    """Sample the assigned segments (``assignment`` >= 0) every ~``step_px`` pinhole pixels."""
+    ids = np.flatnonzero(np.asarray(assignment) >= 0)
+    if not len(ids):
+        return SegmentSamples(np.zeros((0, 2)), np.zeros(0, dtype=np.int64))
+    p = segs.px_pinhole[ids]
+    n = np.maximum(np.ceil(segs.lengths[ids] / step_px).astype(np.int64), 1) + 1
+    rep = np.repeat(np.arange(len(ids)), n)
+    t = (np.arange(n.sum()) - np.repeat(np.cumsum(n) - n, n)) / np.repeat(n - 1, n)
+    px = p[rep, :2] + t[:, None] * (p[rep, 2:] - p[rep, :2])
+    return SegmentSamples(px, np.asarray(assignment)[ids][rep].astype(np.int64))
+
+
+def reverse_cost(samples: SegmentSamples, axes: np.ndarray, pe: ProjectedEdges, intr: Intrinsics,
+                 T_wc: np.ndarray, truncate_px: float = 10.0, scale: int = 2) -> float:
+    """Segments -> BIM edges: mean of min(distance from each keyframe segment point to the nearest BIM
+    edge sample of the same direction projected at ``T_wc``, ``truncate_px``) (distance transforms at
+    1/``scale`` resolution)."""
+    import cv2
+
+    if not len(samples.px):
+        return truncate_px
+    W, H = intr.width, intr.height
+    w, h = -(-W // scale), -(-H // scale)
+    px, inside, _ = _project(intr, T_wc, pe.points_world) if len(pe) else (np.zeros((0, 2)),) * 2 + (None,)
+    k = axes[pe.edge_index] if len(pe) else np.zeros(0, dtype=np.int64)
+    su = np.clip((samples.px[:, 0] / scale).astype(np.int64), 0, w - 1)
+    sv = np.clip((samples.px[:, 1] / scale).astype(np.int64), 0, h - 1)
+    dist = np.full(len(samples.px), truncate_px)
+    for a in range(3):
+        mine = samples.axis == a
+        if not mine.any():
+            continue
+        sel = inside & (k == a)
+        if not sel.any():
+            continue
+        free = np.ones((h, w), np.uint8)
+        free[(px[sel, 1] / scale).astype(np.int64), (px[sel, 0] / scale).astype(np.int64)] = 0
+        d = cv2.distanceTransform(free, cv2.DIST_L2, 3) * float(scale)
+        dist[mine] = np.minimum(d[sv[mine], su[mine]], truncate_px)
+    return float(dist.mean())
+
+
+def two_way_cost(maps: LineMaps, samples: SegmentSamples, axes: np.ndarray, pe: ProjectedEdges,
+                 intr: Intrinsics, T_wc: np.ndarray, truncate_px: float = 10.0) -> tuple[float, int]:
+    """The two-way edge score at ``T_wc``: ``edge_cost`` (BIM edges -> segments) plus ``reverse_cost``
+    (segments -> BIM edges), px, and the number of BIM samples matched within the truncation. A
+    translation that lays the BIM edges onto a few strong lines but leaves the keyframe's other lines
+    unexplained (a neighbouring door jamb, one stair nosing further) scores worse than the true one."""
+    fwd, n = edge_cost(maps, axes, pe, intr, T_wc, truncate_px)
+    return fwd + reverse_cost(samples, axes, pe, intr, T_wc, truncate_px), n
 
 
 def _project(intr: Intrinsics, T_wc: np.ndarray, X: np.ndarray):
@@ -151,13 +213,17 @@ AMBIGUOUS_M = 0.08  # two edge fits this far apart are different answers (repeat
 
 def align_edges(maps: LineMaps, axes: np.ndarray, pe: ProjectedEdges, intr: Intrinsics, T_wc: np.ndarray,
                 gates_px=(25.0, 10.0, 4.0), iterations: int = 4, min_eig_ratio: float = 1e-3,
-                starts: int = 4, max_points: int = 400) -> EdgeFit:
+                starts: int = 4, max_points: int = 400, score=None) -> EdgeFit:
     """Translation of ``T_wc`` (rotation held) matching ``pe``'s samples to the keyframe's lines of the
     same Manhattan direction (see the module docstring). Starts: the rough translation and the ``starts``
     best cells of a ±30 cm grid (10 cm), each refined on a ±5 cm grid (5 cm) and by Gauss-Newton on up to
-    ``max_points`` samples; the result with the lowest truncated edge cost over all samples wins."""
+    ``max_points`` samples; the result with the lowest ``score(T)`` (default: the truncated edge cost
+    over all samples) wins, and the best score of a result more than ``AMBIGUOUS_M`` away is its rival."""
+    if score is None:
+        def score(T):
+            return edge_cost(maps, axes, pe, intr, T)[0]
     T0 = np.array(T_wc, dtype=np.float64)
-    cost0, _ = edge_cost(maps, axes, pe, intr, T0)
+    cost0 = score(T0)
     trunc = 4 * gates_px[-1] + 4
     coarse, _ = grid_search(maps, axes, pe, intr, T0, 0.3, 0.1, truncate_px=trunc, top=starts)
     sub = pe.subset(np.random.default_rng(0).choice(len(pe), size=min(max_points, len(pe)), replace=False))
@@ -168,7 +234,7 @@ def align_edges(maps: LineMaps, axes: np.ndarray, pe: ProjectedEdges, intr: Intr
         fine, _ = grid_search(maps, axes, pe, intr, T, 0.05, 0.05, truncate_px=trunc)
         T[:3, 3] += fine[0]
         T, it, weak, n_used = _gauss_newton(maps, axes, sub, intr, T, gates_px, iterations, min_eig_ratio)
-        cost, _ = edge_cost(maps, axes, pe, intr, T)
+        cost = score(T)
         results.append(EdgeFit(T, cost0, cost, n_used, it, weak))
     best = min(results, key=lambda f: f.cost_after)
     rivals = [f.cost_after for f in results
