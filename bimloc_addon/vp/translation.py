@@ -181,7 +181,7 @@ def _project(intr: Intrinsics, T_wc: np.ndarray, X: np.ndarray):
 
 
 def grid_search(maps: LineMaps, axes: np.ndarray, pe: ProjectedEdges, intr: Intrinsics, T_wc: np.ndarray,
-                radius_m: float = 0.3, step_m: float = 0.1, truncate_px: float = 15.0, max_points: int = 250,
+                radius_m: float = 0.3, step_m: float = 0.1, truncate_px: float = 15.0, max_points: int = 150,
                 rng_seed: int = 0, top: int = 1) -> tuple[np.ndarray, np.ndarray]:
     """The translation offset (world, m) on a cubic grid of ±``radius_m`` that minimises the truncated
     same-direction edge distance of up to ``max_points`` samples: a start for Gauss-Newton outside the
@@ -212,13 +212,14 @@ AMBIGUOUS_M = 0.08  # two edge fits this far apart are different answers (repeat
 
 
 def align_edges(maps: LineMaps, axes: np.ndarray, pe: ProjectedEdges, intr: Intrinsics, T_wc: np.ndarray,
-                gates_px=(25.0, 10.0, 4.0), iterations: int = 4, min_eig_ratio: float = 1e-3,
-                starts: int = 4, max_points: int = 400, score=None) -> EdgeFit:
+                gates_px=(25.0, 10.0, 4.0), iterations: int = 3, min_eig_ratio: float = 1e-3,
+                starts: int = 4, max_points: int = 200, score=None, polish: int = 3) -> EdgeFit:
     """Translation of ``T_wc`` (rotation held) matching ``pe``'s samples to the keyframe's lines of the
     same Manhattan direction (see the module docstring). Starts: the rough translation and the ``starts``
-    best cells of a ±30 cm grid (10 cm), each refined on a ±5 cm grid (5 cm) and by Gauss-Newton on up to
-    ``max_points`` samples; the result with the lowest ``score(T)`` (default: the truncated edge cost
-    over all samples) wins, and the best score of a result more than ``AMBIGUOUS_M`` away is its rival."""
+    best cells of a ±30 cm grid (10 cm), each refined on a ±5 cm grid (5 cm) and scored by ``score(T)``
+    (default: the truncated edge cost over all samples); the ``polish`` best that lie more than
+    ``AMBIGUOUS_M`` apart are refined by Gauss-Newton on up to ``max_points`` samples and scored again.
+    The lowest score wins; the best score of a result more than ``AMBIGUOUS_M`` away is its rival."""
     if score is None:
         def score(T):
             return edge_cost(maps, axes, pe, intr, T)[0]
@@ -227,18 +228,31 @@ def align_edges(maps: LineMaps, axes: np.ndarray, pe: ProjectedEdges, intr: Intr
     trunc = 4 * gates_px[-1] + 4
     coarse, _ = grid_search(maps, axes, pe, intr, T0, 0.3, 0.1, truncate_px=trunc, top=starts)
     sub = pe.subset(np.random.default_rng(0).choice(len(pe), size=min(max_points, len(pe)), replace=False))
-    results = []
+    found = []
     for offset in np.vstack([np.zeros(3), coarse]):
         T = T0.copy()
         T[:3, 3] += offset
         fine, _ = grid_search(maps, axes, pe, intr, T, 0.05, 0.05, truncate_px=trunc)
         T[:3, 3] += fine[0]
-        T, it, weak, n_used = _gauss_newton(maps, axes, sub, intr, T, gates_px, iterations, min_eig_ratio)
-        cost = score(T)
-        results.append(EdgeFit(T, cost0, cost, n_used, it, weak))
-    best = min(results, key=lambda f: f.cost_after)
-    rivals = [f.cost_after for f in results
-              if np.linalg.norm(f.T_wc[:3, 3] - best.T_wc[:3, 3]) > AMBIGUOUS_M]
+        found.append(EdgeFit(T, cost0, score(T), 0, 0, None))
+    found.sort(key=lambda f: f.cost_after)
+    results, origin = [], []
+    for f in found:
+        if len(results) >= polish:
+            break
+        if any(np.linalg.norm(f.T_wc[:3, 3] - r.T_wc[:3, 3]) <= AMBIGUOUS_M for r in results):
+            continue
+        T, it, weak, n_used = _gauss_newton(maps, axes, sub, intr, f.T_wc, gates_px, iterations, min_eig_ratio)
+        results.append(EdgeFit(T, cost0, score(T), n_used, it, weak))
+        origin.append(f.T_wc[:3, 3])
+    best_i = min(range(len(results)), key=lambda i: results[i].cost_after)
+    best = results[best_i]
+
+    def apart(f):  # from the best result and from the start it was polished from
+        return min(np.linalg.norm(f.T_wc[:3, 3] - best.T_wc[:3, 3]),
+                   np.linalg.norm(f.T_wc[:3, 3] - origin[best_i])) > AMBIGUOUS_M
+
+    rivals = [f.cost_after for f in results + found if apart(f)]  # unpolished starts count as rivals
     best.rival_cost = min(rivals, default=float("inf"))
     return best
 
