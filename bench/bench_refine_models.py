@@ -199,7 +199,7 @@ def summarise(rows):
         "tr_before_med": pct([r["tr_before"] for r in nd], 50),
         "coverage_med": pct(cov, 50),
         "wall_ms": pct([r["wall_ms"] for r in rows], 50), "cpu_ms": pct([r["cpu_ms"] for r in rows], 50),
-        **{f"{s}_ms": pct([r["ms"].get(s, 0.0) for r in rows if s in r["ms"]], 50)
+        **{f"{s}_ms": pct([r["ms"].get(s + "_cpu", 0.0) for r in rows if s in r["ms"]], 50)
            for s in ("lines", "vps", "rotation", "translation")},
     }
 

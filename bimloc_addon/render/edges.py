@@ -309,7 +309,7 @@ class EdgeModel:
         s = float(buffer_scale)
         low = Intrinsics(max(1, int(np.ceil(pin.width / s))), max(1, int(np.ceil(pin.height / s))),
                          pin.fx / s, pin.fy / s, (pin.cx + 0.5) / s - 0.5, (pin.cy + 0.5) / s - 0.5)
-        view = self.scene.render(low, T_wc, outputs=(), stride=1)
+        view = self.scene.render(low, T_wc, outputs=(), stride=2)
         z = np.where(view.hit, view.depth, np.inf).astype(np.float32)
         zmax = cv2.dilate(z, np.ones((dilate, dilate), np.uint8)) if dilate > 1 else z
         finite = np.isfinite(zmax)

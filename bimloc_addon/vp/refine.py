@@ -60,7 +60,7 @@ class FrameResult:
     partial: bool = False  # only the one supported direction was aligned (two rotation DOF)
     reason: str | None = None
     stages: dict = field(default_factory=dict)  # stage -> {"accepted": bool, "why": str, ...}
-    ms: dict = field(default_factory=dict)
+    ms: dict = field(default_factory=dict)  # stage -> wall ms; "<stage>_cpu" -> this process's CPU ms
     agreement_before: dict = field(default_factory=dict)
     agreement_after: dict = field(default_factory=dict)
     n_segments: int = 0
@@ -79,7 +79,8 @@ class FrameResult:
                 "delta_theta_deg_before": b.get("delta_theta_deg"),
                 "delta_theta_deg_after": a.get("delta_theta_deg"),
                 "n_segments": self.n_segments, "stages": self.stages, "steps": self.steps,
-                "ms": {k: round(v, 2) for k, v in self.ms.items()},
+                "ms": {k: round(v, 2) for k, v in self.ms.items() if not k.endswith("_cpu")},
+                "cpu_ms": {k[:-4]: round(v, 2) for k, v in self.ms.items() if k.endswith("_cpu")},
                 "pose_rough": self.T_rough.tolist(), "pose_refined": self.T_refined.tolist()}
 
 
@@ -171,12 +172,13 @@ class Refiner:
 
     def detect(self, image, T_rough: np.ndarray):
         """Keyframe segments and VPs with the rough rotation as prior; stage times in ms."""
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         segs = detect_segments(image, self.intr)
-        t1 = time.perf_counter()
+        t1, c1 = time.perf_counter(), time.process_time()
         key = estimate_from_pose(segs, T_rough[:3, :3], self.M)
-        t2 = time.perf_counter()
-        return segs, key, {"lines": 1e3 * (t1 - t0), "vps": 1e3 * (t2 - t1)}
+        t2, c2 = time.perf_counter(), time.process_time()
+        return segs, key, {"lines": 1e3 * (t1 - t0), "vps": 1e3 * (t2 - t1),
+                           "lines_cpu": 1e3 * (c1 - c0), "vps_cpu": 1e3 * (c2 - c1)}
 
     def bim_vps(self, T_wc: np.ndarray) -> ManhattanResult:
         """VPs detected in the fast shaded BIM view rendered at ``T_wc`` (the paper's BIM side)."""
@@ -209,7 +211,7 @@ class Refiner:
             res.agreement_after = res.agreement_before
             return res
         # (1) rotation
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         R_cmn = key.R_cam_from_manhattan if partial is None else partial
         R_new = rotation_wc_from_manhattan(R_cmn, self.M)
         cost0 = _rotation_cost(segs, T_rough[:3, :3].T @ self.M)
@@ -227,6 +229,7 @@ class Refiner:
             res.stages["rotation"] = {"accepted": False, "cost_before": cost0, "cost_after": cost1,
                                       "why": f"segment cost would rise {cost0:.3f} -> {cost1:.3f}"}
         res.ms["rotation"] = 1e3 * (time.perf_counter() - t0)
+        res.ms["rotation_cpu"] = 1e3 * (time.process_time() - c0)
         # (2) translation, rotation held: from the edges and, with depth, by ICP; judged by both cues
         if partial is None:
             T = self._translation(segs, key, T, res, depth, depth_scale)
@@ -275,7 +278,7 @@ class Refiner:
         half the matched BIM samples, has no rival fit within ``AMBIGUITY_RATIO`` of its cost elsewhere
         and moves the camera by at most ``max_translation_change_m``; among those the lowest sum of the
         relative residuals wins. Without depth only the edges decide."""
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         maps = line_maps(segs, key.assignment)
         samples = segment_samples(segs, key.assignment)
         pe = self.visible_edges(T)
@@ -336,4 +339,5 @@ class Refiner:
                                      "edge_rival_ratio": rival_ratio if np.isfinite(rival_ratio) else None,
                                      "why": f"kept {best} ({why})"}
         res.ms["translation"] = 1e3 * (time.perf_counter() - t0)
+        res.ms["translation_cpu"] = 1e3 * (time.process_time() - c0)
         return cands[best]

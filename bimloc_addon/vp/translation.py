@@ -131,7 +131,7 @@ def segment_samples(segs: Segments, assignment: np.ndarray, step_px: float = 4.0
 
 
 def reverse_cost(samples: SegmentSamples, axes: np.ndarray, pe: ProjectedEdges, intr: Intrinsics,
-                 T_wc: np.ndarray, truncate_px: float = 10.0, scale: int = 2) -> float:
+                 T_wc: np.ndarray, truncate_px: float = 10.0, scale: int = 4) -> float:
     """Segments -> BIM edges: mean of min(distance from each keyframe segment point to the nearest BIM
     edge sample of the same direction projected at ``T_wc``, ``truncate_px``) (distance transforms at
     1/``scale`` resolution)."""
@@ -181,7 +181,7 @@ def _project(intr: Intrinsics, T_wc: np.ndarray, X: np.ndarray):
 
 
 def grid_search(maps: LineMaps, axes: np.ndarray, pe: ProjectedEdges, intr: Intrinsics, T_wc: np.ndarray,
-                radius_m: float = 0.3, step_m: float = 0.1, truncate_px: float = 15.0, max_points: int = 150,
+                radius_m: float = 0.3, step_m: float = 0.1, truncate_px: float = 15.0, max_points: int = 100,
                 rng_seed: int = 0, top: int = 1) -> tuple[np.ndarray, np.ndarray]:
     """The translation offset (world, m) on a cubic grid of ±``radius_m`` that minimises the truncated
     same-direction edge distance of up to ``max_points`` samples: a start for Gauss-Newton outside the
@@ -212,7 +212,7 @@ AMBIGUOUS_M = 0.08  # two edge fits this far apart are different answers (repeat
 
 
 def align_edges(maps: LineMaps, axes: np.ndarray, pe: ProjectedEdges, intr: Intrinsics, T_wc: np.ndarray,
-                gates_px=(25.0, 10.0, 4.0), iterations: int = 3, min_eig_ratio: float = 1e-3,
+                gates_px=(25.0, 10.0, 4.0), iterations: int = 2, min_eig_ratio: float = 1e-3,
                 starts: int = 4, max_points: int = 200, score=None, polish: int = 3) -> EdgeFit:
     """Translation of ``T_wc`` (rotation held) matching ``pe``'s samples to the keyframe's lines of the
     same Manhattan direction (see the module docstring). Starts: the rough translation and the ``starts``
