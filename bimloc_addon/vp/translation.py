@@ -137,12 +137,12 @@ def reverse_cost(samples: SegmentSamples, axes: np.ndarray, pe: ProjectedEdges, 
     1/``scale`` resolution)."""
     import cv2
 
-    if not len(samples.px):
+    if not len(samples.px) or not len(pe):
         return truncate_px
     W, H = intr.width, intr.height
     w, h = -(-W // scale), -(-H // scale)
-    px, inside, _ = _project(intr, T_wc, pe.points_world) if len(pe) else (np.zeros((0, 2)),) * 2 + (None,)
-    k = axes[pe.edge_index] if len(pe) else np.zeros(0, dtype=np.int64)
+    px, inside, _ = _project(intr, T_wc, pe.points_world)
+    k = axes[pe.edge_index]
     su = np.clip((samples.px[:, 0] / scale).astype(np.int64), 0, w - 1)
     sv = np.clip((samples.px[:, 1] / scale).astype(np.int64), 0, h - 1)
     dist = np.full(len(samples.px), truncate_px)
