@@ -42,7 +42,9 @@ from .translation import (
     depth_points,
     depth_rms,
     edge_axes,
+    grid_search,
     line_maps,
+    reverse_cost,
     segment_samples,
     two_way_cost,
 )
@@ -221,10 +223,34 @@ class Refiner:
             res.partial = True
             res.reason = (f"partial: {key.flag_reason}; only the supported direction is aligned (the "
                           "rotation about it and the translation are kept)")
+        maps = line_maps(segs, key.assignment)
+        # ONE visibility pass per keyframe, at the rough pose: occlusion depends on the camera centre, and
+        # the corrections move it by decimetres; samples that leave the image are dropped when projected
+        pe = self.visible_edges(T_rough)
+        samples = segment_samples(segs, key.assignment)
+        bim0 = bim1 = None
         if cost1 <= cost0:
+            bim0 = self._bim_fit_cost(maps, samples, pe, T_rough)
+            bim1 = self._bim_fit_cost(maps, samples, pe, make_pose(R_new, T_rough[:3, 3]))
+        if cost1 <= cost0 and bim1 < bim0:
             T = make_pose(R_new, T_rough[:3, 3])
             res.stages["rotation"] = {"accepted": True, "cost_before": cost0, "cost_after": cost1,
-                                      "why": f"segment cost {cost0:.3f} -> {cost1:.3f}"}
+                                      "bim_cost_before_px": bim0, "bim_cost_after_px": bim1,
+                                      "why": f"segment cost {cost0:.3f} -> {cost1:.3f}, BIM edge cost "
+                                             f"{bim0:.2f} -> {bim1:.2f} px"}
+        elif cost1 <= cost0:
+            # the segments prefer the new rotation but the BIM's edges fit them no better there: the lines
+            # come from things the BIM does not have (furniture, people, a moved wall), not its structure
+            res.stages["rotation"] = {"accepted": False, "cost_before": cost0, "cost_after": cost1,
+                                      "bim_cost_before_px": bim0, "bim_cost_after_px": bim1,
+                                      "why": f"BIM edge cost would not fall ({bim0:.2f} -> {bim1:.2f} px)"}
+            res.flagged, res.partial = True, False
+            res.reason = ("segments do not match the BIM: the rotation they give lays the BIM's edges no "
+                          "better onto them (clutter, people or as-built changes)")
+            res.ms["rotation"] = 1e3 * (time.perf_counter() - t0)
+            res.ms["rotation_cpu"] = 1e3 * (time.process_time() - c0)
+            res.agreement_after = res.agreement_before
+            return res
         else:
             res.stages["rotation"] = {"accepted": False, "cost_before": cost0, "cost_after": cost1,
                                       "why": f"segment cost would rise {cost0:.3f} -> {cost1:.3f}"}
@@ -232,7 +258,7 @@ class Refiner:
         res.ms["rotation_cpu"] = 1e3 * (time.process_time() - c0)
         # (2) translation, rotation held: from the edges and, with depth, by ICP; judged by both cues
         if partial is None:
-            T = self._translation(segs, key, T, res, depth, depth_scale)
+            T = self._translation(segs, key, T, res, depth, depth_scale, maps, pe)
         res.T_refined = T
         res.agreement_after = self.measure(key, T, res)
         return res
@@ -269,19 +295,32 @@ class Refiner:
             self._visible[key] = self.edges.visible_edges(self.pin, T, step_px=self.edge_step_px)
         return self._visible[key]
 
-    def _translation(self, segs, key, T, res, depth, depth_scale):
+    def _bim_fit_cost(self, maps, samples, pe, T, top: int = 3) -> float:
+        """How well the BIM explains the keyframe's lines at T's rotation: the least segments -> BIM edges
+        cost (``reverse_cost``, px) over T's translation and the ``top`` best translations of a ±30 cm
+        grid (10 cm, BIM edges -> segments). Measured on walk keyframes: the true rotation scores lower
+        than the rough one where the lines are the BIM's; where they are clutter both score alike."""
+        off, _ = grid_search(maps, self.edge_axes, pe, self.pin, T, 0.3, 0.1, truncate_px=20.0, top=top)
+        best = float("inf")
+        for o in np.vstack([np.zeros(3), off]):
+            C = T.copy()
+            C[:3, 3] += o
+            best = min(best, reverse_cost(samples, self.edge_axes, pe, self.pin, C))
+        return best
+
+    def _translation(self, segs, key, T, res, depth, depth_scale, maps=None, pe=None):
         """Candidates: the rough translation, the edge fit, the depth fit and the edge fit started from the
-        depth fit. The BIM edges visible at the rough pose (ONE visibility pass per keyframe: rough poses
-        are off by decimetres, which changes little of what is seen) are scored two-way
+        depth fit. The BIM edges ``pe`` visible at the rough pose (ONE visibility pass per keyframe: rough
+        poses are off by decimetres, which changes little of what is seen) are scored two-way
         (``two_way_cost``: BIM edges -> segments and segments -> BIM edges). A candidate is kept only when
         it raises neither residual (two-way edge cost; depth RMS) above the rough translation's, keeps
         half the matched BIM samples, has no rival fit within ``AMBIGUITY_RATIO`` of its cost elsewhere
         and moves the camera by at most ``max_translation_change_m``; among those the lowest sum of the
         relative residuals wins. Without depth only the edges decide."""
         t0, c0 = time.perf_counter(), time.process_time()
-        maps = line_maps(segs, key.assignment)
+        maps = line_maps(segs, key.assignment) if maps is None else maps
         samples = segment_samples(segs, key.assignment)
-        pe = self.visible_edges(T)
+        pe = self.visible_edges(T) if pe is None else pe
 
         memo = {}
 
