@@ -36,7 +36,18 @@ from .manhattan import (
     rotation_wc_from_manhattan,
 )
 from .segments import Segments, detect_segments, to_gray
-from .translation import align_depth, align_edges, depth_points, depth_rms, edge_axes, edge_cost, line_maps
+from .translation import (
+    align_depth,
+    align_edges,
+    depth_points,
+    depth_rms,
+    edge_axes,
+    grid_search,
+    line_maps,
+    reverse_cost,
+    segment_samples,
+    two_way_cost,
+)
 
 METHODS = ("direct", "seed")
 AMBIGUITY_RATIO = 1.13  # an edge fit whose rival (another translation) costs < 13% more is not trusted
@@ -51,7 +62,7 @@ class FrameResult:
     partial: bool = False  # only the one supported direction was aligned (two rotation DOF)
     reason: str | None = None
     stages: dict = field(default_factory=dict)  # stage -> {"accepted": bool, "why": str, ...}
-    ms: dict = field(default_factory=dict)
+    ms: dict = field(default_factory=dict)  # stage -> wall ms; "<stage>_cpu" -> this process's CPU ms
     agreement_before: dict = field(default_factory=dict)
     agreement_after: dict = field(default_factory=dict)
     n_segments: int = 0
@@ -70,7 +81,8 @@ class FrameResult:
                 "delta_theta_deg_before": b.get("delta_theta_deg"),
                 "delta_theta_deg_after": a.get("delta_theta_deg"),
                 "n_segments": self.n_segments, "stages": self.stages, "steps": self.steps,
-                "ms": {k: round(v, 2) for k, v in self.ms.items()},
+                "ms": {k: round(v, 2) for k, v in self.ms.items() if not k.endswith("_cpu")},
+                "cpu_ms": {k[:-4]: round(v, 2) for k, v in self.ms.items() if k.endswith("_cpu")},
                 "pose_rough": self.T_rough.tolist(), "pose_refined": self.T_refined.tolist()}
 
 
@@ -135,6 +147,8 @@ class Refiner:
         self._pinhole_maps = None
         self._visible: dict = {}
         self.max_translation_change_m = max_translation_change_m  # larger moves are taken as mislocks
+        self.measure_agreement = True  # Δd/Δθ against the rendered BIM view (measurement, not correction)
+        self.edge_step_px = 4.0  # spacing of the BIM edge samples in the image
 
     @classmethod
     def from_model(cls, model, intr: Intrinsics) -> Refiner:
@@ -160,12 +174,13 @@ class Refiner:
 
     def detect(self, image, T_rough: np.ndarray):
         """Keyframe segments and VPs with the rough rotation as prior; stage times in ms."""
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         segs = detect_segments(image, self.intr)
-        t1 = time.perf_counter()
+        t1, c1 = time.perf_counter(), time.process_time()
         key = estimate_from_pose(segs, T_rough[:3, :3], self.M)
-        t2 = time.perf_counter()
-        return segs, key, {"lines": 1e3 * (t1 - t0), "vps": 1e3 * (t2 - t1)}
+        t2, c2 = time.perf_counter(), time.process_time()
+        return segs, key, {"lines": 1e3 * (t1 - t0), "vps": 1e3 * (t2 - t1),
+                           "lines_cpu": 1e3 * (c1 - c0), "vps_cpu": 1e3 * (c2 - c1)}
 
     def bim_vps(self, T_wc: np.ndarray) -> ManhattanResult:
         """VPs detected in the fast shaded BIM view rendered at ``T_wc`` (the paper's BIM side)."""
@@ -175,6 +190,8 @@ class Refiner:
     def measure(self, key: ManhattanResult, T_wc: np.ndarray, res: FrameResult) -> dict:
         """The keyframe/BIM-view agreement at ``T_wc``; its time goes to ``res.ms["evaluate"]``, which is
         measurement, not part of the correction."""
+        if not self.measure_agreement:
+            return {}
         t0 = time.perf_counter()
         out = agreement(key, self.bim_vps(T_wc))
         res.ms["evaluate"] = res.ms.get("evaluate", 0.0) + 1e3 * (time.perf_counter() - t0)
@@ -196,7 +213,7 @@ class Refiner:
             res.agreement_after = res.agreement_before
             return res
         # (1) rotation
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         R_cmn = key.R_cam_from_manhattan if partial is None else partial
         R_new = rotation_wc_from_manhattan(R_cmn, self.M)
         cost0 = _rotation_cost(segs, T_rough[:3, :3].T @ self.M)
@@ -206,17 +223,42 @@ class Refiner:
             res.partial = True
             res.reason = (f"partial: {key.flag_reason}; only the supported direction is aligned (the "
                           "rotation about it and the translation are kept)")
+        maps = line_maps(segs, key.assignment)
+        # ONE visibility pass per keyframe, at the rough pose: occlusion depends on the camera centre, and
+        # the corrections move it by decimetres; samples that leave the image are dropped when projected
+        pe = self.visible_edges(T_rough)
+        samples = segment_samples(segs, key.assignment)
+        bim0 = bim1 = None
         if cost1 <= cost0:
+            bim0 = self._bim_fit_cost(maps, samples, pe, T_rough)
+            bim1 = self._bim_fit_cost(maps, samples, pe, make_pose(R_new, T_rough[:3, 3]))
+        if cost1 <= cost0 and bim1 < bim0:
             T = make_pose(R_new, T_rough[:3, 3])
             res.stages["rotation"] = {"accepted": True, "cost_before": cost0, "cost_after": cost1,
-                                      "why": f"segment cost {cost0:.3f} -> {cost1:.3f}"}
+                                      "bim_cost_before_px": bim0, "bim_cost_after_px": bim1,
+                                      "why": f"segment cost {cost0:.3f} -> {cost1:.3f}, BIM edge cost "
+                                             f"{bim0:.2f} -> {bim1:.2f} px"}
+        elif cost1 <= cost0:
+            # the segments prefer the new rotation but the BIM's edges fit them no better there: the lines
+            # come from things the BIM does not have (furniture, people, a moved wall), not its structure
+            res.stages["rotation"] = {"accepted": False, "cost_before": cost0, "cost_after": cost1,
+                                      "bim_cost_before_px": bim0, "bim_cost_after_px": bim1,
+                                      "why": f"BIM edge cost would not fall ({bim0:.2f} -> {bim1:.2f} px)"}
+            res.flagged, res.partial = True, False
+            res.reason = ("segments do not match the BIM: the rotation they give lays the BIM's edges no "
+                          "better onto them (clutter, people or as-built changes)")
+            res.ms["rotation"] = 1e3 * (time.perf_counter() - t0)
+            res.ms["rotation_cpu"] = 1e3 * (time.process_time() - c0)
+            res.agreement_after = res.agreement_before
+            return res
         else:
             res.stages["rotation"] = {"accepted": False, "cost_before": cost0, "cost_after": cost1,
                                       "why": f"segment cost would rise {cost0:.3f} -> {cost1:.3f}"}
         res.ms["rotation"] = 1e3 * (time.perf_counter() - t0)
+        res.ms["rotation_cpu"] = 1e3 * (time.process_time() - c0)
         # (2) translation, rotation held: from the edges and, with depth, by ICP; judged by both cues
         if partial is None:
-            T = self._translation(segs, key, T, res, depth, depth_scale)
+            T = self._translation(segs, key, T, res, depth, depth_scale, maps, pe)
         res.T_refined = T
         res.agreement_after = self.measure(key, T, res)
         return res
@@ -243,42 +285,57 @@ class Refiner:
             return None
         return rotvec_to_matrix(axis / s * angle) @ prior
 
-    def _edges(self, maps, T):
-        """Edge alignment from T; when that moved the camera, what it sees changed: align again from T
-        with the edges visible at the first result, and keep whichever costs less with its own visible
-        edges."""
-        pe = self._visible_edges(T)
-        fit = align_edges(maps, self.edge_axes, pe, self.pin, T)
-        if np.linalg.norm(fit.T_wc[:3, 3] - T[:3, 3]) > 0.02:
-            again = align_edges(maps, self.edge_axes, self._visible_edges(fit.T_wc), self.pin, T)
-            if self._edge_cost(maps, again.T_wc)[0] < self._edge_cost(maps, fit.T_wc)[0]:
-                fit = again
-        return fit
-
-    def _visible_edges(self, T):
-        """Feature-edge samples visible at T (the last few poses are remembered: a frame asks again)."""
+    def visible_edges(self, T):
+        """Feature-edge samples visible at T, from one visibility pass (``EdgeModel.visible_edges``); the
+        last few poses are remembered."""
         key = T.tobytes()
         if key not in self._visible:
             if len(self._visible) > 8:
                 self._visible.clear()
-            self._visible[key] = self.edges.view_edges(self.pin, T, step_px=4.0)
+            self._visible[key] = self.edges.visible_edges(self.pin, T, step_px=self.edge_step_px)
         return self._visible[key]
 
-    def _edge_cost(self, maps, T) -> tuple[float, int]:
-        """Edge cost at T with the edges visible from T."""
-        return edge_cost(maps, self.edge_axes, self._visible_edges(T), self.pin, T)
+    def _bim_fit_cost(self, maps, samples, pe, T, top: int = 3) -> float:
+        """How well the BIM explains the keyframe's lines at T's rotation: the least segments -> BIM edges
+        cost (``reverse_cost``, px) over T's translation and the ``top`` best translations of a ±30 cm
+        grid (10 cm, BIM edges -> segments). Measured on walk keyframes: the true rotation scores lower
+        than the rough one where the lines are the BIM's; where they are clutter both score alike."""
+        off, _ = grid_search(maps, self.edge_axes, pe, self.pin, T, 0.3, 0.1, truncate_px=20.0, top=top)
+        best = float("inf")
+        for o in np.vstack([np.zeros(3), off]):
+            C = T.copy()
+            C[:3, 3] += o
+            best = min(best, reverse_cost(samples, self.edge_axes, pe, self.pin, C))
+        return best
 
-    def _translation(self, segs, key, T, res, depth, depth_scale):
+    def _translation(self, segs, key, T, res, depth, depth_scale, maps=None, pe=None):
         """Candidates: the rough translation, the edge fit, the depth fit and the edge fit started from the
-        depth fit. One is kept only when it raises neither residual (edge cost with its own visibility;
-        depth RMS) above the rough translation's and moves the camera by at most
-        ``max_translation_change_m``; among those the lowest sum of both relative residuals wins.
-        Without depth only the edges decide."""
-        t0 = time.perf_counter()
-        maps = line_maps(segs, key.assignment)
+        depth fit. The BIM edges ``pe`` visible at the rough pose (ONE visibility pass per keyframe: rough
+        poses are off by decimetres, which changes little of what is seen) are scored two-way
+        (``two_way_cost``: BIM edges -> segments and segments -> BIM edges). A candidate is kept only when
+        it raises neither residual (two-way edge cost; depth RMS) above the rough translation's, keeps
+        half the matched BIM samples, has no rival fit within ``AMBIGUITY_RATIO`` of its cost elsewhere
+        and moves the camera by at most ``max_translation_change_m``; among those the lowest sum of the
+        relative residuals wins. Without depth only the edges decide."""
+        t0, c0 = time.perf_counter(), time.process_time()
+        maps = line_maps(segs, key.assignment) if maps is None else maps
+        samples = segment_samples(segs, key.assignment)
+        pe = self.visible_edges(T) if pe is None else pe
+
+        memo = {}
+
+        def two_way(C):
+            k = C.tobytes()
+            if k not in memo:
+                memo[k] = two_way_cost(maps, samples, self.edge_axes, pe, self.pin, C)
+            return memo[k]
+
+        def score(C):
+            return two_way(C)[0]
+
         cands = {"rough": T}
         ambiguous = []
-        edge_fit = self._edges(maps, T)
+        edge_fit = align_edges(maps, self.edge_axes, pe, self.pin, T, score=score)
         rival_ratio = edge_fit.rival_cost / max(edge_fit.cost_after, 1e-9)
         if rival_ratio < AMBIGUITY_RATIO:
             ambiguous.append("edges")  # another translation explains the edges almost as well: stairs, tiles
@@ -288,10 +345,11 @@ class Refiner:
             pts = depth_points(depth, self.intr, depth_scale)
             fit = align_depth(self.scene, pts, T)
             cands["depth_icp"] = fit.T_wc
-            cands["depth_icp+edges"] = self._edges(maps, fit.T_wc).T_wc
+            cands["depth_icp+edges"] = align_edges(maps, self.edge_axes, pe, self.pin, fit.T_wc,
+                                                   score=score).T_wc
         scores = {}
         for name, C in cands.items():
-            e, n = self._edge_cost(maps, C)
+            e, n = two_way(C)
             scores[name] = {"edge_cost_px": e, "n_matched": n,
                             "depth_rms_m": depth_rms(self.scene, pts, C) if pts is not None else None}
         base = scores["rough"]
@@ -320,4 +378,5 @@ class Refiner:
                                      "edge_rival_ratio": rival_ratio if np.isfinite(rival_ratio) else None,
                                      "why": f"kept {best} ({why})"}
         res.ms["translation"] = 1e3 * (time.perf_counter() - t0)
+        res.ms["translation_cpu"] = 1e3 * (time.process_time() - c0)
         return cands[best]
