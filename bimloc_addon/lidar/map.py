@@ -33,6 +33,8 @@ class BimMap:
     elements: dict[int, ElementInfo] = field(default_factory=dict)
     mesh: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # vertices, faces, element per face
     source: str = ""
+    storey_elevations: dict = field(default_factory=dict)  # storey name -> elevation m (IFC), when known
+    cache: dict | None = None  # {'path', 'hit'} when read from or written to the model's map cache
     _trees: dict = field(default_factory=dict, repr=False)
 
     def __post_init__(self):
@@ -104,7 +106,8 @@ class BimMap:
 
 
 def map_from_mesh(vertices, faces, face_element, elements: dict[int, ElementInfo] | None = None,
-                  density_pts_m2: float = 100.0, seed: int = 0, source: str = "mesh") -> BimMap:
+                  density_pts_m2: float = 100.0, seed: int = 0, source: str = "mesh",
+                  storey_elevations: dict | None = None) -> BimMap:
     """A map sampled from triangles wound outwards (``bim.sampling``'s systematic area-weighted samples;
     no hidden-face removal: for a model use ``map_from_model``)."""
     from ..bim.sampling import sample_triangles, triangle_normals_areas
@@ -114,7 +117,7 @@ def map_from_mesh(vertices, faces, face_element, elements: dict[int, ElementInfo
                                 np.random.default_rng(seed))
     nrm, el = normals[tri], np.asarray(face_element, dtype=np.int32)[tri]
     mesh = (np.asarray(vertices, np.float64), np.asarray(faces, np.int64), np.asarray(face_element, np.int32))
-    return BimMap(pts, nrm, el, elements or {}, mesh, source)
+    return BimMap(pts, nrm, el, elements or {}, mesh, source, dict(storey_elevations or {}))
 
 
 def from_map_file(bm, source: str = "") -> BimMap:
@@ -126,8 +129,9 @@ def from_map_file(bm, source: str = "") -> BimMap:
     normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-12)
     mesh = (np.asarray(bm.mesh_vertices, np.float64), np.asarray(bm.mesh_faces, np.int64),
             np.asarray(bm.face_element, np.int32))
+    elevations = {str(k): float(v) for k, v in (bm.info or {}).get("storey_elevations", {}).items()}
     return BimMap(np.asarray(bm.points, np.float64), normals, np.asarray(bm.element, np.int32), elements,
-                  mesh, source or bm.source)
+                  mesh, source or bm.source, elevations)
 
 
 def read_map(path) -> BimMap:
@@ -154,9 +158,58 @@ def write_map(path, bim_map: BimMap) -> None:
                                   np.asarray(f, np.int32), fe, source=bim_map.source))
 
 
-def map_from_model(path, density_pts_m2: float = 50.0, storey: str | None = None) -> BimMap:
-    """Triangulate an IFC model and sample it into a map (``bim.sampling.build_map``)."""
+MAP_CACHE_VERSION = 1  # bump when sampling changes what a cached map holds
+
+
+def map_cache_path(path, density_pts_m2: float, storey: str | None = None, cache_dir=None) -> Path:
+    """Where the map of model ``path`` is cached: ``MODEL.ifc.bimloc-cache/map-<key>.ply`` beside the
+    model (``cache_dir`` instead when given, or when the model's folder is not writable: then
+    ``$BIMLOC_CACHE`` or ``~/.cache/bimloc``). The key is the IFC file's SHA-256 and the sampling options."""
+    import hashlib
+    import os
+
+    path = Path(path)
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    opts = f"d{density_pts_m2:g}-s{hashlib.sha256(str(storey).encode()).hexdigest()[:8]}-seed0-v{MAP_CACHE_VERSION}"
+    name = f"map-{h.hexdigest()[:20]}-{opts}.ply"
+    if cache_dir is None:
+        beside = path.parent / f"{path.name}.bimloc-cache"
+        if os.access(beside if beside.is_dir() else path.parent, os.W_OK):
+            return beside / name
+        cache_dir = os.environ.get("BIMLOC_CACHE") or Path.home() / ".cache" / "bimloc"
+    return Path(cache_dir) / name
+
+
+def map_from_model(path, density_pts_m2: float = 50.0, storey: str | None = None, cache: bool = True,
+                   cache_dir=None) -> BimMap:
+    """Triangulate an IFC model and sample it into a map (``bim.sampling.build_map``). With ``cache``
+    the map is built once per model and options and read back on later calls (``map_cache_path``);
+    ``BimMap.cache`` says which file and whether it was read."""
+    from ..bim.mapfile import read_map as read_map_files
+    from ..bim.mapfile import write_map as write_map_files
     from ..bim.model import load_model
     from ..bim.sampling import build_map
 
-    return from_map_file(build_map(load_model(path), storey, density_pts_m2), str(path))
+    if not Path(path).is_file():
+        raise InputError(f"{path}: model file does not exist")
+    cached = map_cache_path(path, density_pts_m2, storey, cache_dir) if cache else None
+    if cached is not None and cached.is_file():
+        try:
+            m = from_map_file(read_map_files(cached), str(path))
+            m.cache = {"path": str(cached), "hit": True}
+            return m
+        except (InputError, OSError, ValueError, KeyError):
+            pass  # a damaged cache entry is rebuilt
+    bm = build_map(load_model(path), storey, density_pts_m2)
+    m = from_map_file(bm, str(path))
+    if cached is not None:
+        try:
+            cached.parent.mkdir(parents=True, exist_ok=True)
+            write_map_files(cached, bm)
+            m.cache = {"path": str(cached), "hit": False}
+        except OSError:
+            pass  # a read-only place: run without the cache
+    return m

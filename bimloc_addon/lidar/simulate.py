@@ -16,12 +16,14 @@ from ..meshes import box_mesh
 from ..render.raycast import MeshScene
 
 VLP16_ELEVATIONS_DEG = np.arange(-15.0, 16.0, 2.0)
+OS64_ELEVATIONS_DEG = np.linspace(-16.6, 16.6, 64)  # an Ouster OS1-64-like pattern (2048 azimuths)
 
 
-def beam_directions(azimuth_step_deg: float = 0.2) -> tuple[np.ndarray, np.ndarray]:
+def beam_directions(azimuth_step_deg: float = 0.2, elevations_deg=VLP16_ELEVATIONS_DEG
+                    ) -> tuple[np.ndarray, np.ndarray]:
     """Unit directions (N, 3) in the sensor frame and each ray's azimuth fraction of the sweep [0, 1)."""
-    az = np.deg2rad(np.arange(0.0, 360.0, azimuth_step_deg))
-    el = np.deg2rad(VLP16_ELEVATIONS_DEG)
+    az = np.deg2rad(np.arange(0.0, 360.0 - 1e-9, azimuth_step_deg))
+    el = np.deg2rad(np.asarray(elevations_deg, dtype=np.float64))
     A, E = np.meshgrid(az, el, indexing="ij")
     d = np.stack([np.cos(E) * np.cos(A), np.cos(E) * np.sin(A), np.sin(E)], axis=-1).reshape(-1, 3)
     return d, np.repeat(np.arange(len(az)) / len(az), len(el))
@@ -29,14 +31,14 @@ def beam_directions(azimuth_step_deg: float = 0.2) -> tuple[np.ndarray, np.ndarr
 
 def simulate_scan(scene: MeshScene, T_ws: np.ndarray, rng: np.random.Generator, range_noise_m: float = 0.03,
                   azimuth_step_deg: float = 0.2, sweep_s: float = 0.1, motion=None,
-                  min_range_m: float = 0.4, max_range_m: float = 100.0):
+                  min_range_m: float = 0.4, max_range_m: float = 100.0, elevations_deg=VLP16_ELEVATIONS_DEG):
     """One sweep at pose ``T_ws`` (sensor-to-world at the sweep's start). Returns (points (N, 3), times (N,) s
     since the sweep's start, face (N,) the triangle each point hit).
 
     Without ``motion`` points are in the sensor frame of ``T_ws``; with ``motion`` = (omega, v) each point
     is in the frame of the pose at its own firing time (as a real spinning sensor reports them).
     """
-    dirs, frac = beam_directions(azimuth_step_deg)
+    dirs, frac = beam_directions(azimuth_step_deg, elevations_deg)
     times = frac * sweep_s
     if motion is None:
         poses_R = np.broadcast_to(T_ws[:3, :3], (len(dirs), 3, 3))

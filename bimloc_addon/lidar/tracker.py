@@ -1,12 +1,22 @@
-"""Tracking a sequence of scans in the BIM map: prediction, deskewing, ICP, loss detection, recovery.
+"""Tracking a sequence of scans in the BIM map: prediction, deskewing, ICP, evidence, recovery.
 
-Per scan: predict the pose (constant velocity, or the relative motion of an odometry/IMU prior),
-subsample the scan (voxel grid, then a random cap), deskew it with the predicted motion when it carries
-per-point times, pick the storey map by the sensor's height, and register it (``icp.register``). A scan
-whose fitness or RMSE fails the thresholds, or that follows a gap in the stream, is a loss: the pose is
-searched around the prediction (a grid of positions and headings scored on a few hundred points, the
-best few refined by ICP), then by global registration (FPFH + RANSAC); the scan is then ``recovered``,
-or ``lost`` and left out of the trajectory.
+Per scan: predict the pose (constant velocity, or the relative motion of an odometry/IMU prior) with its
+covariance (the last pose's, grown by a random-walk noise over the time since), subsample the scan
+(voxel grid, then a random cap), deskew it with the predicted motion when it carries per-point times,
+pick the storey map by the sensor's height, and register it (``icp.register``) with the prediction as a
+prior: directions the geometry does not constrain keep the prediction and its growing uncertainty.
+
+A registration is judged by its evidence, not by whole-scan fitness (real maps lack floors, furniture,
+people): enough scan points matched on BIM surfaces (``min_matched``), a small inlier RMSE, a pose
+consistent with the prediction, and the information the scan gave (the data Hessian's eigenvalues).
+State per scan: ``tracking`` (every direction constrained, position sigma <= ``tracking_sigma_m``),
+``degraded`` (some direction held by the prediction, or the evidence is thin: the pose is the best
+estimate but not vouched for), ``recovered`` (found again by the search after a loss or a gap), ``lost``
+(left out of the trajectory). A loss is searched by 2-D plan correlation (``recovery.plan_search``)
+around the prediction, the best few candidates refined by ICP.
+
+Surfaces the scans keep seeing but the map lacks (floor, ceiling) join the tracker's map as planes
+marked not-in-BIM (``surfaces.SurfaceLearner``); they are reported, never written into the BIM map.
 """
 
 from __future__ import annotations
@@ -19,10 +29,12 @@ import numpy as np
 from ..errors import ConvergenceError
 from ..progress import CancelFn, ProgressFn, check_cancel, no_progress
 from ..transforms import invert, make_pose, matrix_to_rotvec, rotvec_to_matrix
-from .icp import IcpConfig, IcpResult, register
+from .icp import AXES, IcpConfig, IcpResult, evaluate_pose, pose_delta, register
 from .map import BimMap
+from .recovery import PlanField, RecoveryConfig, plan_search
+from .surfaces import SurfaceConfig, SurfaceLearner
 
-TRACKING, RECOVERED, LOST = "tracking", "recovered", "lost"
+TRACKING, DEGRADED, RECOVERED, LOST = "tracking", "degraded", "recovered", "lost"
 
 
 @dataclass
@@ -30,13 +42,28 @@ class TrackerConfig:
     voxel_m: float = 0.3  # subsampling grid
     max_points: int = 1500  # random cap after the grid
     icp: IcpConfig = field(default_factory=IcpConfig)
-    min_fitness: float = 0.6  # below: lost (tracking in the test scenes: 0.9; clutter lowers it)
-    max_rmse_m: float = 0.06  # above: lost
+    min_matched: int = 60  # scan points with an inlier on a BIM surface, at least
+    min_matched_share: float = 0.1  # ... and this share of the used points
+    min_fitness: float = 0.6  # global initialisation only (the first scan has no prediction)
+    max_rmse_m: float = 0.06  # inlier RMSE above: not a registration
     gap_s: float = 0.5  # a larger gap between scans is a loss (the sensor moved unseen)
     max_speed_m_s: float = 2.0  # bounds the recovery search after a gap
-    recovery_step_m: float = 0.5
-    recovery_yaw_step_deg: float = 15.0
     recovery_min_radius_m: float = 1.0
+    recovery_max_radius_m: float = 8.0
+    recovery: RecoveryConfig = field(default_factory=RecoveryConfig)
+    recovery_step_m: float = 0.5  # global initialisation grid
+    recovery_yaw_step_deg: float = 15.0
+    # prediction noise (random walk of the constant-velocity model, per second): a person walking
+    sigma_trans_m_s: float = 0.5  # m / sqrt(s): weak, so that it only decides what the scan leaves open
+    sigma_rot_deg_s: float = 15.0  # deg / sqrt(s)
+    odometry_noise: float = 0.2  # factor on the two above with an odometry prior
+    tracking_sigma_m: float = 0.03  # position sigma (largest axis) above: degraded
+    tracking_sigma_deg: float = 0.5
+    lost_sigma_m: float = 1.0  # above: lost (the prediction has nothing left to say)
+    recovery_share: float = 0.8  # a search result matches this part of the recent tracked scans' share
+    max_innovation: float = 25.0  # Mahalanobis^2 of the registered pose from the prediction above: a jump
+    learn_surfaces: bool = True
+    surfaces: SurfaceConfig = field(default_factory=SurfaceConfig)
     deskew: bool = True
     deskew_iterations: int = 2  # re-deskew with the registered pose's motion, then re-register
     seed: int = 0
@@ -47,7 +74,7 @@ class ScanReport:
     index: int
     timestamp: float
     source: str
-    state: str  # tracking | recovered | lost
+    state: str  # tracking | degraded | recovered | lost
     fitness: float
     rmse_m: float
     time_ms: float
@@ -55,10 +82,18 @@ class ScanReport:
     n_used: int  # after subsampling
     iterations: int
     condition: float
-    degenerate: list[str]
+    degenerate: list[str]  # directions the data left unconstrained (held by the prediction)
     storey: str | None
     gap_s: float | None = None
-    recovery: str | None = None  # how a loss was resolved: 'search' | 'global'
+    recovery: str | None = None  # how a loss was resolved: 'search'
+    n_matched: int = 0  # inliers on BIM surfaces
+    n_not_in_bim: int = 0  # inliers on learned not-in-BIM surfaces
+    constrained_by: dict = field(default_factory=dict)  # {'map': [axes], 'prediction': [axes]}
+    min_eigenvalue: float = 0.0  # smallest eigenvalue of the data Hessian, equivalent points
+    sigma_m: float = 0.0  # position sigma after the update (largest axis)
+    sigma_deg: float = 0.0
+    reason: str = ""  # why not tracking
+    cpu_ms: float = 0.0
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -100,11 +135,18 @@ def scale_motion(D: np.ndarray, a: float) -> np.ndarray:
     return make_pose(rotvec_to_matrix(a * matrix_to_rotvec(D[:3, :3])), a * D[:3, 3])
 
 
+def _sigmas(P: np.ndarray) -> tuple[float, float]:
+    """(largest position sigma m, largest rotation sigma deg) of a 6x6 covariance (rot rad, trans m)."""
+    st = float(np.sqrt(max(np.linalg.eigvalsh(P[3:, 3:])[-1], 0.0)))
+    sr = float(np.degrees(np.sqrt(max(np.linalg.eigvalsh(P[:3, :3])[-1], 0.0))))
+    return st, sr
+
+
 class Tracker:
     """Localize scans one by one; ``step(scan)`` returns the ScanReport and the pose (None when lost)."""
 
     def __init__(self, bim_map: BimMap, T_init: np.ndarray, config: TrackerConfig | None = None,
-                 odometry=None):
+                 odometry=None, sigma_init_m: float = 0.3, sigma_init_deg: float = 3.0):
         self.map = bim_map
         self.cfg = config or TrackerConfig()
         self.odometry = odometry  # Trajectory of relative motion (sensor frame), or None
@@ -112,7 +154,12 @@ class Tracker:
         self.T_init = np.asarray(T_init, dtype=np.float64)
         self.last: tuple[float, np.ndarray] | None = None  # (t, T) of the last localized scan
         self.prev: tuple[float, np.ndarray] | None = None  # the one before
+        self.P = np.diag([np.deg2rad(sigma_init_deg) ** 2] * 3 + [sigma_init_m ** 2] * 3)
         self.index = 0
+        self.fields: dict = {}
+        self.shares: list[float] = []  # BIM-matched share of the last tracked scans
+        self.surfaces = SurfaceLearner(self.cfg.surfaces, dict(bim_map.storey_elevations),
+                                       {})
 
     # --- prediction -----------------------------------------------------------------------------
     def _relative_motion(self, t: float) -> np.ndarray | None:
@@ -136,12 +183,22 @@ class Tracker:
         D = self._relative_motion(t)
         return self.last[1] @ D
 
+    def predicted_covariance(self, t: float) -> np.ndarray:
+        if self.last is None:
+            return self.P.copy()
+        dt = max(t - self.last[0], 1e-3)
+        k = self.cfg.odometry_noise if self.odometry is not None else 1.0
+        q = np.r_[[np.deg2rad(k * self.cfg.sigma_rot_deg_s) ** 2] * 3, [(k * self.cfg.sigma_trans_m_s) ** 2] * 3]
+        return self.P + np.diag(q * dt)
+
     # --- one scan ---------------------------------------------------------------------------------
     def step(self, scan) -> tuple[ScanReport, np.ndarray | None]:
-        t_start = time.perf_counter()
+        t_start, c_start = time.perf_counter(), time.process_time()
         cfg = self.cfg
         gap = None if self.last is None else scan.timestamp - self.last[0]
         T_pred = self.predict(scan.timestamp)
+        P_pred = self.predicted_covariance(scan.timestamp)
+        info_pred = np.linalg.inv(P_pred)
         sel = subsample(scan.points, cfg.voxel_m, cfg.max_points, self.rng)
         raw = pts = scan.points[sel]
         span = float(np.ptp(scan.times)) if scan.times is not None else 0.0
@@ -151,77 +208,130 @@ class Tracker:
             pts = deskew(raw, scan.times[sel], D, span)
         storey = self.map.storey_at(T_pred[2, 3])
         mp, mn, _, tree = self.map.submap(storey)
+        planes = self.surfaces.planes(storey)
         first = self.last is None
-        res = register(pts, T_pred, tree, mp, mn, cfg.icp,
-                       corr_start_m=2.0 * cfg.icp.corr_start_m if first else None)
+        lost_gap = gap is not None and gap > cfg.gap_s
+        res = register(pts, T_pred, tree, mp, mn, cfg.icp, corr_start_m=2.0 * cfg.icp.corr_start_m if first else None,
+                       planes=planes, T_prior=T_pred, prior_info_phys=info_pred)
         for _ in range(cfg.deskew_iterations if skewed else 0):
             # the sweep's motion from the registered pose, not only the prediction (the velocity of
             # two noisy poses alone makes the deskew, and so the next pose, oscillate)
             D = scale_motion(invert(self.last[1]) @ res.T, span / gap)
             pts = deskew(raw, scan.times[sel], D, span)
-            res = register(pts, res.T, tree, mp, mn, cfg.icp, corr_start_m=cfg.icp.corr_end_m)
-        state, how = TRACKING, None
-        lost_gap = gap is not None and gap > cfg.gap_s
-        radius = max(cfg.recovery_min_radius_m, cfg.max_speed_m_s * (gap or 0.0))
+            res = register(pts, res.T, tree, mp, mn, cfg.icp, corr_start_m=cfg.icp.corr_end_m, planes=planes,
+                           T_prior=T_pred, prior_info_phys=info_pred)
+        radius = float(np.clip(cfg.max_speed_m_s * (gap or 0.0), cfg.recovery_min_radius_m,
+                               cfg.recovery_max_radius_m))
         reach = radius + 0.5  # no result may move farther than this from the prediction
-
-        def good(r):
-            return r is not None and self._good(r) and np.linalg.norm(r.T[:3, 3] - T_pred[:3, 3]) <= reach
-
-        if lost_gap or first or not good(res):
-            how = "prediction" if good(res) else None
-            cand = self._search(pts, T_pred, radius, tree, mp, mn)
-            if good(cand) and (not good(res) or cand.fitness > res.fitness + 0.02):
-                res, how = cand, "search"
-            if not good(res):
-                cand = self._global(pts, T_pred, radius, mp, mn, tree)
-                if good(cand):
-                    res, how = cand, "global"
-            if not good(res):
+        why = self._why_not(res, T_pred, reach, pts)
+        jump = not why and not first and not lost_gap and self._innovation(res, T_pred, info_pred) > cfg.max_innovation
+        state, how = TRACKING, None
+        if first and not why and not jump:
+            how = "prediction"
+        if lost_gap or jump or why:
+            cand = self._search(pts, T_pred, radius, storey, tree, mp, mn, planes)
+            cwhy = self._why_not(cand, T_pred, reach, pts, recovery=True)
+            if cand is not None and not cwhy and (why or jump or cand.n_matched > res.n_matched + 0.02 * len(pts)
+                                                  or lost_gap):
+                res, why, how = cand, "", "search"
+                recovered = True
+            else:
+                recovered = False
+            if why:
                 state = LOST
-            elif not first:
+            elif jump and not recovered:
+                state, why = DEGRADED, "the registered pose jumped from the prediction"
+            elif recovered and not first:
                 state = RECOVERED
+        if state == LOST:
+            P_post = P_pred
+        elif how == "search":
+            P_post = np.linalg.inv(res.info_phys + np.diag([1 / np.deg2rad(2.0) ** 2] * 3 + [1 / 0.3 ** 2] * 3))
+        else:
+            P_post = np.linalg.inv(res.info_phys + info_pred)
+        sig_m, sig_deg = _sigmas(P_post)
+        if state == TRACKING:
+            if res.degenerate or sig_m > cfg.tracking_sigma_m or sig_deg > cfg.tracking_sigma_deg:
+                state = DEGRADED
+                why = ("directions held by the prediction: " + ", ".join(res.degenerate)) if res.degenerate \
+                    else f"weak constraint (sigma {sig_m:.3f} m, {sig_deg:.2f} deg)"
+        if state in (DEGRADED, TRACKING) and sig_m > cfg.lost_sigma_m:
+            state, why = LOST, f"position sigma {sig_m:.2f} m: the prediction has nothing left to say"
+        held = list(res.degenerate) if state != LOST else list(AXES)
         report = ScanReport(self.index, scan.timestamp, scan.source, state, res.fitness, res.rmse_m,
                             1e3 * (time.perf_counter() - t_start), len(scan.points), len(pts),
                             res.iterations, res.condition, res.degenerate, storey,
-                            gap_s=gap if lost_gap else None, recovery=how)
+                            gap_s=gap if lost_gap else None, recovery=how, n_matched=res.n_matched,
+                            n_not_in_bim=res.n_plane,
+                            constrained_by={"map": [a for a in AXES if a not in held], "prediction": held},
+                            min_eigenvalue=float(res.eigenvalues[0]) if res.eigenvalues is not None else 0.0,
+                            sigma_m=sig_m, sigma_deg=sig_deg, reason=why or "")
         self.index += 1
         if state == LOST:
+            self.P = P_pred
+            report.cpu_ms = 1e3 * (time.process_time() - c_start)
             return report, None
-        if self.last is not None and not lost_gap:
+        if sig_m <= 0.05 and cfg.learn_surfaces and res.unmatched is not None and len(res.unmatched):
+            if storey not in self.surfaces.footprints:
+                self.surfaces.footprints[storey] = (*mp[:, :2].min(axis=0), *mp[:, :2].max(axis=0))
+            pw = pts[res.unmatched] @ res.T[:3, :3].T + res.T[:3, 3]
+            self.surfaces.observe(report.index, storey, pw, res.T[:3, 3], len(pts))
+        if state == TRACKING:
+            self.shares = (self.shares + [res.n_matched / max(len(pts), 1)])[-20:]
+        if self.last is not None and not lost_gap and how != "search":
             self.prev = self.last
         else:
             self.prev = None
         self.last = (scan.timestamp, res.T)
+        self.P = P_post
+        report.time_ms = 1e3 * (time.perf_counter() - t_start)
+        report.cpu_ms = 1e3 * (time.process_time() - c_start)
         return report, res.T
 
-    def _good(self, res: IcpResult) -> bool:
-        return res.fitness >= self.cfg.min_fitness and res.rmse_m <= self.cfg.max_rmse_m
+    def _why_not(self, res: IcpResult | None, T_pred, reach, pts, recovery: bool = False) -> str:
+        """Why a registration is not evidence for its pose ('' when it is). A search result must match
+        ``recovery_share`` of the share of BIM matches that recent tracked scans had (a look-alike room
+        next door matches some walls, not as many as the right pose)."""
+        cfg = self.cfg
+        if res is None:
+            return "no candidate"
+        need = max(cfg.min_matched, cfg.min_matched_share * len(pts))
+        if recovery and self.shares:
+            need = max(need, cfg.recovery_share * float(np.median(self.shares)) * len(pts))
+        if res.n_matched < need:
+            return f"{res.n_matched} points matched on BIM surfaces (< {need:.0f})"
+        if res.rmse_m > cfg.max_rmse_m:
+            return f"inlier RMSE {res.rmse_m:.3f} m (> {cfg.max_rmse_m})"
+        if np.linalg.norm(res.T[:3, 3] - T_pred[:3, 3]) > reach:
+            return f"registered {np.linalg.norm(res.T[:3, 3] - T_pred[:3, 3]):.2f} m from the prediction"
+        return ""
+
+    def _innovation(self, res: IcpResult, T_pred, info_pred) -> float:
+        d = pose_delta(res.T, T_pred, 1.0)
+        if np.linalg.norm(d[3:]) < 0.1 and np.linalg.norm(d[:3]) < np.deg2rad(3.0):
+            return 0.0
+        return float(d @ info_pred @ d)
 
     # --- recovery ---------------------------------------------------------------------------------
-    def _search(self, pts, T_pred, radius, tree, mp, mn):
-        """Positions within ``radius`` (horizontal grid) and headings about the prediction."""
-        step = self.cfg.recovery_step_m
-        k = int(np.ceil(radius / step))
-        offs = np.array([(i * step, j * step, 0.0) for i in range(-k, k + 1) for j in range(-k, k + 1)
-                         if (i * i + j * j) * step * step <= radius * radius + 1e-9])
-        yaws = np.deg2rad(np.arange(0.0, 360.0, self.cfg.recovery_yaw_step_deg))
-        return search_poses(pts, T_pred[:3, 3] + offs, T_pred[:3, :3], yaws, tree, mp, mn, self.cfg,
-                            self.rng, prefer=T_pred[:3, 3])
+    def _field(self, storey, z: float, mp, mn) -> PlanField:
+        key = (storey, round(z / 0.25))
+        if key not in self.fields:
+            rc = self.cfg.recovery
+            zc = key[1] * 0.25
+            self.fields[key] = PlanField(mp, mn, zc - rc.band_below_m, zc + rc.band_above_m, rc)
+        return self.fields[key]
 
-    def _global(self, pts, T_pred, radius, mp, mn, tree):
-        """FPFH + RANSAC against the map within ``radius`` + 15 m of the prediction, refined by ICP (the
-        caller keeps it only near the prediction: a building repeats itself, and a far-away match is more
-        likely a look-alike room than the sensor's position)."""
-        from ..align import global_registration
-
-        near = np.linalg.norm(mp[:, :2] - T_pred[:2, 3], axis=1) < radius + 15.0
-        try:
-            g = global_registration(pts, mp[near], voxel_m=max(self.cfg.voxel_m, 0.2),
-                                    target_normals=mn[near], seed=self.cfg.seed, max_iterations=20_000)
-        except ConvergenceError:
-            return None
-        return register(pts, g.matrix, tree, mp, mn, self.cfg.icp, corr_start_m=0.5)
+    def _search(self, pts, T_pred, radius, storey, tree, mp, mn, planes):
+        """Plan correlation within ``radius`` of the prediction, the best candidates refined by ICP; the
+        refined candidate with the most BIM matches (None when there is none)."""
+        field_ = self._field(storey, T_pred[2, 3], mp, mn)
+        cands = plan_search(pts, T_pred, radius, field_, self.cfg.recovery, self.rng)
+        best = None
+        for _, T in cands:
+            res = register(pts, T, tree, mp, mn, self.cfg.icp, corr_start_m=0.5, planes=planes)
+            if best is None or res.n_matched > best.n_matched:
+                best = res
+        return best
 
 
 def search_poses(pts, positions, R_base, yaws, tree, mp, mn, cfg: TrackerConfig, rng, prefer=None,

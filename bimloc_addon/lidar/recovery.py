@@ -1,0 +1,134 @@
+"""Re-localization of a lost scan by 2-D plan correlation: a coarse-to-fine search over a distance field.
+
+The map's vertical faces in the sensor's height band (walls, columns, furniture sides) are rasterised
+into a plan image (``cell_m`` cells, BIM frame x/y) and turned into a truncated distance field (metres to
+the nearest face, ``cv2.distanceTransform``). The scan's points in the same band, levelled with the
+predicted roll and pitch, are scored at every (position, heading) of a coarse grid by their mean squared
+(truncated) distance; the best coarse cells are searched again on finer steps, and the best few
+distinct poses are refined by ICP. Cost: a few million table look-ups, tens of milliseconds, whatever
+the map's size (the field is built once per storey and height band and cached).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..transforms import make_pose, matrix_to_rotvec, rotvec_to_matrix
+
+
+@dataclass
+class RecoveryConfig:
+    cell_m: float = 0.1  # plan raster
+    band_below_m: float = 0.9  # sensor-relative height band of the slice
+    band_above_m: float = 0.6
+    trunc_m: float = 0.3  # distances are truncated here
+    coarse_step_m: float = 0.4
+    coarse_yaw_deg: float = 6.0
+    n_points: int = 250  # scan points scored
+    n_coarse: int = 24  # coarse candidates refined on the fine grid
+    n_icp: int = 3  # distinct fine candidates refined by ICP
+
+
+class PlanField:
+    """Truncated distance field (m) of the map's vertical faces in a height band, over the map's footprint."""
+
+    def __init__(self, points: np.ndarray, normals: np.ndarray, z_lo: float, z_hi: float, cfg: RecoveryConfig):
+        import cv2
+
+        sel = (np.abs(normals[:, 2]) < 0.5) & (points[:, 2] >= z_lo) & (points[:, 2] <= z_hi)
+        xy = points[sel, :2] if sel.sum() >= 10 else points[:, :2]
+        self.cell = cfg.cell_m
+        self.origin = xy.min(axis=0) - 2.0
+        size = np.ceil((xy.max(axis=0) + 2.0 - self.origin) / self.cell).astype(int) + 1
+        occ = np.full((size[1], size[0]), 255, dtype=np.uint8)
+        ij = np.floor((xy - self.origin) / self.cell).astype(int)
+        occ[ij[:, 1], ij[:, 0]] = 0
+        dist = cv2.distanceTransform(occ, cv2.DIST_L2, 5) * self.cell
+        self.field = np.minimum(dist, cfg.trunc_m).astype(np.float32)
+        self.trunc = cfg.trunc_m
+
+    def lookup(self, xy: np.ndarray) -> np.ndarray:
+        """Truncated distances at world xy (..., 2); outside the raster: the truncation distance."""
+        ij = np.floor((xy - self.origin) / self.cell).astype(np.int64)
+        h, w = self.field.shape
+        ok = (ij[..., 0] >= 0) & (ij[..., 0] < w) & (ij[..., 1] >= 0) & (ij[..., 1] < h)
+        out = np.full(ij.shape[:-1], self.trunc, dtype=np.float32)
+        out[ok] = self.field[ij[..., 1][ok], ij[..., 0][ok]]
+        return out
+
+
+def level_rotation(R: np.ndarray) -> tuple[np.ndarray, float]:
+    """(the rotation without its heading, the heading in rad) of a sensor-to-world rotation."""
+    x = R[:, 0]
+    yaw = float(np.arctan2(x[1], x[0]))
+    return rotvec_to_matrix([0.0, 0.0, -yaw]) @ R, yaw
+
+
+def _score(field: PlanField, xy_local: np.ndarray, positions: np.ndarray, yaws: np.ndarray) -> np.ndarray:
+    """Mean squared truncated distance (m^2), (len(yaws), len(positions))."""
+    out = np.empty((len(yaws), len(positions)), dtype=np.float32)
+    for k, a in enumerate(yaws):
+        c, s = np.cos(a), np.sin(a)
+        rot = xy_local @ np.array([[c, s], [-s, c]])
+        d = field.lookup(positions[:, None, :] + rot[None, :, :])
+        out[k] = np.mean(d * d, axis=1)
+    return out
+
+
+def plan_search(pts: np.ndarray, T_pred: np.ndarray, radius_m: float, field: PlanField, cfg: RecoveryConfig,
+                rng: np.random.Generator, yaw_range_deg: float = 180.0) -> list[tuple[float, np.ndarray]]:
+    """Candidate poses (score m^2, 4x4) for sensor-frame points ``pts`` within ``radius_m`` of the
+    predicted position and ``yaw_range_deg`` of its heading, best first (at most ``cfg.n_icp``)."""
+    R_level, yaw0 = level_rotation(T_pred[:3, :3])
+    lev = pts @ R_level.T  # levelled sensor frame, heading 0
+    band = (lev[:, 2] > -cfg.band_below_m) & (lev[:, 2] < cfg.band_above_m)
+    xy = lev[band, :2]
+    if len(xy) < 20:
+        return []
+    if len(xy) > cfg.n_points:
+        xy = xy[rng.choice(len(xy), cfg.n_points, replace=False)]
+    c0 = T_pred[:2, 3]
+    step = cfg.coarse_step_m
+    k = int(np.ceil(radius_m / step))
+    g = np.arange(-k, k + 1) * step
+    gx, gy = np.meshgrid(g, g)
+    offs = np.column_stack([gx.ravel(), gy.ravel()])
+    offs = offs[np.linalg.norm(offs, axis=1) <= radius_m + 1e-9]
+    positions = c0 + offs
+    yr = np.deg2rad(min(yaw_range_deg, 180.0))
+    dyaw = np.deg2rad(cfg.coarse_yaw_deg)
+    yaws = yaw0 + (np.arange(-np.pi, np.pi, dyaw) if yr >= np.pi else np.arange(-yr, yr + 1e-9, dyaw))
+    coarse = _score(field, xy, positions, yaws)
+    flat = np.argsort(coarse, axis=None)[: cfg.n_coarse]
+    fine = []
+    for f in flat:
+        ky, kp = np.unravel_index(f, coarse.shape)
+        p, a = positions[kp], yaws[ky]
+        for st, ya in ((0.5 * step, 0.5 * dyaw), (0.25 * step, 0.25 * dyaw), (0.1 * step, 0.1 * dyaw)):
+            loc = p + np.array([(i * st, j * st) for i in (-1, 0, 1) for j in (-1, 0, 1)])
+            ang = a + np.array([-ya, 0.0, ya])
+            s = _score(field, xy, loc, ang)
+            i_a, i_p = np.unravel_index(np.argmin(s), s.shape)
+            p, a, best = loc[i_p], ang[i_a], float(s[i_a, i_p])
+        fine.append((best, p, a))
+    fine.sort(key=lambda c: c[0])
+    out: list[tuple[float, np.ndarray]] = []
+    for best, p, a in fine:  # distinct: 0.3 m or 5 deg apart
+        if any(np.linalg.norm(p - q[:2, 3]) < 0.3 and abs(_wrap(a - np.arctan2(q[1, 0], q[0, 0]))) < 0.09
+               for _, q in out):
+            continue
+        R = rotvec_to_matrix([0.0, 0.0, a]) @ R_level
+        out.append((best, make_pose(R, [p[0], p[1], T_pred[2, 3]])))
+        if len(out) >= cfg.n_icp:
+            break
+    return out
+
+
+def _wrap(a: float) -> float:
+    return float((a + np.pi) % (2 * np.pi) - np.pi)
+
+
+def heading_error_rad(R_a: np.ndarray, R_b: np.ndarray) -> float:
+    return float(np.linalg.norm(matrix_to_rotvec(R_a @ R_b.T)))
