@@ -67,13 +67,14 @@ def run_bimloc(bim_map, scans, T0):
     from bimloc_addon.lidar.tracker import Tracker
 
     tracker = Tracker(bim_map, T0)
-    poses, times = [], []
+    poses, times, cpu = [], [], []
     for scan in scans:
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         _, T = tracker.step(scan)
         times.append(time.perf_counter() - t)
+        cpu.append(time.process_time() - c)
         poses.append(T if T is not None else (poses[-1] if poses else T0))
-    return np.array(poses), np.array(times[1:])  # the first scan includes the initial search
+    return np.array(poses), np.array(times[1:]), np.array(cpu[1:])  # the first scan includes the initial search
 
 
 def run_open3d(bim_map, scans, T0):
@@ -82,32 +83,34 @@ def run_open3d(bim_map, scans, T0):
     reg = o3d.pipelines.registration
     target = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(bim_map.points))
     target.normals = o3d.utility.Vector3dVector(bim_map.normals)
-    poses, times = [T0], []
+    poses, times, cpu = [T0], [], []
     for scan in scans:
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         src = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(scan.points)).voxel_down_sample(0.25)
         res = reg.registration_icp(src, target, 0.5, _predict(poses),
                                    reg.TransformationEstimationPointToPlane(),
                                    reg.ICPConvergenceCriteria(1e-6, 1e-6, 30))
         times.append(time.perf_counter() - t)
+        cpu.append(time.process_time() - c)
         poses.append(np.asarray(res.transformation).copy())
-    return np.array(poses[1:]), np.array(times[1:])
+    return np.array(poses[1:]), np.array(times[1:]), np.array(cpu[1:])
 
 
 def run_small_gicp(bim_map, scans, T0, kind):
     import small_gicp
 
     target, tree = small_gicp.preprocess_points(bim_map.points, downsampling_resolution=0.1, num_threads=1)
-    poses, times = [T0], []
+    poses, times, cpu = [T0], [], []
     for scan in scans:
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         source, _ = small_gicp.preprocess_points(scan.points, downsampling_resolution=0.25, num_threads=1)
         res = small_gicp.align(target, source, tree, init_T_target_source=_predict(poses),
                                registration_type=kind, max_correspondence_distance=0.5, num_threads=1,
                                max_iterations=30)
         times.append(time.perf_counter() - t)
+        cpu.append(time.process_time() - c)
         poses.append(np.asarray(res.T_target_source).copy())
-    return np.array(poses[1:]), np.array(times[1:])
+    return np.array(poses[1:]), np.array(times[1:]), np.array(cpu[1:])
 
 
 def run_kiss_icp(scans, T0):
@@ -121,13 +124,14 @@ def run_kiss_icp(scans, T0):
     cfg.registration.max_num_threads = 1
     cfg.mapping.voxel_size = 100.0 / 100.0  # KISS-ICP's default rule: max_range / 100
     odom = KissICP(cfg)
-    poses, times = [], []
+    poses, times, cpu = [], [], []
     for scan in scans:
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         odom.register_frame(scan.points, np.zeros(len(scan.points)))
         times.append(time.perf_counter() - t)
+        cpu.append(time.process_time() - c)
         poses.append(T0 @ np.asarray(odom.last_pose).copy())
-    return np.array(poses), np.array(times[1:])
+    return np.array(poses), np.array(times[1:]), np.array(cpu[1:])
 
 
 def _accuracy(ts, gt, poses, deviation_xy=None, near_m: float = 2.0):
@@ -187,7 +191,7 @@ def main():
         base = None
         for name, fn in methods.items():
             print(f"  {seq_name}: {name} ...", flush=True)
-            poses, times = fn()
+            poses, times = fn()[:2]
             acc = _accuracy(ts, gt, poses, deviation_xy)
             ms = 1e3 * float(np.median(times))
             base = base or ms

@@ -11,6 +11,9 @@ def add_arguments(p):
     src.add_argument("--map", help="MAP.ply from bim-map (with MAP.elements.json / MAP.mesh.ply beside it)")
     src.add_argument("--model", help="MODEL.ifc (sampled into a map here)")
     p.add_argument("--density", type=float, default=50.0, help="map points per m² for --model (default 50)")
+    p.add_argument("--no-map-cache", action="store_true",
+                   help="build the --model map afresh (default: built once per IFC and options, cached "
+                        "beside the model in MODEL.ifc.bimloc-cache/)")
     scans = p.add_mutually_exclusive_group(required=True)
     scans.add_argument("--scans", help="folder of .pcd/.ply/.bin scans (scans.txt, timestamp names, --rate)")
     scans.add_argument("--bag", help="ROS1 .bag file or ROS2 bag folder")
@@ -38,7 +41,7 @@ def run(args) -> int:
     from .pipeline import deviations_json, load_map, localize, open_sequence
     from .tracker import TrackerConfig
 
-    bim_map = load_map(args.map, args.model, args.density)
+    bim_map = load_map(args.map, args.model, args.density, cache=not args.no_map_cache)
     scans, total = open_sequence(args.scans, args.bag, args.topic, args.rate)
     cfg = TrackerConfig(voxel_m=args.voxel, max_points=args.max_points, deskew=not args.no_deskew,
                         icp=IcpConfig())
@@ -58,5 +61,6 @@ def run(args) -> int:
     print(json.dumps({**result.summary(),
                       "deviating_elements": [{"guid": e["guid"], "name": e["name"], "offset_m": e["offset_m"]}
                                              for e in (result.deviations or {}).get("elements", [])],
-                      "not_in_bim_clusters": len((result.deviations or {}).get("not_in_bim", []))}))
+                      "not_in_bim_clusters": len((result.deviations or {}).get("not_in_bim", [])),
+                      "not_in_bim_surfaces": [f"{s['kind']} at {s['z_m']:.2f} m" for s in result.surfaces]}))
     return 0

@@ -114,9 +114,11 @@ class DeviationCollector:
         self._near_elements.append(el[~far][first])
         self.n_scans += 1
 
-    def result(self) -> dict:
+    def result(self, surfaces=()) -> dict:
         """{'elements': [...], 'not_in_bim': [...], 'points': (N, 3), 'labels': (N,)} where labels index
-        first the elements, then the clutter clusters (-1: far but in no cluster)."""
+        first the elements, then the clutter clusters (-1: far but in no cluster). Far points on
+        ``surfaces`` (the tracker's learned not-in-BIM floor/ceiling, ``surfaces.LearnedSurface``) are
+        that surface's, reported by it, not clusters."""
         cfg = self.config
         empty = {"elements": [], "not_in_bim": [], "points": np.zeros((0, 3)), "labels": np.zeros(0, int),
                  "n_scans": self.n_scans, "far_m": cfg.far_m}
@@ -125,6 +127,12 @@ class DeviationCollector:
         keys = np.concatenate(self._far_keys)
         scans = np.concatenate(self._far_scans)
         pts = np.vstack(self._far_points)
+        on_surface = np.zeros(len(pts), dtype=bool)
+        for s in surfaces:
+            on_surface |= np.abs(pts[:, 2] - s.z_m) < cfg.far_m
+        keys, scans, pts = keys[~on_surface], scans[~on_surface], pts[~on_surface]
+        if not len(pts):
+            return empty
         uniq, inv = np.unique(keys, return_inverse=True)
         inv = inv.reshape(-1)
         n_vox = len(uniq)

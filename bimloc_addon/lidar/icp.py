@@ -171,8 +171,11 @@ def register(points_s: np.ndarray, T0: np.ndarray, tree, map_points: np.ndarray,
         T_new[:3, :3] = rotvec_to_matrix(rot) @ R
         T_new[:3, 3] = t + step[3:]
         T = T_new
-        radius = max(cfg.corr_end_m, radius * cfg.shrink)
-        c = max(cfg.tukey_end_m, c * cfg.shrink)
+        if np.linalg.norm(step[3:]) < 0.5 * c and np.linalg.norm(rot) * scale < 0.5 * c:
+            # narrow the kernel only once the pose has come within it: a start 0.2 m off along a
+            # corridor would otherwise lose the constraining points to the kernel before reaching them
+            radius = max(cfg.corr_end_m, radius * cfg.shrink)
+            c = max(cfg.tukey_end_m, c * cfg.shrink)
         if (np.linalg.norm(step[3:]) < cfg.converged_m and np.linalg.norm(rot) * 10.0 < cfg.converged_m
                 and radius <= cfg.corr_end_m and c <= cfg.tukey_end_m):
             break

@@ -15,7 +15,7 @@ from ..transforms import apply
 from .deviations import DeviationCollector, DeviationConfig
 from .map import BimMap, map_from_model, read_map
 from .scans import Scan, open_scans
-from .tracker import LOST, RECOVERED, TrackerConfig, initial_pose_global, track
+from .tracker import DEGRADED, LOST, RECOVERED, TRACKING, TrackerConfig, initial_pose_global, track
 
 
 @dataclass
@@ -25,15 +25,39 @@ class LocalizationResult:
     deviations: dict | None
     init_method: str
     preview: dict = field(default_factory=dict)  # scan index -> world points (subsampled), for display
+    surfaces: list = field(default_factory=list)  # learned not-in-BIM surfaces (dicts)
+    map_cache: dict | None = None
 
     def summary(self) -> dict:
         times = [r.time_ms for r in self.reports]
         return {"n_scans": len(self.reports), "n_localized": len(self.trajectory),
+                "n_tracking": sum(r.state == TRACKING for r in self.reports),
+                "n_degraded": sum(r.state == DEGRADED for r in self.reports),
                 "n_lost": sum(r.state == LOST for r in self.reports),
                 "n_recovered": sum(r.state == RECOVERED for r in self.reports),
                 "median_time_ms": float(np.median(times)) if times else None,
+                "median_cpu_ms": float(np.median([r.cpu_ms for r in self.reports])) if times else None,
                 "median_fitness": float(np.median([r.fitness for r in self.reports])) if times else None,
-                "init": self.init_method}
+                "init": self.init_method, "map_cache": self.map_cache}
+
+    def constraints(self) -> list[dict]:
+        """Runs of consecutive scans constrained the same way: which directions came from the map and
+        which from the prediction (``constrained_by``), with the state and the largest sigma."""
+        out = []
+        for r in self.reports:
+            held = r.constrained_by.get("prediction", [])
+            key = (r.state, tuple(held))
+            if out and out[-1]["_key"] == key and out[-1]["to_scan"] == r.index - 1:
+                cur = out[-1]
+                cur["to_scan"] = r.index
+                cur["max_sigma_m"] = max(cur["max_sigma_m"], r.sigma_m)
+            else:
+                out.append({"_key": key, "from_scan": r.index, "to_scan": r.index, "state": r.state,
+                            "from_map": r.constrained_by.get("map", []), "from_prediction": list(held),
+                            "max_sigma_m": r.sigma_m})
+        for c in out:
+            del c["_key"]
+        return out
 
     def losses(self) -> list[dict]:
         """Episodes where tracking was lost (a gap in the stream or failed scans) and how each ended."""
@@ -54,7 +78,8 @@ class LocalizationResult:
         return out
 
     def report(self) -> dict:
-        return {"summary": self.summary(), "losses": self.losses(),
+        return {"summary": self.summary(), "losses": self.losses(), "constraints": self.constraints(),
+                "not_in_bim_surfaces": self.surfaces,
                 "scans": [r.to_dict() for r in self.reports],
                 "deviations": None if self.deviations is None else deviations_json(self.deviations)}
 
@@ -63,10 +88,11 @@ def deviations_json(dev: dict) -> dict:
     return {k: v for k, v in dev.items() if k not in ("points", "labels")}
 
 
-def load_map(map_path=None, model_path=None, density_pts_m2: float = 50.0) -> BimMap:
+def load_map(map_path=None, model_path=None, density_pts_m2: float = 50.0, cache: bool = True) -> BimMap:
     if (map_path is None) == (model_path is None):
         raise InputError("give exactly one of --map MAP.ply or --model MODEL.ifc")
-    return read_map(map_path) if map_path is not None else map_from_model(model_path, density_pts_m2)
+    return read_map(map_path) if map_path is not None else map_from_model(model_path, density_pts_m2,
+                                                                           cache=cache)
 
 
 def initial_pose(first: Scan, bim_map: BimMap, init_path=None, pairs_path=None, global_init: bool = False,
@@ -119,13 +145,17 @@ def localize(bim_map: BimMap, scans, init_path=None, pairs_path=None, global_ini
         yield first
         yield from it
 
-    reports, stamps, poses = track(bim_map, chained(), T0, config, odometry, on_scan, progress, cancelled,
-                                   total)
+    reports, stamps, poses, tracker = track(bim_map, chained(), T0, config, odometry, on_scan, progress,
+                                            cancelled, total, return_tracker=True)
     if not len(stamps):
         raise ConvergenceError(f"no scan could be localized (first scan {first.source}, "
-                               f"fitness {reports[0].fitness:.2f}); check the initial pose")
-    dev = collector.result() if collector is not None else None
-    return LocalizationResult(Trajectory(stamps, poses), reports, dev, how, preview)
+                               f"{reports[0].n_matched} BIM matches: {reports[0].reason}); check the initial pose")
+    surfaces = tracker.surfaces.surfaces
+    dev = collector.result(surfaces) if collector is not None else None
+    if dev is not None:
+        dev["not_in_bim_surfaces"] = [s.to_dict() for s in surfaces]
+    return LocalizationResult(Trajectory(stamps, poses), reports, dev, how, preview,
+                              [s.to_dict() for s in surfaces], bim_map.cache)
 
 
 def open_sequence(scans_dir=None, bag=None, topic=None, rate_hz=None):

@@ -29,6 +29,8 @@ class RecoveryConfig:
     n_points: int = 250  # scan points scored
     n_coarse: int = 24  # coarse candidates refined on the fine grid
     n_icp: int = 3  # distinct fine candidates refined by ICP
+    max_range_m: float = 15.0  # scan points farther than this are not scored
+    pad_m: float = 25.0  # the field extends this far beyond the map (max range + search radius)
 
 
 class PlanField:
@@ -40,23 +42,22 @@ class PlanField:
         sel = (np.abs(normals[:, 2]) < 0.5) & (points[:, 2] >= z_lo) & (points[:, 2] <= z_hi)
         xy = points[sel, :2] if sel.sum() >= 10 else points[:, :2]
         self.cell = cfg.cell_m
-        self.origin = xy.min(axis=0) - 2.0
-        size = np.ceil((xy.max(axis=0) + 2.0 - self.origin) / self.cell).astype(int) + 1
+        self.origin = xy.min(axis=0) - cfg.pad_m
+        size = np.ceil((xy.max(axis=0) + cfg.pad_m - self.origin) / self.cell).astype(int) + 1
         occ = np.full((size[1], size[0]), 255, dtype=np.uint8)
         ij = np.floor((xy - self.origin) / self.cell).astype(int)
         occ[ij[:, 1], ij[:, 0]] = 0
         dist = cv2.distanceTransform(occ, cv2.DIST_L2, 5) * self.cell
         self.field = np.minimum(dist, cfg.trunc_m).astype(np.float32)
         self.trunc = cfg.trunc_m
+        self.flat = self.field.ravel()
+        self.width = self.field.shape[1]
 
-    def lookup(self, xy: np.ndarray) -> np.ndarray:
-        """Truncated distances at world xy (..., 2); outside the raster: the truncation distance."""
+    def cells(self, xy: np.ndarray) -> np.ndarray:
+        """Integer cell coordinates (..., 2) of world xy, clipped to the field."""
         ij = np.floor((xy - self.origin) / self.cell).astype(np.int64)
         h, w = self.field.shape
-        ok = (ij[..., 0] >= 0) & (ij[..., 0] < w) & (ij[..., 1] >= 0) & (ij[..., 1] < h)
-        out = np.full(ij.shape[:-1], self.trunc, dtype=np.float32)
-        out[ok] = self.field[ij[..., 1][ok], ij[..., 0][ok]]
-        return out
+        return np.clip(ij, 0, [w - 1, h - 1])
 
 
 def level_rotation(R: np.ndarray) -> tuple[np.ndarray, float]:
@@ -67,13 +68,18 @@ def level_rotation(R: np.ndarray) -> tuple[np.ndarray, float]:
 
 
 def _score(field: PlanField, xy_local: np.ndarray, positions: np.ndarray, yaws: np.ndarray) -> np.ndarray:
-    """Mean squared truncated distance (m^2), (len(yaws), len(positions))."""
+    """Mean squared truncated distance (m^2), (len(yaws), len(positions)): one gather per candidate point
+    (positions rounded to cells; the scan's points within ``max_range_m`` and the field padded by
+    ``pad_m``, so no index leaves the field)."""
+    pos = field.cells(positions)
+    base = pos[:, 1] * field.width + pos[:, 0]
     out = np.empty((len(yaws), len(positions)), dtype=np.float32)
     for k, a in enumerate(yaws):
         c, s = np.cos(a), np.sin(a)
-        rot = xy_local @ np.array([[c, s], [-s, c]])
-        d = field.lookup(positions[:, None, :] + rot[None, :, :])
-        out[k] = np.mean(d * d, axis=1)
+        rot = np.rint((xy_local @ np.array([[c, s], [-s, c]])) / field.cell).astype(np.int64)
+        off = rot[:, 1] * field.width + rot[:, 0]
+        d = field.flat[base[:, None] + off[None, :]]
+        out[k] = np.einsum("ij,ij->i", d, d) / len(off)
     return out
 
 
@@ -83,7 +89,8 @@ def plan_search(pts: np.ndarray, T_pred: np.ndarray, radius_m: float, field: Pla
     predicted position and ``yaw_range_deg`` of its heading, best first (at most ``cfg.n_icp``)."""
     R_level, yaw0 = level_rotation(T_pred[:3, :3])
     lev = pts @ R_level.T  # levelled sensor frame, heading 0
-    band = (lev[:, 2] > -cfg.band_below_m) & (lev[:, 2] < cfg.band_above_m)
+    band = ((lev[:, 2] > -cfg.band_below_m) & (lev[:, 2] < cfg.band_above_m)
+            & (np.linalg.norm(lev[:, :2], axis=1) < cfg.max_range_m))
     xy = lev[band, :2]
     if len(xy) < 20:
         return []
@@ -106,7 +113,7 @@ def plan_search(pts: np.ndarray, T_pred: np.ndarray, radius_m: float, field: Pla
     for f in flat:
         ky, kp = np.unravel_index(f, coarse.shape)
         p, a = positions[kp], yaws[ky]
-        for st, ya in ((0.5 * step, 0.5 * dyaw), (0.25 * step, 0.25 * dyaw), (0.1 * step, 0.1 * dyaw)):
+        for st, ya in ((0.5 * step, 0.5 * dyaw), (0.25 * step, 0.25 * dyaw)):  # the field's cell is the floor
             loc = p + np.array([(i * st, j * st) for i in (-1, 0, 1) for j in (-1, 0, 1)])
             ang = a + np.array([-ya, 0.0, ya])
             s = _score(field, xy, loc, ang)

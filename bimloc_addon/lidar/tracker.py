@@ -22,7 +22,7 @@ marked not-in-BIM (``surfaces.SurfaceLearner``); they are reported, never writte
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
@@ -58,7 +58,7 @@ class TrackerConfig:
     sigma_rot_deg_s: float = 15.0  # deg / sqrt(s)
     odometry_noise: float = 0.2  # factor on the two above with an odometry prior
     tracking_sigma_m: float = 0.03  # position sigma (largest axis) above: degraded
-    tracking_sigma_deg: float = 0.5
+    tracking_sigma_deg: float = 1.0
     lost_sigma_m: float = 1.0  # above: lost (the prediction has nothing left to say)
     recovery_share: float = 0.8  # a search result matches this part of the recent tracked scans' share
     max_innovation: float = 25.0  # Mahalanobis^2 of the registered pose from the prediction above: a jump
@@ -140,6 +140,18 @@ def _sigmas(P: np.ndarray) -> tuple[float, float]:
     st = float(np.sqrt(max(np.linalg.eigvalsh(P[3:, 3:])[-1], 0.0)))
     sr = float(np.degrees(np.sqrt(max(np.linalg.eigvalsh(P[:3, :3])[-1], 0.0))))
     return st, sr
+
+
+def held_by_prediction(res: IcpResult, info_pred: np.ndarray) -> list[str]:
+    """Directions (named by the world axis nearest each eigenvector of the scan's information) along
+    which the scan told less than the prediction already knew: there the pose is the prediction's."""
+    if res.info is None:
+        return list(AXES)
+    S_inv = np.diag([1 / res.scale] * 3 + [1.0] * 3)
+    prior = S_inv @ info_pred @ S_inv  # the 6-vector coordinates of the data information
+    evals, evecs = np.linalg.eigh(res.info)
+    held = [AXES[int(np.argmax(np.abs(u)))] for lam, u in zip(evals, evecs.T, strict=True) if lam < u @ prior @ u]
+    return sorted(set(held), key=AXES.index)
 
 
 class Tracker:
@@ -229,7 +241,11 @@ class Tracker:
         if first and not why and not jump:
             how = "prediction"
         if lost_gap or jump or why:
-            cand = self._search(pts, T_pred, radius, storey, tree, mp, mn, planes)
+            T_seed = T_pred.copy()
+            if self.last is not None:  # the height of the last pose: a gait's vertical velocity extrapolates badly
+                T_seed[2, 3] = self.last[1][2, 3]
+            yaw_range = min(180.0, 3.0 * np.degrees(np.sqrt(P_pred[2, 2])) + 10.0)
+            cand = self._search(pts, T_seed, radius, storey, tree, mp, mn, planes, yaw_range)
             cwhy = self._why_not(cand, T_pred, reach, pts, recovery=True)
             if cand is not None and not cwhy and (why or jump or cand.n_matched > res.n_matched + 0.02 * len(pts)
                                                   or lost_gap):
@@ -250,14 +266,14 @@ class Tracker:
         else:
             P_post = np.linalg.inv(res.info_phys + info_pred)
         sig_m, sig_deg = _sigmas(P_post)
+        held = held_by_prediction(res, info_pred) if state != LOST else list(AXES)
         if state == TRACKING:
-            if res.degenerate or sig_m > cfg.tracking_sigma_m or sig_deg > cfg.tracking_sigma_deg:
+            if held or sig_m > cfg.tracking_sigma_m or sig_deg > cfg.tracking_sigma_deg:
                 state = DEGRADED
-                why = ("directions held by the prediction: " + ", ".join(res.degenerate)) if res.degenerate \
+                why = ("directions held by the prediction: " + ", ".join(held)) if held \
                     else f"weak constraint (sigma {sig_m:.3f} m, {sig_deg:.2f} deg)"
         if state in (DEGRADED, TRACKING) and sig_m > cfg.lost_sigma_m:
             state, why = LOST, f"position sigma {sig_m:.2f} m: the prediction has nothing left to say"
-        held = list(res.degenerate) if state != LOST else list(AXES)
         report = ScanReport(self.index, scan.timestamp, scan.source, state, res.fitness, res.rmse_m,
                             1e3 * (time.perf_counter() - t_start), len(scan.points), len(pts),
                             res.iterations, res.condition, res.degenerate, storey,
@@ -321,14 +337,15 @@ class Tracker:
             self.fields[key] = PlanField(mp, mn, zc - rc.band_below_m, zc + rc.band_above_m, rc)
         return self.fields[key]
 
-    def _search(self, pts, T_pred, radius, storey, tree, mp, mn, planes):
+    def _search(self, pts, T_pred, radius, storey, tree, mp, mn, planes, yaw_range_deg: float = 180.0):
         """Plan correlation within ``radius`` of the prediction, the best candidates refined by ICP; the
         refined candidate with the most BIM matches (None when there is none)."""
         field_ = self._field(storey, T_pred[2, 3], mp, mn)
-        cands = plan_search(pts, T_pred, radius, field_, self.cfg.recovery, self.rng)
+        cands = plan_search(pts, T_pred, radius, field_, self.cfg.recovery, self.rng, yaw_range_deg)
         best = None
+        icp = replace(self.cfg.icp, max_iterations=3 * self.cfg.icp.max_iterations)  # from 0.2 m / 3 deg
         for _, T in cands:
-            res = register(pts, T, tree, mp, mn, self.cfg.icp, corr_start_m=0.5, planes=planes)
+            res = register(pts, T, tree, mp, mn, icp, corr_start_m=0.5, planes=planes)
             if best is None or res.n_matched > best.n_matched:
                 best = res
         return best
@@ -458,9 +475,10 @@ def initial_pose_global(bim_map: BimMap, scan, config: TrackerConfig | None = No
 
 def track(bim_map: BimMap, scans, T_init: np.ndarray, config: TrackerConfig | None = None, odometry=None,
           on_scan=None, progress: ProgressFn = no_progress, cancelled: CancelFn | None = None,
-          total: int = 0):
-    """Track an iterable of scans. Returns (reports, timestamps, poses) of the localized scans.
-    ``on_scan(scan, report, T)`` is called after each scan (T None when lost)."""
+          total: int = 0, return_tracker: bool = False):
+    """Track an iterable of scans. Returns (reports, timestamps, poses) of the localized scans (and the
+    Tracker, with its learned not-in-BIM surfaces, with ``return_tracker``). ``on_scan(scan, report, T)``
+    is called after each scan (T None when lost)."""
     tracker = Tracker(bim_map, T_init, config, odometry)
     reports, stamps, poses = [], [], []
     for k, scan in enumerate(scans):
@@ -472,5 +490,6 @@ def track(bim_map: BimMap, scans, T_init: np.ndarray, config: TrackerConfig | No
             poses.append(T)
         if on_scan is not None:
             on_scan(scan, report, T)
-        progress(k + 1, total, f"scan {k + 1}: {report.state}, fitness {report.fitness:.2f}")
-    return reports, np.array(stamps), np.array(poses).reshape(-1, 4, 4)
+        progress(k + 1, total, f"scan {k + 1}: {report.state}, {report.n_matched} BIM matches")
+    out = reports, np.array(stamps), np.array(poses).reshape(-1, 4, 4)
+    return (*out, tracker) if return_tracker else out
