@@ -31,7 +31,7 @@ from ..progress import CancelFn, ProgressFn, check_cancel, no_progress
 from ..transforms import invert, make_pose, matrix_to_rotvec, rotvec_to_matrix
 from .icp import AXES, IcpConfig, IcpResult, evaluate_pose, pose_delta, register
 from .map import BimMap
-from .recovery import PlanField, RecoveryConfig, plan_search
+from .recovery import PlanField, RecoveryConfig, level_rotation, plan_search
 from .surfaces import SurfaceConfig, SurfaceLearner
 
 TRACKING, DEGRADED, RECOVERED, LOST = "tracking", "degraded", "recovered", "lost"
@@ -169,6 +169,7 @@ class Tracker:
         self.P = np.diag([np.deg2rad(sigma_init_deg) ** 2] * 3 + [sigma_init_m ** 2] * 3)
         self.index = 0
         self.fields: dict = {}
+        self.look_alikes = 0  # distinct poses that matched as well as the chosen one in the last search
         self.shares: list[float] = []  # BIM-matched share of the last tracked scans
         self.surfaces = SurfaceLearner(self.cfg.surfaces, dict(bim_map.storey_elevations),
                                        {})
@@ -242,10 +243,12 @@ class Tracker:
             how = "prediction"
         if lost_gap or jump or why:
             T_seed = T_pred.copy()
-            if self.last is not None:  # the height of the last pose: a gait's vertical velocity extrapolates badly
+            if self.last is not None:  # height and tilt of the last pose: a gait's bob extrapolates badly
                 T_seed[2, 3] = self.last[1][2, 3]
+                T_seed[:3, :3] = rotvec_to_matrix([0.0, 0.0, level_rotation(T_pred[:3, :3])[1]]) @ \
+                    level_rotation(self.last[1][:3, :3])[0]
             yaw_range = min(180.0, 3.0 * np.degrees(np.sqrt(P_pred[2, 2])) + 10.0)
-            cand = self._search(pts, T_seed, radius, storey, tree, mp, mn, planes, yaw_range)
+            cand = self._search(pts, T_seed, P_pred, radius, storey, tree, mp, mn, planes, yaw_range)
             cwhy = self._why_not(cand, T_pred, reach, pts, recovery=True)
             if cand is not None and not cwhy and (why or jump or cand.n_matched > res.n_matched + 0.02 * len(pts)
                                                   or lost_gap):
@@ -259,6 +262,8 @@ class Tracker:
                 state, why = DEGRADED, "the registered pose jumped from the prediction"
             elif recovered and not first:
                 state = RECOVERED
+                if self.look_alikes:
+                    why = f"{self.look_alikes} look-alike pose(s) matched as well; the prediction chose"
         if state == LOST:
             P_post = P_pred
         elif how == "search":
@@ -337,17 +342,26 @@ class Tracker:
             self.fields[key] = PlanField(mp, mn, zc - rc.band_below_m, zc + rc.band_above_m, rc)
         return self.fields[key]
 
-    def _search(self, pts, T_pred, radius, storey, tree, mp, mn, planes, yaw_range_deg: float = 180.0):
+    def _search(self, pts, T_pred, P_pred, radius, storey, tree, mp, mn, planes, yaw_range_deg: float = 180.0):
         """Plan correlation within ``radius`` of the prediction, the best candidates refined by ICP; the
         refined candidate with the most BIM matches (None when there is none)."""
         field_ = self._field(storey, T_pred[2, 3], mp, mn)
         cands = plan_search(pts, T_pred, radius, field_, self.cfg.recovery, self.rng, yaw_range_deg)
-        best = None
-        icp = replace(self.cfg.icp, max_iterations=3 * self.cfg.icp.max_iterations)  # from 0.2 m / 3 deg
-        for _, T in cands:
-            res = register(pts, T, tree, mp, mn, icp, corr_start_m=0.5, planes=planes)
-            if best is None or res.n_matched > best.n_matched:
-                best = res
+        if not cands:
+            return None
+        # each candidate refined on a few hundred points (from 0.2 m / 3 deg), the best one on all
+        icp = replace(self.cfg.icp, max_iterations=2 * self.cfg.icp.max_iterations)
+        sub = pts[:: max(1, len(pts) // 400)]
+        refined = [register(sub, T, tree, mp, mn, icp, corr_start_m=0.5, planes=planes) for _, T in cands]
+        top = max(r.n_matched for r in refined)
+        # a building repeats itself (rooms along a corridor): of the candidates that match about as
+        # well as the best, the one the prediction finds likeliest
+        P_t = P_pred[3:5, 3:5]
+        ties = [r for r in refined if r.n_matched >= 0.95 * top]
+        best = min(ties, key=lambda r: float((d := r.T[:2, 3] - T_pred[:2, 3]) @ np.linalg.solve(P_t, d)))
+        best = register(pts, best.T, tree, mp, mn, self.cfg.icp, corr_start_m=self.cfg.icp.corr_end_m,
+                        planes=planes)
+        self.look_alikes = sum(np.linalg.norm(r.T[:2, 3] - best.T[:2, 3]) > 1.0 for r in ties)
         return best
 
 
