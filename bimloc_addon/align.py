@@ -27,6 +27,13 @@ class AlignResult:
     rmse_m: float
     fitness: float | None = None  # share of source points with a correspondence (ICP, global)
     residuals_m: list[float] = field(default_factory=list)  # per pair (point pairs)
+    # Global alignment: best score minus the second's, whether that is too small to trust, why, and the
+    # rival alignments (dicts with "matrix", "score", ...; align_global.Hypothesis.to_dict), best first.
+    confidence: float | None = None
+    ambiguous: bool | None = None
+    ambiguity: str = ""
+    hypotheses: list[dict] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)  # e.g. picks that constrain rotation poorly
 
     @property
     def scale(self) -> float:
@@ -35,7 +42,11 @@ class AlignResult:
     def to_dict(self) -> dict:
         return {"matrix": self.matrix.tolist(), "scale": self.scale, "rmse_m": float(self.rmse_m),
                 "fitness": None if self.fitness is None else float(self.fitness), "method": self.method,
-                "residuals_m": [float(r) for r in self.residuals_m]}
+                "residuals_m": [float(r) for r in self.residuals_m],
+                **({"confidence": float(self.confidence), "ambiguous": bool(self.ambiguous),
+                    "ambiguity": self.ambiguity, "hypotheses": self.hypotheses}
+                   if self.confidence is not None else {}),
+                **({"warnings": list(self.warnings)} if self.warnings else {})}
 
 
 # --- similarity from corresponding points --------------------------------------------------------------
@@ -136,7 +147,7 @@ class MapLevels:
 
 def icp(source: np.ndarray, target, target_normals: np.ndarray | None = None,
         init: np.ndarray | None = None, voxels_m=DEFAULT_VOXELS_M, max_iterations: int = 40,
-        progress: ProgressFn = no_progress, cancelled: CancelFn | None = None) -> AlignResult:
+        tolerance: float = 1e-7, progress: ProgressFn = no_progress, cancelled: CancelFn | None = None) -> AlignResult:
     """Point-to-plane ICP of ``source`` onto ``target`` (the BIM map: points, or MapLevels to reuse its
     downsampled levels), coarse to fine over ``voxels_m`` with a Tukey robust kernel; ``init`` (a
     similarity) is applied first and kept in the result.
@@ -160,7 +171,7 @@ def icp(source: np.ndarray, target, target_normals: np.ndarray | None = None,
         max_dist = (3.0 if k == 0 else 1.5) * voxel
         est = reg.TransformationEstimationPointToPlane(reg.TukeyLoss(k=max_dist))
         result = reg.registration_icp(s_down, t_down, max_dist, T, est,
-                                      reg.ICPConvergenceCriteria(1e-7, 1e-7, max_iterations))
+                                      reg.ICPConvergenceCriteria(tolerance, tolerance, max_iterations))
         T = np.asarray(result.transformation)
     progress(len(voxels_m), len(voxels_m), "ICP done")
     if result.fitness == 0.0:

@@ -1,0 +1,457 @@
+"""Global alignment of a gravity-aligned cloud to a Z-up BIM without picks: 4 degrees of freedom.
+
+A SLAM recording with an IMU (or levelled by ``level_rotation`` from its floors and ceilings) shares the
+BIM's up direction, so only heading, position and (monocular SLAM) scale are unknown:
+
+1. height: the heights of the cloud's up- and down-facing horizontal surfaces are correlated with the
+   BIM's (1-D, 5 cm bins); the best few height offsets pick the storey;
+2. heading: the histograms of wall directions (mod 180°) are circularly correlated; each peak gives two
+   headings (θ, θ + 180°);
+3. position: for every height, heading and scale, the plan view of the cloud's vertical-surface points
+   (a binary raster) is cross-correlated (cv2.matchTemplate, FFT) with the BIM's walls in the same height
+   band; the best local maxima are hypotheses;
+4. each hypothesis is refined by point-to-plane ICP (align.icp) and scored by fitness (share of cloud
+   points within 10 cm of the map) minus the free-space penalties: twice the share of cloud points more
+   than 10 cm inside the BIM's solids (walls, columns, slabs) and the share of sensor steps that pass
+   through a solid (when the trajectory is given);
+5. the best distinct hypothesis is refined at 5 cm; ``confidence`` is its score minus the second's, and
+   the result is ``ambiguous`` when that margin is under ``AMBIGUOUS_MARGIN`` or the best fitness is under
+   ``MIN_FITNESS`` (a repeated room, a symmetric model, or a poor match).
+
+Frames: source = the SLAM frame (Z up up to a few degrees), target = BIM (Z up), metres. Matrices are 4x4
+similarities source -> target, as in align.py.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import align
+from .errors import GeometryError
+from .progress import CancelFn, ProgressFn, check_cancel, no_progress
+
+WALL_NZ = 0.3  # |n_z| below this: a vertical surface (wall evidence)
+FLAT_NZ = 0.9  # |n_z| above this: a horizontal surface (floor, ceiling, table top)
+CELL_M = 0.15  # plan raster cell
+Z_BIN_M = 0.05
+AZ_BIN_DEG = 0.5
+AMBIGUOUS_MARGIN = 0.05  # score units (fitness share)
+MIN_FITNESS = 0.7
+INSIDE_DEPTH_M = 0.1
+# Elements a cloud point (or the sensor path) cannot be inside of; doors, windows and stairs can be passed.
+SOLID_CLASSES = ("IfcWall", "IfcWallStandardCase", "IfcWallElementedCase", "IfcColumn",
+                 "IfcColumnStandardCase", "IfcSlab", "IfcSlabStandardCase", "IfcBeam", "IfcBeamStandardCase")
+
+
+@dataclass
+class Hypothesis:
+    matrix: np.ndarray  # (4, 4) source -> target
+    score: float  # fitness - 2 * inside - path_blocked
+    fitness: float
+    inside: float  # share of cloud points more than INSIDE_DEPTH_M inside a solid
+    path_blocked: float | None  # share of sensor steps through a solid (None: no trajectory)
+    plan_score: float  # share of the cloud's wall cells on BIM walls before ICP
+    rmse_m: float = 0.0
+
+    def to_dict(self) -> dict:
+        R = self.matrix[:3, :3] / np.cbrt(np.linalg.det(self.matrix[:3, :3]))
+        return {"matrix": self.matrix.tolist(), "score": float(self.score), "fitness": float(self.fitness),
+                "inside_share": float(self.inside),
+                "path_blocked_share": None if self.path_blocked is None else float(self.path_blocked),
+                "plan_score": float(self.plan_score), "rmse_m": float(self.rmse_m),
+                "heading_deg": float(np.degrees(np.arctan2(R[1, 0], R[0, 0]))),
+                "translation_m": self.matrix[:3, 3].tolist()}
+
+
+@dataclass
+class GlobalResult:
+    result: align.AlignResult  # the best hypothesis, refined; carries confidence/ambiguous/hypotheses
+    hypotheses: list[Hypothesis]
+    timings_s: dict = field(default_factory=dict)
+
+
+# --- the map side -----------------------------------------------------------------------------------------
+class GlobalMap:
+    """The BIM prepared for global alignment: map points with outward normals (ICP and plan/height
+    evidence) and, optionally, the solids' triangles for the free-space test."""
+
+    def __init__(self, points: np.ndarray, normals: np.ndarray, solid_vertices: np.ndarray | None = None,
+                 solid_faces: np.ndarray | None = None):
+        points = np.asarray(points, dtype=np.float64)
+        normals = np.asarray(normals, dtype=np.float64)
+        if normals.shape != points.shape:
+            raise GeometryError("global alignment needs map normals (sample the BIM with normals)")
+        self.levels = align.MapLevels(points, normals)
+        self.points, self.normals = points, normals
+        nz = normals[:, 2]
+        wall = np.abs(nz) < WALL_NZ
+        self.wall_xyz = points[wall]
+        self.wall_az = np.mod(np.arctan2(normals[wall, 1], normals[wall, 0]), np.pi)
+        self.up_z = points[nz > FLAT_NZ, 2]
+        self.down_z = points[nz < -FLAT_NZ, 2]
+        self.zmin, self.zmax = float(points[:, 2].min()), float(points[:, 2].max())
+        self._solids = None
+        self._centre = 0.5 * (points.min(axis=0) + points.max(axis=0))
+        if solid_vertices is not None and solid_faces is not None and len(solid_faces):
+            import open3d as o3d
+
+            scene = o3d.t.geometry.RaycastingScene()
+            scene.add_triangles(o3d.core.Tensor((np.asarray(solid_vertices) - self._centre).astype(np.float32)),
+                                o3d.core.Tensor(np.asarray(solid_faces, dtype=np.uint32)))
+            self._solids = scene
+        self._fine = None
+
+    @classmethod
+    def from_model(cls, model, spacing_m: float = 0.1, seed: int = 0) -> GlobalMap:
+        """Sample a BimModel (bim.model.load_model) every ``spacing_m``; its walls, columns, slabs and beams
+        are the solids of the free-space test."""
+        v, f, owner = model.combined()
+        cls_of = {m.element.index: m.element.ifc_class for m in model.meshes}
+        solid = np.array([cls_of[int(i)] in SOLID_CLASSES for i in owner])
+        from .bim.sampling import orient_outward
+
+        f = orient_outward(v, f, owner)
+        pts, nrm = align.sample_mesh(v, f, spacing_m, seed=seed)
+        return cls(pts, nrm, v, f[solid])
+
+    @property
+    def has_solids(self) -> bool:
+        return self._solids is not None
+
+    def depth_inside(self, points: np.ndarray) -> np.ndarray:
+        """Signed distance to the solids (negative inside), m; zeros without solids. The sign is that of
+        the offset along the outward normal of the nearest face (not ray parity, which coincident faces of
+        stacked slabs break)."""
+        import open3d as o3d
+
+        if self._solids is None:
+            return np.zeros(len(points))
+        q = (np.asarray(points) - self._centre).astype(np.float32)
+        r = self._solids.compute_closest_points(o3d.core.Tensor(q))
+        off = q - r["points"].numpy()
+        d = np.linalg.norm(off, axis=1)
+        return np.where(np.einsum("ij,ij->i", off, r["primitive_normals"].numpy()) < 0, -d, d).astype(np.float64)
+
+    def blocked_steps(self, sensor: np.ndarray) -> np.ndarray:
+        """For consecutive sensor positions, True where the straight step passes through a solid."""
+        import open3d as o3d
+
+        if self._solids is None or len(sensor) < 2:
+            return np.zeros(max(len(sensor) - 1, 0), bool)
+        d = np.diff(sensor, axis=0)
+        length = np.linalg.norm(d, axis=1)
+        ok = length > 1e-6
+        dirs = np.where(ok[:, None], d / np.maximum(length, 1e-9)[:, None], [0, 0, 1.0])
+        rays = np.hstack([sensor[:-1] - self._centre, dirs]).astype(np.float32)
+        t = self._solids.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy()
+        return ok & (t < length)
+
+    def nearest(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(distance m, outward normal) of the nearest map point (map at 5 cm) to each point; distances
+        over 1 m read inf (normal zero)."""
+        from scipy.spatial import cKDTree
+
+        if self._fine is None:
+            level = self.levels.level(0.05)
+            self._fine = cKDTree(np.asarray(level.points))
+            self._fine_normals = np.vstack([np.asarray(level.normals), np.zeros((1, 3))])
+        d, i = self._fine.query(points, distance_upper_bound=1.0, workers=-1)
+        return d, self._fine_normals[i]
+
+    def distance(self, points: np.ndarray) -> np.ndarray:
+        return self.nearest(points)[0]
+
+
+# --- the cloud side ---------------------------------------------------------------------------------------
+def _down_with_normals(points: np.ndarray, voxel: float):
+    import open3d as o3d
+
+    pc = align._cloud(points).voxel_down_sample(voxel)
+    pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=3 * voxel, max_nn=20))
+    return np.asarray(pc.points).copy(), np.asarray(pc.normals).copy()
+
+
+def level_rotation(points: np.ndarray, max_tilt_deg: float = 30.0, voxel_m: float = 0.1) -> np.ndarray:
+    """Rotation (3x3) that turns the cloud's up direction (the mean normal of its floors and ceilings,
+    surfaces within ``max_tilt_deg`` of +Z) onto +Z; for clouds not levelled by an IMU."""
+    _, n = _down_with_normals(points, voxel_m)
+    up = np.array([0.0, 0.0, 1.0])
+    for tol in (max_tilt_deg, 5.0, 2.0):
+        m = n @ up
+        sel = np.abs(m) > np.cos(np.radians(tol))
+        if sel.sum() < 50:
+            raise GeometryError("levelling: too few horizontal surfaces (floors, ceilings) in the cloud")
+        est = (n[sel] * np.sign(m[sel])[:, None]).sum(axis=0)
+        up = est / np.linalg.norm(est)
+    axis = np.cross(up, [0.0, 0.0, 1.0])
+    s, c = np.linalg.norm(axis), up[2]
+    if s < 1e-12:
+        return np.eye(3)
+    k = axis / s
+    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + s * K + (1 - c) * K @ K
+
+
+@dataclass
+class _CloudFeatures:
+    points: np.ndarray  # downsampled (0.1 m), levelled
+    normals: np.ndarray  # towards the sensor
+    wall_xy: np.ndarray
+    wall_z: np.ndarray
+    wall_az: np.ndarray
+    up_z: np.ndarray
+    down_z: np.ndarray
+
+
+def _features(points: np.ndarray, sensor: np.ndarray | None, voxel_m: float = 0.1) -> _CloudFeatures:
+    p, n = _down_with_normals(points, voxel_m)
+    if len(p) < 100:
+        raise GeometryError(f"global alignment: the cloud has only {len(p)} points at {voxel_m} m voxels")
+    # Normals towards the sensor: the nearest trajectory point, else the cloud's median height.
+    if sensor is not None and len(sensor):
+        from scipy.spatial import cKDTree
+
+        _, i = cKDTree(sensor).query(p)
+        to = sensor[i] - p
+    else:
+        to = np.zeros_like(p)
+        to[:, 2] = np.median(p[:, 2]) - p[:, 2]
+    n = np.where((np.einsum("ij,ij->i", n, to) < 0)[:, None], -n, n)
+    wall = np.abs(n[:, 2]) < WALL_NZ
+    return _CloudFeatures(p, n, p[wall, :2], p[wall, 2], np.mod(np.arctan2(n[wall, 1], n[wall, 0]), np.pi),
+                          p[n[:, 2] > FLAT_NZ, 2], p[n[:, 2] < -FLAT_NZ, 2])
+
+
+# --- searches ---------------------------------------------------------------------------------------------
+def _peaks_1d(values: np.ndarray, k: int, min_sep: int, circular: bool = False) -> list[int]:
+    order = np.argsort(values)[::-1]
+    out: list[int] = []
+    n = len(values)
+    for i in order:
+        if values[i] <= 0 or len(out) >= k:
+            break
+        d = [abs(int(i) - j) for j in out]
+        if circular:
+            d = [min(x, n - x) for x in d]
+        if all(x >= min_sep for x in d):
+            out.append(int(i))
+    return out
+
+
+def _smooth(h: np.ndarray, sigma_bins: float, circular: bool) -> np.ndarray:
+    r = int(3 * sigma_bins) + 1
+    k = np.exp(-0.5 * (np.arange(-r, r + 1) / sigma_bins) ** 2)
+    if circular:
+        return np.real(np.fft.ifft(np.fft.fft(h) * np.fft.fft(np.roll(np.pad(k, (0, len(h) - len(k))), -r))))
+    return np.convolve(h, k, mode="same")
+
+
+def floor_levels(gm: GlobalMap, k: int = 6, min_sep_m: float = 1.5) -> list[float]:
+    """Heights of the BIM's main up-facing surfaces (floors), largest first."""
+    if len(gm.up_z) < 10:
+        return [gm.zmin]
+    nb = max(1, int(np.ceil((gm.zmax - gm.zmin) / Z_BIN_M)) + 1)
+    h = np.histogram(gm.up_z - gm.zmin, bins=nb, range=(0, nb * Z_BIN_M))[0].astype(float)
+    return [gm.zmin + (i + 0.5) * Z_BIN_M for i in _peaks_1d(h, k, int(min_sep_m / Z_BIN_M))]
+
+
+def height_offsets(cf: _CloudFeatures, gm: GlobalMap, k: int = 6) -> list[float]:
+    """Candidate height offsets dz (cloud z + dz = BIM z): the cloud's floor (the foot of its walls; the
+    floor itself may be missing) on each of the BIM's floor levels."""
+    foot = float(np.percentile(cf.wall_z, 1.0))
+    return [f - foot for f in floor_levels(gm, k)]
+
+
+def headings(cf: _CloudFeatures, gm: GlobalMap, k: int = 4) -> list[float]:
+    """Candidate headings (rad), from the circular correlation of wall directions mod 180°."""
+    nb = int(round(180 / AZ_BIN_DEG))
+    hc = np.histogram(cf.wall_az, bins=nb, range=(0, np.pi))[0].astype(float)
+    hb = np.histogram(gm.wall_az, bins=nb, range=(0, np.pi))[0].astype(float)
+    hc, hb = np.sqrt(_smooth(hc, 1.5, True).clip(0)), np.sqrt(_smooth(hb, 1.5, True).clip(0))
+    corr = np.real(np.fft.ifft(np.fft.fft(hb) * np.conj(np.fft.fft(hc))))  # corr[s] = sum hb[i+s] hc[i]
+    shifts = _peaks_1d(corr, k, int(round(8 / AZ_BIN_DEG)), circular=True)
+    out = []
+    for s in shifts:
+        a = s * np.radians(AZ_BIN_DEG)
+        out += [a, a + np.pi]
+    return out
+
+
+def _raster(xy: np.ndarray, origin: np.ndarray, shape) -> np.ndarray:
+    ij = np.floor((xy - origin) / CELL_M).astype(int)
+    ok = (ij[:, 0] >= 0) & (ij[:, 1] >= 0) & (ij[:, 0] < shape[1]) & (ij[:, 1] < shape[0])
+    img = np.zeros(shape, np.float32)
+    img[ij[ok, 1], ij[ok, 0]] = 1.0
+    return img
+
+
+def plan_hypotheses(cf: _CloudFeatures, gm: GlobalMap, dz_list, heading_list, scales=(1.0,),
+                    per_search: int = 4, cancelled: CancelFn | None = None) -> list[tuple[float, np.ndarray]]:
+    """(plan score, initial similarity) for the best positions at each height, heading and scale."""
+    import cv2
+
+    out = []
+    zlo, zhi = cf.wall_z.min(), cf.wall_z.max()
+    nms = np.ones((int(2.0 / CELL_M) | 1,) * 2, np.uint8)
+    for dz in dz_list:
+        band = (gm.wall_xyz[:, 2] > zlo + dz) & (gm.wall_xyz[:, 2] < zhi + dz)
+        bxy = gm.wall_xyz[band, :2]
+        if len(bxy) < 20:
+            continue
+        for s in scales:
+            for a in heading_list:
+                check_cancel(cancelled)
+                c, sn = np.cos(a), np.sin(a)
+                cxy = s * cf.wall_xy @ np.array([[c, -sn], [sn, c]]).T
+                c_lo = cxy.min(axis=0)
+                tshape = tuple((np.ceil((cxy.max(axis=0) - c_lo) / CELL_M).astype(int) + 1)[::-1])
+                templ = _raster(cxy, c_lo, tshape)
+                n_cells = float(templ.sum())
+                # BIM raster padded by the template size on every side: every partial overlap is searched.
+                b_lo = bxy.min(axis=0) - np.array(tshape[::-1]) * CELL_M
+                bshape = tuple((np.ceil((bxy.max(axis=0) - b_lo) / CELL_M).astype(int) + 1 +
+                                np.array(tshape[::-1]))[::-1])
+                img = cv2.dilate(_raster(bxy, b_lo, bshape), np.ones((3, 3), np.uint8))
+                resp = cv2.matchTemplate(img, templ, cv2.TM_CCORR) / n_cells
+                peaks = (resp == cv2.dilate(resp, nms)) & (resp > 0.5 * resp.max())
+                rows, cols = np.nonzero(peaks)
+                best = np.argsort(resp[rows, cols])[::-1][:per_search]
+                for r, q in zip(rows[best], cols[best], strict=True):
+                    # template cell (0, 0) (cloud point c_lo) lands on BIM cell (r, q)
+                    t_xy = b_lo + np.array([q, r]) * CELL_M - c_lo
+                    T = np.eye(4)
+                    T[:2, :2] = s * np.array([[c, -sn], [sn, c]])
+                    T[2, 2] = s
+                    T[:3, 3] = [t_xy[0], t_xy[1], dz]
+                    out.append((float(resp[r, q]), T))
+    out.sort(key=lambda x: -x[0])
+    return out
+
+
+def _same(A: np.ndarray, B: np.ndarray, at: np.ndarray, tol_m: float = 0.3, tol_deg: float = 3.0) -> bool:
+    d = np.linalg.norm(align.transform_points(A, at) - align.transform_points(B, at), axis=1).max()
+    R = (A[:3, :3] @ np.linalg.inv(B[:3, :3]))
+    ang = np.degrees(np.arccos(np.clip((np.trace(R / np.cbrt(np.linalg.det(R))) - 1) / 2, -1, 1)))
+    return d < tol_m and ang < tol_deg
+
+
+def score(gm: GlobalMap, T: np.ndarray, probe: np.ndarray, sensor: np.ndarray | None) -> tuple:
+    """(score, fitness, inside share, blocked share or None) of the similarity T for cloud points
+    ``probe`` and the sensor path (source frame)."""
+    q = align.transform_points(T, probe)
+    fitness = float(np.mean(gm.distance(q) < 0.1))
+    inside = float(np.mean(gm.depth_inside(q) < -INSIDE_DEPTH_M)) if gm.has_solids else 0.0
+    blocked = None
+    if sensor is not None and len(sensor) > 1 and gm.has_solids:
+        blocked = float(np.mean(gm.blocked_steps(align.transform_points(T, sensor))))
+    return fitness - 2.0 * inside - (blocked or 0.0), fitness, inside, blocked
+
+
+def weak_directions(gm: GlobalMap, T: np.ndarray, probe: np.ndarray, probe_normals: np.ndarray,
+                    min_share: float = 0.01) -> list[str]:
+    """Translation directions the matched surfaces barely constrain: the eigenvectors of the mean
+    n n^T over cloud points within 10 cm of a map point of the same orientation (within 25°) whose
+    eigenvalue is under ``min_share`` (e.g. 'up/down' for a cloud without floor or ceiling, the corridor
+    axis for a bare corridor)."""
+    d, n = gm.nearest(align.transform_points(T, probe))
+    R = T[:3, :3] / np.cbrt(np.linalg.det(T[:3, :3]))
+    agree = np.abs(np.einsum("ij,ij->i", n, probe_normals @ R.T)) > 0.9
+    n = n[(d < 0.1) & agree]
+    if len(n) < 10:
+        return ["all"]
+    w, V = np.linalg.eigh(n.T @ n / len(n))
+    out = []
+    for lam, v in zip(w, V.T, strict=True):
+        if lam < min_share:
+            out.append("up/down" if abs(v[2]) > 0.9 else
+                       f"horizontal at {np.degrees(np.arctan2(v[1], v[0])) % 180:.0f}° (BIM frame)")
+    return out
+
+
+def global_align(source: np.ndarray, gm: GlobalMap, sensor: np.ndarray | None = None, scales=(1.0,),
+                 level: bool = False, max_hypotheses: int = 8, probe_points: int = 8_000, seed: int = 0,
+                 progress: ProgressFn = no_progress, cancelled: CancelFn | None = None) -> GlobalResult:
+    """Align ``source`` (N, 3; SLAM frame, gravity-aligned unless ``level``) to the BIM ``gm``; ``sensor``
+    (M, 3) is the trajectory's positions in the source frame (free-space test), optional."""
+    import time
+
+    times = {}
+    t0 = time.perf_counter()
+    source = np.asarray(source, dtype=np.float64)
+    L = np.eye(4)
+    if level:
+        L[:3, :3] = level_rotation(source)
+    src = align.transform_points(L, source)
+    sen = None if sensor is None else align.transform_points(L, np.asarray(sensor, dtype=np.float64))
+    progress(0, 5, "cloud features")
+    cf = _features(src, sen)
+    if len(cf.wall_xy) < 50:
+        raise GeometryError("global alignment: the cloud shows too few walls (vertical surfaces)")
+    times["features"] = time.perf_counter() - t0
+    progress(1, 5, "plan search")
+    dz = height_offsets(cf, gm)
+    hd = headings(cf, gm)
+    cands = plan_hypotheses(cf, gm, dz, hd, scales, cancelled=cancelled)
+    times["plan_search"] = time.perf_counter() - t0 - sum(times.values())
+    if not cands:
+        raise GeometryError("global alignment: no placement of the cloud's walls meets the BIM's walls")
+    rng = np.random.default_rng(seed)
+    pick = rng.choice(len(cf.points), min(probe_points, len(cf.points)), replace=False)
+    probe, probe_n = cf.points[pick], cf.normals[pick]
+    at = np.array([probe.min(axis=0), probe.max(axis=0), probe.mean(axis=0)])
+    kept: list[tuple[float, np.ndarray]] = []
+    for sc, T in cands:
+        if not any(_same(T, K, at, 0.5, 3.0) for _, K in kept):
+            kept.append((sc, T))
+        if len(kept) >= max_hypotheses:
+            break
+    progress(2, 5, f"ICP of {len(kept)} hypotheses")
+    hyps: list[Hypothesis] = []
+    for sc, T in kept:
+        check_cancel(cancelled)
+        try:
+            r = align.icp(probe[:4000], gm.levels, init=T, voxels_m=(0.3, 0.15), max_iterations=20,
+                          tolerance=1e-5)
+        except Exception:  # noqa: BLE001 - a hypothesis that does not converge is dropped
+            continue
+        M = r.matrix
+        s, fit, ins, blk = score(gm, M, probe, sen)
+        hyps.append(Hypothesis(M, s, fit, ins, blk, sc, r.rmse_m))
+    times["icp_hypotheses"] = time.perf_counter() - t0 - sum(times.values())
+    if not hyps:
+        raise GeometryError("global alignment: ICP converged for no hypothesis")
+    hyps.sort(key=lambda h: -h.score)
+    distinct: list[Hypothesis] = []
+    for h in hyps:
+        if not any(_same(h.matrix, d.matrix, at) for d in distinct):
+            distinct.append(h)
+    progress(3, 5, "refining the best")
+    best = distinct[0]
+    fine = align.icp(cf.points, gm.levels, init=best.matrix, voxels_m=(0.1,), max_iterations=30,
+                     tolerance=1e-6)
+    s, fit, ins, blk = score(gm, fine.matrix, probe, sen)
+    distinct[0] = Hypothesis(fine.matrix, s, fit, ins, blk, best.plan_score, fine.rmse_m)
+    times["refine"] = time.perf_counter() - t0 - sum(times.values())
+    margin = distinct[0].score - (distinct[1].score if len(distinct) > 1 else 0.0)
+    reasons = []
+    if margin < AMBIGUOUS_MARGIN:
+        reasons.append(f"the second-best alignment scores within {margin:.3f} of the best")
+    if fit < MIN_FITNESS:
+        reasons.append(f"only {fit * 100:.0f}% of the cloud lies on the BIM")
+    weak = weak_directions(gm, fine.matrix, probe, probe_n)
+    if weak:
+        reasons.append("the position is not constrained " + " and ".join(weak) +
+                       " (no surfaces facing that way in the matched cloud)")
+    M = distinct[0].matrix @ L
+    for h in distinct:
+        h.matrix = h.matrix @ L
+    res = align.AlignResult(M, "global4dof+icp", fine.rmse_m, fitness=fit)
+    res.confidence = float(margin)
+    res.ambiguous = bool(reasons)
+    res.ambiguity = "; ".join(reasons)
+    res.hypotheses = [h.to_dict() for h in distinct[:5]]
+    progress(5, 5, "aligned")
+    times["total"] = time.perf_counter() - t0
+    return GlobalResult(res, distinct, times)
