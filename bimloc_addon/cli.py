@@ -8,9 +8,11 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
+import traceback
 
-from .errors import BimlocError
+from .errors import OutputError, describe
 
 # name -> (module relative to this package, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
@@ -38,8 +40,54 @@ def _usage() -> str:
             f"commands:\n{rows}\n\nRun '<command> --help' for its options.")
 
 
+# Options that name files a command writes: ``out``, ``*_out`` and these (as project.py's OUTPUT_OPTIONS).
+OUTPUT_OPTIONS = {"out", "report", "deviations", "bcf", "colmap", "blend"}
+
+
+def is_output(dest: str) -> bool:
+    return dest in OUTPUT_OPTIONS or dest.endswith("_out")
+
+
+def check_outputs(args: argparse.Namespace) -> None:
+    """Refuse, before any work, an output that is one of the command's inputs (it would be overwritten)
+    or that two outputs share."""
+    outputs, inputs = {}, {}
+    for dest, value in vars(args).items():
+        if not isinstance(value, str) or not value:
+            continue
+        (outputs if is_output(dest) else inputs)[dest] = value
+    seen: dict[str, str] = {}
+    for dest, value in outputs.items():
+        real = os.path.realpath(value)
+        for in_dest, in_value in inputs.items():
+            if os.path.exists(in_value) and os.path.realpath(in_value) == real and not os.path.isdir(real):
+                raise OutputError(f"--{dest.replace('_', '-')} {value} is the input --{in_dest.rstrip('_')}"
+                                  f": refusing to overwrite an input")
+        if real in seen:
+            raise OutputError(f"--{dest.replace('_', '-')} and --{seen[real].replace('_', '-')} name the same "
+                              f"file {value}")
+        seen[real] = dest
+
+
+def run_command(module, args: argparse.Namespace) -> int:
+    """A command's ``run`` with its outputs checked first and written as one transaction (all replaced at
+    the end, or none). Commands that read back what they wrote (``run``, ``demo``, ``synth``) set
+    ``OUTPUT_TRANSACTION = False``: their own steps are atomic file by file (``run``: step by step)."""
+    from .fileio import output_transaction
+
+    check_outputs(args)
+    if not getattr(module, "OUTPUT_TRANSACTION", True):
+        return int(module.run(args) or 0)
+    with output_transaction():
+        return int(module.run(args) or 0)
+
+
 def main(argv: list[str] | None = None) -> int:
+    """Run one command; every error becomes one ``bimloc <command>: error: …`` line (``--debug`` anywhere
+    in the arguments, or BIMLOC_DEBUG=1, prints the traceback too)."""
     argv = list(sys.argv[1:] if argv is None else argv)
+    debug = "--debug" in argv or os.environ.get("BIMLOC_DEBUG") == "1"
+    argv = [a for a in argv if a != "--debug"]
     if not argv or argv[0] in ("-h", "--help", "help"):
         print(_usage())
         return 0 if argv else 2
@@ -53,10 +101,12 @@ def main(argv: list[str] | None = None) -> int:
     module.add_arguments(parser)
     args = parser.parse_args(rest)
     try:
-        return int(module.run(args) or 0)
-    except BimlocError as exc:
-        print(f"bimloc {name}: error: {exc}", file=sys.stderr)
-        return 1
+        return run_command(module, args)
     except KeyboardInterrupt:
         print(f"bimloc {name}: interrupted", file=sys.stderr)
         return 130
+    except (Exception, SystemError) as exc:  # the one top-level guard: no traceback unless --debug
+        if debug:
+            traceback.print_exc()
+        print(f"bimloc {name}: error: {describe(exc)}", file=sys.stderr)
+        return 1

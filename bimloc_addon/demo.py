@@ -10,6 +10,10 @@ import time
 from pathlib import Path
 
 
+# reads back what it wrote: no command-wide output transaction (cli.run_command)
+OUTPUT_TRANSACTION = False
+
+
 def add_arguments(p):
     p.add_argument("--out", default="out/demo", help="output folder (default: out/demo)")
     p.add_argument("--seed", type=int, default=0)

@@ -41,6 +41,7 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from .cli import is_output
 from .errors import BimlocError, InputError
 from .fileio import write_json
 
@@ -114,13 +115,10 @@ def _expected(action: argparse.Action) -> str:
     return kind + (f" ({action.help})" if action.help else "")
 
 
-# Options that name files a command writes (besides ``out`` and ``*_out``): refine/localize-lidar --report,
-# localize-lidar --deviations/--bcf, refine --colmap.
-OUTPUT_OPTIONS = {"out", "report", "deviations", "bcf", "colmap"}
-
-
 def _is_output(dest: str) -> bool:
-    return dest in OUTPUT_OPTIONS or dest.endswith("_out")
+    """Options that name files a command writes: ``out``, ``*_out``, --report, --deviations, --bcf,
+    --colmap, --blend (one list with the CLI's guard)."""
+    return is_output(dest)
 
 
 def _check_value(where: str, action: argparse.Action, value):
@@ -197,7 +195,25 @@ def load_project(path) -> Project:
             if needed and dest not in options:
                 raise InputError(f"{where}: {command!r} needs {dest.rstrip('_')} ({_expected(action)})")
         steps.append(Step(i, command, options))
-    return Project(path, name, out, head.get("report", True), head.get("blend", ""), steps)
+    project = Project(path, name, out, head.get("report", True), head.get("blend", ""), steps)
+    _check_outputs(project)
+    return project
+
+
+def _check_outputs(project: Project) -> None:
+    """Every step's outputs stay inside the out folder, and no two steps (or options) write one path."""
+    seen: dict[Path, str] = {}
+    for step in project.steps:
+        for dest, value in step.options.items():
+            if not _is_output(dest) or not isinstance(value, str) or not value:
+                continue
+            where = f"{project.path}: step[{step.index}].{dest.rstrip('_')} = {value!r}"
+            target = Path(_resolve(project, dest, value))
+            if target == project.out or not target.is_relative_to(project.out):
+                raise InputError(f"{where}: outputs must stay inside the project's out folder {project.out}")
+            if target in seen:
+                raise InputError(f"{where}: {seen[target]} writes the same path {target}")
+            seen[target] = f"step[{step.index}].{dest.rstrip('_')}"
 
 
 def _option_names(actions: dict) -> list[str]:
@@ -294,6 +310,8 @@ def _run_command(step: Step, log_path: Path) -> int:
         args = parser.parse_args(step.argv)
     except (argparse.ArgumentError, SystemExit) as exc:
         raise InputError(f"step[{step.index}] ({step.command}): {exc}") from None
+    from .cli import run_command
+
     log_path.parent.mkdir(parents=True, exist_ok=True)
     with open(log_path, "w", encoding="utf-8") as log:
         log.write(f"$ bimloc {step.command} {' '.join(step.argv)}\n")
@@ -301,7 +319,10 @@ def _run_command(step: Step, log_path: Path) -> int:
             contextlib.redirect_stdout(_Tee(sys.stdout, log)),
             contextlib.redirect_stderr(_Tee(sys.stderr, log)),
         ):
-            return int(module.run(args) or 0)
+            try:
+                return run_command(module, args)
+            except BimlocError as exc:
+                raise type(exc)(f"step[{step.index}] ({step.command}): {exc}") from None
 
 
 class ProjectRun:

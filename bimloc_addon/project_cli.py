@@ -3,6 +3,10 @@
 from __future__ import annotations
 
 
+# reads back what it wrote: no command-wide output transaction (cli.run_command)
+OUTPUT_TRANSACTION = False
+
+
 def add_arguments(p):
     p.add_argument("project", help="project file (TOML): [project] and [[step]] tables")
     p.add_argument("--force", action="store_true", help="run every step, even those that are up to date")

@@ -10,6 +10,10 @@ from ..errors import InputError
 PRESETS = ("corridor", "cctv", "large")
 
 
+# reads back what it wrote: no command-wide output transaction (cli.run_command)
+OUTPUT_TRANSACTION = False
+
+
 def add_arguments(p):
     p.add_argument("--preset", required=True, choices=PRESETS)
     p.add_argument("--seed", type=int, default=0)
