@@ -17,6 +17,39 @@ from .errors import InputError
 MODELS = ("none", "opencv", "fisheye")
 
 
+MAX_IMAGE_PX = 1 << 16  # width/height beyond this are not a camera (cv2 images stop near here too)
+MAX_FOCAL_PX = 1e7
+
+
+def _check_range(intr) -> None:
+    """Finite, plausible values, each error naming its field (NaN, inf, 1e400 and huge integers rejected)."""
+    for name in ("width", "height"):
+        v = getattr(intr, name)
+        if not isinstance(v, int | np.integer) or not 0 < v <= MAX_IMAGE_PX:
+            raise InputError(f"intrinsics: {name} must be a whole number of pixels in 1..{MAX_IMAGE_PX}, got {v!r}")
+    for name in ("fx", "fy", "cx", "cy"):
+        v = getattr(intr, name)
+        try:
+            ok = math.isfinite(float(v))
+        except (TypeError, ValueError, OverflowError):
+            ok = False
+        if not ok:
+            raise InputError(f"intrinsics: {name} must be a finite number, got {v!r}")
+    for name in ("fx", "fy"):
+        if not 0 < float(getattr(intr, name)) <= MAX_FOCAL_PX:
+            raise InputError(f"intrinsics: {name} must be in (0, {MAX_FOCAL_PX:g}] px, got {getattr(intr, name)!r}")
+    for name, size in (("cx", intr.width), ("cy", intr.height)):
+        if abs(float(getattr(intr, name))) > 10 * size:
+            raise InputError(f"intrinsics: {name} = {getattr(intr, name)!r} px is far outside the image ({size} px)")
+    for k, c in enumerate(intr.coeffs):
+        try:
+            ok = math.isfinite(float(c)) and abs(float(c)) <= 1e6
+        except (TypeError, ValueError, OverflowError):
+            ok = False
+        if not ok:
+            raise InputError(f"intrinsics: distortion coeffs[{k}] must be a finite number (|c| <= 1e6), got {c!r}")
+
+
 @dataclass(frozen=True)
 class Intrinsics:
     width: int
@@ -31,6 +64,7 @@ class Intrinsics:
     def __post_init__(self):
         if self.model not in MODELS:
             raise InputError(f"distortion model must be one of {MODELS}, not {self.model!r}")
+        _check_range(self)
         if self.width <= 0 or self.height <= 0 or self.fx <= 0 or self.fy <= 0:
             raise InputError(f"intrinsics need positive width, height, fx, fy; got {self}")
         n = len(self.coeffs)

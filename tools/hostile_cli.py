@@ -90,7 +90,9 @@ def build(d: Path) -> list[tuple[str, list[str], str]]:
     ro = d / "readonly"
     ro.mkdir()
     os.chmod(ro, 0o555)
-    cases.append(("camera-info-out-readonly", ["camera-info", k, "--out", str(ro / "K.json")], "error"))
+    if os.geteuid() != 0:  # root writes into read-only folders
+        cases.append(("camera-info-out-readonly", ["camera-info", k, "--out", str(ro / "K.json")], "error"))
+    cases.append(("camera-info-out-under-file", ["camera-info", k, "--out", str(Path(k) / "K.json")], "error"))
     cases.append(("camera-info-out-dir", ["camera-info", k, "--out", str(d)], "error"))
     cases.append(("camera-info-out-is-input", ["camera-info", k, "--out", k], "error"))
     # --- evaluate ---
@@ -132,7 +134,8 @@ def build(d: Path) -> list[tuple[str, list[str], str]]:
                                                       "--out", det], "error"))
     cases.append(("place-objects-camera-nan", ["place-objects", "--camera",
                                                w("camnan.json", INTR[:-1] + ', "position": [NaN, 0, 3]}'),
-                                               "--detections", det, "--out", str(d / "O.csv")], "error"))
+                                               "--detections", w("det2.json", json.dumps(coco)),
+                                               "--out", str(d / "O.csv")], "error"))
     # --- IFC ---
     from bimloc_addon.bim.sample_ifc import write_sample_ifc
 

@@ -27,6 +27,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..fileio import atomic_path, write_json
+from ..formats.cloud_headers import parse_ply_header
 from .sampling import BimMap
 
 FORMAT = "bimloc-map/1"
@@ -80,44 +81,37 @@ def write_mesh_ply(path, vertices, faces, face_element) -> None:
 
 def read_ply(path) -> dict[str, np.ndarray]:
     """A binary little-endian PLY as {element name: structured array}; a face list must hold triangles
-    (read as field ``vertex_indices`` of shape (3,))."""
+    (read as field ``vertex_indices`` of shape (3,)). The header is checked first (parse_ply_header)."""
     path = Path(path)
     if not path.is_file():
         raise InputError(f"{path}: file does not exist")
+    header = parse_ply_header(path)
+    if header.format != "binary_little_endian":
+        raise InputError(f"{path}: only binary_little_endian PLY is read here, not {header.format}")
     raw = path.read_bytes()
-    end = raw.find(b"end_header")
-    if not raw.startswith(b"ply") or end < 0:
-        raise InputError(f"{path}: not a PLY file (no 'ply' magic or no 'end_header')")
-    body_start = raw.index(b"\n", end) + 1
-    header = raw[:end].decode("ascii", "replace").splitlines()
-    if "format binary_little_endian 1.0" not in [h.strip() for h in header]:
-        raise InputError(f"{path}: only binary_little_endian PLY is read here")
-    elements: list[tuple[str, int, list]] = []
-    for line in header:
-        tok = line.split()
-        if not tok:
-            continue
-        if tok[0] == "element":
-            elements.append((tok[1], int(tok[2]), []))
-        elif tok[0] == "property" and elements:
-            if tok[1] == "list":
-                if _PLY_TYPES.get(tok[2]) != "u1":
-                    raise InputError(f"{path}: list counts must be uchar, got {tok[2]}")
-                elements[-1][2].extend([(f"{tok[4]}__n", "u1"), (tok[4], _PLY_TYPES[tok[3]], (3,))])
-            else:
-                elements[-1][2].append((tok[2], _PLY_TYPES[tok[1]]))
-    out, offset = {}, body_start
-    for name, count, fields in elements:
-        dtype = np.dtype(fields)
-        if offset + dtype.itemsize * count > len(raw):
-            raise InputError(f"{path}: truncated: element {name} needs {dtype.itemsize * count} bytes")
-        arr = np.frombuffer(raw, dtype=dtype, count=count, offset=offset)
-        for f in fields:
-            if f[0].endswith("__n") and count and not np.all(arr[f[0]] == 3):
-                raise InputError(f"{path}: element {name} has non-triangle faces")
-        out[name] = arr
-        offset += dtype.itemsize * count
+    out, offset = {}, header.body_start
+    for el in header.elements:
+        fields = [(name, _PLY_TYPES[t]) for name, t in el.properties]
+        for name, count_type, item_type in el.lists:
+            if _PLY_TYPES[count_type] != "u1":
+                raise InputError(f"{path}: element {el.name}: list counts must be uchar, got {count_type}")
+            fields += [(f"{name}__n", "u1"), (name, _PLY_TYPES[item_type], (3,))]
+        dtype = np.dtype(_ordered(el, fields))
+        if offset + dtype.itemsize * el.count > len(raw):
+            raise InputError(f"{path}: truncated: element {el.name} needs {dtype.itemsize * el.count} bytes")
+        arr = np.frombuffer(raw, dtype=dtype, count=el.count, offset=offset)
+        for name, _, _ in el.lists:
+            if el.count and not np.all(arr[f"{name}__n"] == 3):
+                raise InputError(f"{path}: element {el.name} has non-triangle faces")
+        out[el.name] = arr
+        offset += dtype.itemsize * el.count
     return out
+
+
+def _ordered(el, fields):
+    """The fields in the header's order (parse_ply_header keeps lists apart from fixed properties)."""
+    order = {name: k for k, name in enumerate(el.order)}
+    return sorted(fields, key=lambda f: order[f[0].removesuffix("__n")] - (0.5 if f[0].endswith("__n") else 0))
 
 
 def write_map(map_path, bim_map: BimMap) -> tuple[Path, Path, Path]:

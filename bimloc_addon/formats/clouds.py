@@ -17,6 +17,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..fileio import atomic_path
+from .cloud_headers import check_ply_cloud, parse_pcd_header
 from ..transforms import make_pose, matrix_to_quat, quat_to_matrix
 
 OPEN3D_SUFFIXES = (".ply", ".pcd")
@@ -95,18 +96,18 @@ def _finish(path, pts, colors=None, normals=None, intensity=None, scan_poses=(),
 
 # --- open3d: PLY, PCD -----------------------------------------------------------------------------------
 def _read_open3d(path: Path) -> PointCloud:
+    """PLY/PCD through open3d, after the header and the body's size were checked in Python."""
     import open3d as o3d
 
-    pc = o3d.io.read_point_cloud(str(path), remove_nan_points=False, remove_infinite_points=False)
+    if path.suffix.lower() == ".ply":
+        n = next(e.count for e in check_ply_cloud(path).elements if e.name == "vertex")
+    else:
+        n = parse_pcd_header(path).points
+    pc = o3d.io.read_point_cloud(str(path), format="ply" if path.suffix.lower() == ".ply" else "pcd",
+                                 remove_nan_points=False, remove_infinite_points=False)
     pts = np.asarray(pc.points)
-    if len(pts) == 0:
-        with path.open("rb") as fh:
-            head = fh.read(4096)
-        if path.suffix.lower() == ".ply" and not head.startswith(b"ply"):
-            raise InputError(f"{path}:1: not a PLY file (it must start with 'ply')")
-        if b"POINTS 0" in head or b"element vertex 0" in head:
-            raise InputError(f"{path}: the cloud has no points")
-        raise InputError(f"{path}: open3d read no points (malformed header or data?)")
+    if len(pts) != n:
+        raise InputError(f"{path}: malformed data: the header announces {n} points, open3d read {len(pts)}")
     colors = np.asarray(pc.colors).copy() if pc.has_colors() else None
     normals = np.asarray(pc.normals).copy() if pc.has_normals() else None
     return _finish(path, pts.copy(), colors, normals)

@@ -26,19 +26,24 @@ def intrinsics_from_dict(d: dict, source: str = "<dict>") -> Intrinsics:
     ``vfov_deg`` / ``dfov_deg`` may stand in for fx, fy, cx, cy."""
     if not isinstance(d, dict):
         raise InputError(f"{source}: expected a JSON object with width, height, fx, fy, cx, cy")
-    try:
-        width, height = int(d["width"]), int(d["height"])
-    except (KeyError, TypeError, ValueError) as exc:
-        raise InputError(f"{source}: 'width' and 'height' must be integers ({exc})") from None
+    width, height = (_whole(d, k, source) for k in ("width", "height"))
     dist = d.get("distortion") or {}
     if not isinstance(dist, dict):
         raise InputError(f"{source}: 'distortion' must be an object with 'model' and 'coeffs'")
     model = dist.get("model", "none") or "none"
-    coeffs = [float(c) for c in dist.get("coeffs", [])]
+    if not isinstance(model, str):
+        raise InputError(f"{source}: distortion.model must be a string, got {model!r}")
+    raw = dist.get("coeffs", [])
+    if not isinstance(raw, list) or not all(_is_number(c) for c in raw):
+        raise InputError(f"{source}: distortion.coeffs must be a list of numbers, got {raw!r}")
+    coeffs = [float(c) for c in raw]
     if model == "opencv" and not any(coeffs):
         model, coeffs = "none", []
     try:
         if all(k in d for k in ("fx", "fy", "cx", "cy")):
+            for k in ("fx", "fy", "cx", "cy"):
+                if not _is_number(d[k]):
+                    raise InputError(f"'{k}' must be a number, got {d[k]!r}")
             return Intrinsics(width, height, float(d["fx"]), float(d["fy"]), float(d["cx"]), float(d["cy"]),
                               model, tuple(coeffs))
         if "K" in d:
@@ -46,11 +51,36 @@ def intrinsics_from_dict(d: dict, source: str = "<dict>") -> Intrinsics:
         if any(k in d for k in ("hfov_deg", "vfov_deg", "dfov_deg")):
             return Intrinsics.from_fov(width, height, d.get("hfov_deg"), d.get("vfov_deg"), d.get("dfov_deg"),
                                        model, coeffs)
-    except (TypeError, ValueError) as exc:
+    except (TypeError, ValueError, OverflowError) as exc:
         raise InputError(f"{source}: bad intrinsics value ({exc})") from None
     except InputError as exc:
         raise InputError(f"{source}: {exc}") from None
     raise InputError(f"{source}: expected fx, fy, cx, cy (or K, or hfov_deg/vfov_deg/dfov_deg)")
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool)
+
+
+def _whole(d: dict, key: str, source: str) -> int:
+    v = d.get(key)
+    if isinstance(v, float) and math.isfinite(v) and v.is_integer():
+        v = int(v)
+    if not isinstance(v, int) or isinstance(v, bool):
+        raise InputError(f"{source}: '{key}' must be a whole number of pixels (width and height are both "
+                         f"needed), got {v!r}")
+    return v
+
+
+def read_text(path, what: str = "file") -> str:
+    """A text file as UTF-8, with an error naming the line of the first byte that is not."""
+    path = Path(path)
+    raw = path.read_bytes()
+    try:
+        return raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        line = raw[: exc.start].count(b"\n") + 1
+        raise InputError(f"{path}:{line}: the {what} is not UTF-8 text (byte 0x{raw[exc.start]:02x})") from None
 
 
 def read_intrinsics(path) -> Intrinsics:
@@ -58,7 +88,7 @@ def read_intrinsics(path) -> Intrinsics:
     path = Path(path)
     if not path.is_file():
         raise InputError(f"{path}: intrinsics file does not exist")
-    text = path.read_text(encoding="utf-8", errors="replace")
+    text = read_text(path, "intrinsics file")
     if text.lstrip().startswith("{"):
         try:
             data = json.loads(text)
@@ -77,12 +107,20 @@ def _read_yaml(path: Path, text: str) -> Intrinsics:
 
     body = text if text.lstrip().startswith("%YAML") else "%YAML:1.0\n" + text
     try:
-        fs = cv2.FileStorage(body, cv2.FILE_STORAGE_READ | cv2.FILE_STORAGE_MEMORY)
-    except cv2.error as exc:
-        raise InputError(f"{path}: neither JSON nor a readable YAML calibration ({exc.err})") from None
+        return _read_fs(path, cv2, body)
+    except (cv2.error, SystemError) as exc:  # FileStorage's parse errors (SystemError wraps some of them)
+        detail = getattr(exc, "err", None) or str(exc).strip().splitlines()[-1]
+        raise InputError(f"{path}: neither JSON nor a readable YAML calibration ({detail})") from None
+
+
+def _read_fs(path: Path, cv2, body: str) -> Intrinsics:
+    fs = cv2.FileStorage(body, cv2.FILE_STORAGE_READ | cv2.FILE_STORAGE_MEMORY)
+    if not fs.isOpened() or not fs.root().isMap():
+        fs.release()
+        raise InputError(f"{path}: a calibration YAML must be a mapping (image_width: …, camera_matrix: …)")
     try:
-        width = _fs_int(fs, ("image_width", "width"))
-        height = _fs_int(fs, ("image_height", "height"))
+        width = _fs_int(path, fs, ("image_width", "width"))
+        height = _fs_int(path, fs, ("image_height", "height"))
         K = _fs_matrix(fs, ("camera_matrix", "K", "k"))
         D = _fs_matrix(fs, ("distortion_coefficients", "D", "d"))
         model_node = fs.getNode("distortion_model")
@@ -98,6 +136,11 @@ def _read_yaml(path: Path, text: str) -> Intrinsics:
     if model is None:
         raise InputError(f"{path}: distortion_model {ros_model!r} is not supported "
                          f"(expected one of {sorted(_ROS_MODELS)})")
+    for name, m in (("camera_matrix", K), ("distortion_coefficients", D)):
+        if m is not None and (m.size > 64 or not np.isfinite(m).all()):
+            raise InputError(f"{path}: {name} must hold finite numbers (at most 64), got {m.ravel()[:9].tolist()}")
+    if K.size != 9:
+        raise InputError(f"{path}: camera_matrix must hold 9 numbers (3x3), got {K.size}")
     coeffs = [] if D is None else [float(c) for c in D.ravel()]
     if model == "opencv" and len(coeffs) == 5 and not any(coeffs):
         model, coeffs = "none", []
@@ -109,13 +152,14 @@ def _read_yaml(path: Path, text: str) -> Intrinsics:
         raise InputError(f"{path}: {exc}") from None
 
 
-def _fs_int(fs, names):
+def _fs_int(path, fs, names):
     for n in names:
         node = fs.getNode(n)
         if not node.empty():
             v = node.real()
-            if math.isfinite(v):
+            if math.isfinite(v) and v.is_integer() and 0 < v <= 1 << 16:
                 return int(v)
+            raise InputError(f"{path}: {n} must be a whole number of pixels in 1..65536, got {v!r}")
     return None
 
 
