@@ -106,7 +106,7 @@ def test_bad_yolo_names_file_and_line(tmp_path, name, text, where, what):
 
 def test_bad_mot_and_coco_name_file_and_line(tmp_path):
     (tmp_path / "m.csv").write_text("1,1,10,10,5,5,1\n2,1,abc,10,5,5,1\n")
-    with pytest.raises(InputError, match=r"m\.csv:2: expected 'frame, id"):
+    with pytest.raises(InputError, match=r"m\.csv:2: 'bb_left' must be a number"):
         read_mot(tmp_path / "m.csv")
     (tmp_path / "c.json").write_text('{"images": [],\n "annotations": [\n  {"image_id": 1, "bbox": [1, 2]\n')
     with pytest.raises(InputError, match=r"c\.json:\d+: not valid JSON"):

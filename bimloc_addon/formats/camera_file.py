@@ -9,7 +9,6 @@ ignored.
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -21,6 +20,7 @@ from ..errors import InputError
 from ..fileio import write_json
 from ..transforms import pose_from_yaw_pitch_roll, yaw_pitch_roll_from_rotation
 from .intrinsics import intrinsics_from_dict, intrinsics_to_dict
+from .values import load_json, number
 
 
 @dataclass
@@ -46,11 +46,13 @@ def camera_from_dict(d: dict, source: str = "<dict>") -> FixedCamera:
     elif "position" in d:
         try:
             pos = np.asarray(d["position"], dtype=np.float64).reshape(3)
-            angles = [math.radians(float(d.get(k, 0.0))) for k in ("yaw_deg", "pitch_deg", "roll_deg")]
-        except (TypeError, ValueError):
+            angles = [math.radians(number(d.get(k, 0.0), source, k)) for k in ("yaw_deg", "pitch_deg", "roll_deg")]
+        except (TypeError, ValueError, OverflowError):
             raise InputError(
                 f"{source}: 'position' must be [x, y, z] and the angles numbers (degrees)"
             ) from None
+        if not np.isfinite(pos).all():
+            raise InputError(f"{source}: 'position' must hold finite numbers, got {pos.tolist()}")
         T = pose_from_yaw_pitch_roll(pos, *angles)
     return FixedCamera(intr, T, str(d.get("name", "camera")))
 
@@ -59,11 +61,7 @@ def read_camera_file(path) -> FixedCamera:
     path = Path(path)
     if not path.is_file():
         raise InputError(f"{path}: camera file does not exist")
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except json.JSONDecodeError as exc:
-        raise InputError(f"{path}:{exc.lineno}: not valid JSON ({exc.msg})") from None
-    return camera_from_dict(data, str(path))
+    return camera_from_dict(load_json(path, "camera file"), str(path))
 
 
 def camera_to_dict(cam: FixedCamera) -> dict:

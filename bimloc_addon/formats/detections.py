@@ -9,7 +9,7 @@ the image's top-left corner and the image spans [0, width] x [0, height]. OpenCV
 
 from __future__ import annotations
 
-import json
+import math
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -18,6 +18,9 @@ import numpy as np
 
 from ..errors import InputError
 from ..fileio import write_json, write_text
+from .values import load_json, number, parse_number, parse_whole, read_text, whole
+
+MAX_PIXEL = 1e6  # a box coordinate beyond this is not in any image
 
 # The 80 COCO class names in YOLO's order (index = YOLO class id); the default names of YOLO models.
 COCO80 = (
@@ -135,47 +138,47 @@ def read_coco(path) -> DetectionSet:
     if not isinstance(data, dict) or "annotations" not in data:
         raise InputError(f"{path}: expected a COCO object with 'annotations' (or a list of results)")
     names = {}
-    for i, c in enumerate(data.get("categories") or []):
-        try:
-            names[int(c["id"])] = str(c["name"])
-        except (KeyError, TypeError, ValueError):
-            raise InputError(f"{path}: categories[{i}] needs an integer 'id' and a 'name'") from None
+    for i, c in enumerate(_list(data, "categories", path)):
+        if not isinstance(c, dict) or "id" not in c or "name" not in c:
+            raise InputError(f"{path}: categories[{i}] needs an integer 'id' and a 'name'")
+        names[whole(c["id"], f"{path}: categories[{i}]", "id")] = str(c["name"])
     images, width, height = {}, None, None
-    for i, im in enumerate(data.get("images") or []):
-        try:
-            iid = int(im["id"])
-        except (KeyError, TypeError, ValueError):
-            raise InputError(f"{path}: images[{i}] needs an integer 'id'") from None
-        frame = next((im[k] for k in ("frame_index", "frame_id", "frame") if k in im), iid)
-        images[iid] = (int(frame), im.get("timestamp"), im.get("file_name"))
-        width, height = im.get("width", width), im.get("height", height)
+    for i, im in enumerate(_list(data, "images", path)):
+        where = f"{path}: images[{i}]"
+        if not isinstance(im, dict) or "id" not in im:
+            raise InputError(f"{where} needs an integer 'id'")
+        iid = whole(im["id"], where, "id")
+        key = next((k for k in ("frame_index", "frame_id", "frame") if k in im), None)
+        frame = iid if key is None else whole(im[key], where, key)
+        ts = None if im.get("timestamp") is None else number(im["timestamp"], where, "timestamp")
+        images[iid] = (frame, ts, None if im.get("file_name") is None else str(im["file_name"]))
+        if "width" in im:
+            width = whole(im["width"], where, "width", 1, 1 << 16)
+        if "height" in im:
+            height = whole(im["height"], where, "height", 1, 1 << 16)
     rows = []
-    for i, a in enumerate(data["annotations"]):
+    for i, a in enumerate(_list(data, "annotations", path)):
         where = f"{path}: annotations[{i}]"
-        try:
-            x, y, w, h = (float(v) for v in a["bbox"])
-            iid = int(a["image_id"])
-            cid = int(a.get("category_id", 0))
-        except (KeyError, TypeError, ValueError):
-            raise InputError(f"{where} needs 'image_id' and 'bbox': [x, y, width, height]") from None
+        if not isinstance(a, dict) or "bbox" not in a or "image_id" not in a:
+            raise InputError(f"{where} needs 'image_id' and 'bbox': [x, y, width, height]")
+        bbox = a["bbox"]
+        if not isinstance(bbox, list) or len(bbox) != 4:
+            raise InputError(f"{where} needs 'image_id' and 'bbox': [x, y, width, height], got bbox {bbox!r:.60}")
+        x, y, w, h = (number(v, where, f"bbox[{k}]") for k, v in enumerate(bbox))
+        iid = whole(a["image_id"], where, "image_id")
+        cid = whole(a.get("category_id", 0), where, "category_id")
         if w < 0 or h < 0:
             raise InputError(f"{where}: bbox width and height must be >= 0, got {w}, {h}")
+        if max(abs(x), abs(y), w, h) > MAX_PIXEL:
+            raise InputError(f"{where}: bbox {bbox} is far outside any image (|value| > {MAX_PIXEL:g} px)")
         if images and iid not in images:
             raise InputError(f"{where}: image_id {iid} is not in 'images'")
         frame, ts, fname = images.get(iid, (iid, None, None))
         cls = names.get(cid) or (_COCO_NAME_BY_ID.get(cid, str(cid)) if not names else str(cid))
-        track = a.get("track_id", a.get("instance_id", -1))
-        rows.append(
-            (
-                frame,
-                (x, y, x + w, y + h),
-                cls,
-                float(a.get("score", 1.0)),
-                int(track),
-                None if ts is None else float(ts),
-                fname,
-            )
-        )
+        track_key = "track_id" if "track_id" in a else "instance_id"
+        track = whole(a.get(track_key, -1), where, track_key)
+        score = number(a.get("score", 1.0), where, "score")
+        rows.append((frame, (x, y, x + w, y + h), cls, score, track, ts, fname))
     # The lowest-numbered image is the footage's first frame (a COCO file lists every image, boxes or not).
     first = min((f for f, _, _ in images.values()), default=0)
     return DetectionSet(_group(rows, str(path)), width, height, first_frame=first)
@@ -223,13 +226,13 @@ def read_yolo(path, width: int, height: int, names=None) -> DetectionSet:
         raise InputError(f"{path}: no YOLO .txt files found")
     if names is None:
         names_file = files[0].parent / "classes.txt"
-        names = names_file.read_text().split("\n") if names_file.is_file() else COCO80
+        names = read_text(names_file, "class names file").split("\n") if names_file.is_file() else COCO80
         names = [n.strip() for n in names if n.strip()]
     rows = []
     for order, fp in enumerate(files):
         nums = re.findall(r"\d+", fp.stem)
         frame = int(nums[-1]) if nums else order
-        for lineno, line in enumerate(fp.read_text(encoding="utf-8", errors="replace").splitlines(), 1):
+        for lineno, line in enumerate(read_text(fp, "YOLO file").splitlines(), 1):
             parts = line.split()
             if not parts or parts[0].startswith("#"):
                 continue
@@ -243,6 +246,8 @@ def read_yolo(path, width: int, height: int, names=None) -> DetectionSet:
                 raise InputError(
                     f"{fp}:{lineno}: expected 'class cx cy w h [conf]' (normalized), got {line.strip()!r}"
                 ) from None
+            if not all(math.isfinite(v) for v in (cx, cy, w, h, conf)):
+                raise InputError(f"{fp}:{lineno}: NaN or infinite value in {line.strip()[:80]!r}")
             if not (0 <= cid < len(names)):
                 raise InputError(f"{fp}:{lineno}: class id {cid} has no name ({len(names)} names)")
             if min(cx, cy, w, h) < -0.5 or max(cx, cy, w, h) > 1.5:
@@ -274,6 +279,9 @@ def write_yolo(folder, dets: DetectionSet, names: list[str]) -> None:
 
 
 # --- MOTChallenge CSV -------------------------------------------------------------------------------
+_MOT_BOX = ("bb_left", "bb_top", "bb_width", "bb_height")
+
+
 def read_mot(path, class_name: str = "person") -> DetectionSet:
     """MOTChallenge ``frame, id, bb_left, bb_top, bb_width, bb_height, conf[, x, y, z]``; pixels counted
     from 1 (bb_left = x0 + 1). Every box gets ``class_name`` (MOT sequences are pedestrians)."""
@@ -281,22 +289,22 @@ def read_mot(path, class_name: str = "person") -> DetectionSet:
     if not path.is_file():
         raise InputError(f"{path}: MOT file does not exist")
     rows = []
-    for lineno, line in enumerate(path.read_text(encoding="utf-8", errors="replace").splitlines(), 1):
+    for lineno, line in enumerate(read_text(path, "MOT file").splitlines(), 1):
         s = line.strip()
         if not s or s.startswith("#"):
             continue
         parts = [p.strip() for p in s.split(",")]
-        try:
-            if len(parts) < 6:
-                raise ValueError
-            frame, tid = int(float(parts[0])), int(float(parts[1]))
-            left, top, w, h = (float(v) for v in parts[2:6])
-            conf = float(parts[6]) if len(parts) > 6 else 1.0
-        except ValueError:
+        where = f"{path}:{lineno}"
+        if len(parts) < 6:
             raise InputError(
-                f"{path}:{lineno}: expected 'frame, id, bb_left, bb_top, bb_width, bb_height, "
-                f"conf, …', got {s!r}"
-            ) from None
+                f"{where}: expected 'frame, id, bb_left, bb_top, bb_width, bb_height, conf, …', got {s[:80]!r}"
+            )
+        frame, tid = parse_whole(parts[0], where, "frame"), parse_whole(parts[1], where, "id")
+        left, top, w, h = (parse_number(v, where, n) for v, n in zip(parts[2:6], _MOT_BOX, strict=True))
+        conf = parse_number(parts[6], where, "conf") if len(parts) > 6 else 1.0
+        if w < 0 or h < 0 or max(abs(left), abs(top), w, h) > MAX_PIXEL:
+            raise InputError(f"{where}: box {left}, {top}, {w}, {h}: width and height must be >= 0 and the box "
+                             f"within {MAX_PIXEL:g} px")
         x0, y0 = left - 1.0, top - 1.0
         rows.append((frame, (x0, y0, x0 + w, y0 + h), class_name, conf, tid, None, None))
     return DetectionSet(_group(rows, str(path)), first_frame=1)
@@ -326,7 +334,7 @@ def read_detections(path, width: int | None = None, height: int | None = None, n
         head = next(
             (
                 ln
-                for ln in path.read_text(encoding="utf-8", errors="replace").splitlines()
+                for ln in read_text(path, "detections file").splitlines()
                 if ln.strip() and not ln.startswith("#")
             ),
             "",
@@ -341,7 +349,11 @@ def read_detections(path, width: int | None = None, height: int | None = None, n
 def _load_json(path: Path):
     if not path.is_file():
         raise InputError(f"{path}: file does not exist")
-    try:
-        return json.loads(path.read_text(encoding="utf-8"))
-    except json.JSONDecodeError as exc:
-        raise InputError(f"{path}:{exc.lineno}: not valid JSON ({exc.msg})") from None
+    return load_json(path, "detections file")
+
+
+def _list(data: dict, key: str, path) -> list:
+    v = data.get(key) or []
+    if not isinstance(v, list):
+        raise InputError(f"{path}: '{key}' must be a list, got {type(v).__name__}")
+    return v

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 
@@ -11,6 +10,7 @@ import numpy as np
 from ..camera import Intrinsics
 from ..errors import InputError
 from ..fileio import write_json
+from .values import load_json, read_text
 
 _ROS_MODELS = {"plumb_bob": "opencv", "rational_polynomial": "opencv", "equidistant": "fisheye",
                "fisheye": "fisheye", "none": "none", "": "none"}
@@ -72,17 +72,6 @@ def _whole(d: dict, key: str, source: str) -> int:
     return v
 
 
-def read_text(path, what: str = "file") -> str:
-    """A text file as UTF-8, with an error naming the line of the first byte that is not."""
-    path = Path(path)
-    raw = path.read_bytes()
-    try:
-        return raw.decode("utf-8")
-    except UnicodeDecodeError as exc:
-        line = raw[: exc.start].count(b"\n") + 1
-        raise InputError(f"{path}:{line}: the {what} is not UTF-8 text (byte 0x{raw[exc.start]:02x})") from None
-
-
 def read_intrinsics(path) -> Intrinsics:
     """Read BIMLoc JSON, OpenCV calibration YAML or ROS camera_info YAML (chosen by content)."""
     path = Path(path)
@@ -90,11 +79,7 @@ def read_intrinsics(path) -> Intrinsics:
         raise InputError(f"{path}: intrinsics file does not exist")
     text = read_text(path, "intrinsics file")
     if text.lstrip().startswith("{"):
-        try:
-            data = json.loads(text)
-        except json.JSONDecodeError as exc:
-            raise InputError(f"{path}:{exc.lineno}: not valid JSON ({exc.msg})") from None
-        return intrinsics_from_dict(data, str(path))
+        return intrinsics_from_dict(load_json(path, "intrinsics file"), str(path))
     return _read_yaml(path, text)
 
 

@@ -27,6 +27,7 @@ import numpy as np
 from ..errors import InputError
 from ..fileio import atomic_path, write_text
 from ..transforms import interpolate_pose, make_pose, matrix_to_quat, quat_to_matrix
+from .values import read_text
 
 FORMATS = ("tum", "kitti", "euroc", "rtabmap", "rtabmap-db")
 
@@ -82,22 +83,21 @@ def _rows(path: Path, columns: tuple[int, ...], layout: str, sep: str | None = N
     """(line number, float row) for every data line; errors name the file and line."""
     if not path.is_file():
         raise InputError(f"{path}: trajectory file does not exist")
-    with path.open(encoding="utf-8", errors="replace") as fh:
-        for lineno, line in enumerate(fh, 1):
-            s = line.strip()
-            if not s or s.startswith(("#", "%")):
-                continue
-            parts = s.split(sep) if sep else s.replace(",", " ").split()
-            if len(parts) not in columns:
-                want = " or ".join(map(str, columns))
-                raise InputError(f"{path}:{lineno}: expected {want} columns '{layout}', got {len(parts)}")
-            try:
-                vals = np.array([float(p) for p in parts])
-            except ValueError:
-                raise InputError(f"{path}:{lineno}: non-numeric field in {s!r}") from None
-            if not np.all(np.isfinite(vals)):
-                raise InputError(f"{path}:{lineno}: NaN or infinite value in {s!r}")
-            yield lineno, vals
+    for lineno, line in enumerate(read_text(path, "trajectory file").splitlines(), 1):
+        s = line.strip()
+        if not s or s.startswith(("#", "%")):
+            continue
+        parts = s.split(sep) if sep else s.replace(",", " ").split()
+        if len(parts) not in columns:
+            want = " or ".join(map(str, columns))
+            raise InputError(f"{path}:{lineno}: expected {want} columns '{layout}', got {len(parts)}")
+        try:
+            vals = np.array([float(p) for p in parts])
+        except ValueError:
+            raise InputError(f"{path}:{lineno}: non-numeric field in {s!r}") from None
+        if not np.all(np.isfinite(vals)):
+            raise InputError(f"{path}:{lineno}: NaN or infinite value in {s!r}")
+        yield lineno, vals
 
 
 def _pose_from_quat(path, lineno, xyz, q_xyzw) -> np.ndarray:
