@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import json
+import math
 
+from .errors import InputError
 from .fileio import write_json
-from .formats.trajectory import detect_format, read_euroc, read_kitti, read_trajectory
+from .formats.trajectory import detect_format, read_euroc, read_kitti, read_trajectory, stamp_order
 from .metrics import ALIGN_MODES, evaluate
 
 
@@ -29,17 +31,29 @@ def run(args) -> int:
     if fmt is None:
         fmt_ref, fmt_est = detect_format(args.ref), detect_format(args.est)
         fmt = "kitti" if "kitti" in (fmt_ref, fmt_est) else None
+    # as evo 1.38.1 reads them: every row in file order, repeated stamps kept (evo's binary search then
+    # picks one of a run of equal stamps), unsorted ones matched by linear search
     if fmt == "kitti":
         ref, est = read_kitti(args.ref), read_kitti(args.est)
     elif fmt == "euroc":
-        ref, est = read_euroc(args.ref), read_trajectory(args.est, "tum")
+        ref, est = read_euroc(args.ref, as_is=True), read_trajectory(args.est, "tum", as_is=True)
     elif fmt == "tum":
-        ref, est = read_trajectory(args.ref, "tum"), read_trajectory(args.est, "tum")
+        ref, est = read_trajectory(args.ref, "tum", as_is=True), read_trajectory(args.est, "tum", as_is=True)
     else:
-        ref, est = read_trajectory(args.ref), read_trajectory(args.est)
+        ref, est = read_trajectory(args.ref, as_is=True), read_trajectory(args.est, as_is=True)
+    if not args.max_diff >= 0 or not math.isfinite(args.max_diff) or not math.isfinite(args.offset):
+        raise InputError(f"--max-diff must be a finite number >= 0 and --offset finite, got {args.max_diff}, "
+                         f"{args.offset}")
+    if not math.isfinite(args.delta):
+        raise InputError(f"--delta must be a finite number, got {args.delta}")
     result = evaluate(ref, est, align=args.align, delta=args.delta, delta_unit=args.delta_unit,
                       max_diff_s=args.max_diff, by_index=(fmt == "kitti"), offset_s=args.offset)
-    write_json(args.out, {"ref": str(args.ref), "est": str(args.est), "format": fmt or "detected", **result})
+    order = {"ref": stamp_order(ref.timestamps), "est": stamp_order(est.timestamps),
+             "dropped": 0,
+             "handling": "kept, as evo 1.38.1 reads them: no row is dropped; each stamp of the shorter "
+                         "trajectory pairs with the one evo's nearest-stamp search picks in the longer"}
+    write_json(args.out, {"ref": str(args.ref), "est": str(args.est), "format": fmt or "detected",
+                          "timestamps": order, **result})
     summary = {k: {"rmse": result[k]["rmse"], "max": result[k]["max"]}
                for k in ("ate_trans_m", "ate_rot_deg", "rpe_trans_m", "rpe_rot_deg")}
     print(json.dumps({"pairs": result["pairs"], **summary, "scale": result["align"]["scale"]}))

@@ -61,6 +61,15 @@ def associate(ts_ref: np.ndarray, ts_est: np.ndarray, max_diff_s: float = 0.01,
     est_longer = len(ts_est) > len(ts_ref)
     short, long_ = (ts_ref, ts_est) if est_longer else (ts_est, ts_ref)
     i_short, i_long = [], []
+    if not np.all(np.diff(long_) >= 0):  # evo's fallback for unsorted stamps: nearest by linear search
+        for k, t in enumerate(short):
+            diffs = np.abs(long_ - t)
+            j = int(np.argmin(diffs))
+            if diffs[j] <= max_diff_s:
+                i_short.append(k)
+                i_long.append(j)
+        a, b = np.array(i_short, dtype=int), np.array(i_long, dtype=int)
+        return (a, b) if est_longer else (b, a)
     for k, t in enumerate(short):
         if t < long_[0] - max_diff_s or t > long_[-1] + max_diff_s:
             continue

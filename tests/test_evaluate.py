@@ -171,3 +171,43 @@ def test_errors():
     with pytest.raises(InputError, match="align must be"):
         evaluate(ref, ref, align="sim2")
     assert np.isnan(statistics([])["rmse"])
+
+
+def _with_repeats(traj, every, shift=0.0):
+    """Every ``every``-th row repeated at the same stamp with a pose moved by ``shift`` m (as the
+    ground truths of TUM fr2/desk and EuRoC V1_02 repeat stamps)."""
+    ts, poses = [], []
+    for k, (t, T) in enumerate(zip(traj.timestamps, traj.poses, strict=True)):
+        ts.append(t)
+        poses.append(T)
+        if k % every == 3:
+            T2 = T.copy()
+            T2[:3, 3] += shift
+            ts.append(t)
+            poses.append(T2)
+    return Trajectory(np.array(ts), np.array(poses))
+
+
+@pytest.mark.parametrize("kind,align,delta,unit", [("tum", "none", 1, "frames"), ("tum", "sim3", 0.5, "m"),
+                                                   ("euroc", "se3", 5, "frames"), ("tum-unsorted", "se3", 1,
+                                                                                   "frames")])
+def test_repeated_stamps_match_evo(tmp_path, kind, align, delta, unit):
+    ref, est, _ = _synthetic_pair()
+    ref, est = _with_repeats(ref, 17, 0.03), _with_repeats(est, 23, -0.02)
+    if kind == "tum-unsorted":  # two estimate rows swapped: evo matches by linear search
+        est.timestamps[[40, 41]] = est.timestamps[[41, 40]]
+        est.poses[[40, 41]] = est.poses[[41, 40]]
+    ref_path = tmp_path / ("gt.csv" if kind == "euroc" else "gt.txt")
+    (write_euroc if kind == "euroc" else write_tum)(ref_path, ref)
+    write_tum(tmp_path / "est.txt", est)
+    out = tmp_path / "RESULT.json"
+    argv = ["evaluate", "--ref", str(ref_path), "--est", str(tmp_path / "est.txt"), "--align", align,
+            "--delta", str(delta), "--delta-unit", unit, "--out", str(out)]
+    assert cli.main(argv + ["--format", "euroc" if kind == "euroc" else "tum"]) == 0
+    res = json.loads(out.read_text())
+    assert res["timestamps"]["ref"]["repeated"] == 12 and res["timestamps"]["est"]["repeated"] == 9
+    assert res["timestamps"]["dropped"] == 0
+    assert res["timestamps"]["est"]["decreasing"] == (1 if kind == "tum-unsorted" else 0)
+    for rot in (False, True):
+        _compare(res, _evo_figures(ref_path, tmp_path / "est.txt", "euroc" if kind == "euroc" else "tum", align,
+                                   delta, unit, rot), rot)

@@ -123,25 +123,34 @@ def _check_sorted(path, ts: list, linenos: list) -> None:
                              f"({ts[k - 1]!r}); timestamps must be sorted and unique")
 
 
-def _finish(path, ts, poses, linenos) -> Trajectory:
+def _finish(path, ts, poses, linenos, as_is: bool = False) -> Trajectory:
     if not ts:
         raise InputError(f"{path}: no poses found")
-    _check_sorted(path, ts, linenos)
+    if not as_is:
+        _check_sorted(path, ts, linenos)
     return Trajectory(np.array(ts, dtype=np.float64), np.array(poses))
 
 
+def stamp_order(ts) -> dict:
+    """How far a trajectory's timestamps are from strictly increasing: ``repeated`` (equal to the previous
+    one) and ``decreasing`` counts, as evaluate reports them."""
+    d = np.diff(np.asarray(ts, dtype=np.float64))
+    return {"repeated": int(np.sum(d == 0)), "decreasing": int(np.sum(d < 0))}
+
+
 # --- TUM ----------------------------------------------------------------------------------------------
-def read_tum(path) -> Trajectory:
-    """Read a TUM file; errors name the file and line. Timestamps must be strictly increasing."""
+def read_tum(path, as_is: bool = False) -> Trajectory:
+    """Read a TUM file; errors name the file and line. Timestamps must be strictly increasing, unless
+    ``as_is`` (evo's reading: every row kept in file order, repeated and unsorted stamps included)."""
     path = Path(path)
     ts, poses, lines = [], [], []
     for lineno, v in _rows(path, (8,), "timestamp tx ty tz qx qy qz qw"):
-        if ts and v[0] <= ts[-1]:
+        if ts and v[0] <= ts[-1] and not as_is:
             _check_sorted(path, [ts[-1], v[0]], [lines[-1], lineno])
         ts.append(v[0])
         lines.append(lineno)
         poses.append(_pose_from_quat(path, lineno, v[1:4], v[4:8]))
-    return _finish(path, ts, poses, lines)
+    return _finish(path, ts, poses, lines, as_is)
 
 
 def format_tum_line(t: float, T: np.ndarray) -> str:
@@ -202,8 +211,9 @@ EUROC_HEADER = ("#timestamp [ns], p_RS_R_x [m], p_RS_R_y [m], p_RS_R_z [m], "
                 "q_RS_w [], q_RS_x [], q_RS_y [], q_RS_z []")
 
 
-def read_euroc(path) -> Trajectory:
-    """EuRoC ground truth CSV: nanosecond timestamps, position, quaternion w x y z (extra columns ignored)."""
+def read_euroc(path, as_is: bool = False) -> Trajectory:
+    """EuRoC ground truth CSV: nanosecond timestamps, position, quaternion w x y z (extra columns ignored);
+    ``as_is`` as read_tum."""
     path = Path(path)
     ts, poses, lines = [], [], []
     layout = "timestamp_ns, px, py, pz, qw, qx, qy, qz[, ...]"
@@ -211,7 +221,7 @@ def read_euroc(path) -> Trajectory:
         ts.append(v[0] / 1e9)  # as evo does: float nanoseconds / 1e9
         lines.append(lineno)
         poses.append(_pose_from_quat(path, lineno, v[1:4], v[[5, 6, 7, 4]]))
-    return _finish(path, ts, poses, lines)
+    return _finish(path, ts, poses, lines, as_is)
 
 
 def write_euroc(path, traj: Trajectory) -> None:
@@ -400,13 +410,15 @@ def _unknown(path, n):
                      "(TUM has 8, KITTI 12, RTAB-Map with ids 9, EuRoC CSV >= 8 comma-separated)")
 
 
-def read_trajectory(path, format: str | None = None, times=None) -> Trajectory:
-    """Read any supported trajectory file; ``format`` in FORMATS or None to detect it."""
+def read_trajectory(path, format: str | None = None, times=None, as_is: bool = False) -> Trajectory:
+    """Read any supported trajectory file; ``format`` in FORMATS or None to detect it. ``as_is`` keeps
+    TUM/EuRoC rows in file order with repeated or unsorted stamps (as evo reads them)."""
     path = Path(path)
     if not path.exists():
         raise InputError(f"{path}: trajectory file does not exist")
     fmt = format or detect_format(path)
-    readers = {"tum": read_tum, "euroc": read_euroc, "rtabmap-db": read_rtabmap_db,
+    readers = {"tum": lambda p: read_tum(p, as_is), "euroc": lambda p: read_euroc(p, as_is),
+               "rtabmap-db": read_rtabmap_db,
                "kitti": lambda p: read_kitti(p, times),
                "rtabmap": lambda p: read_rtabmap_poses(p, times=times)}
     if fmt not in readers:
