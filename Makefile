@@ -8,7 +8,7 @@ LOCK := requirements/lock.txt
 LTS_VENV := .venv-lts
 export BLENDER_USER_RESOURCES ?= $(CURDIR)/out/blender-user
 
-.PHONY: env sysdeps demo test test-fast test-blender-lts bench lint lock clean extension
+.PHONY: env sysdeps demo test test-fast test-blender-lts bench lint lock clean extension fuzz
 
 env: sysdeps $(STAMP)
 
@@ -47,6 +47,10 @@ test-blender-lts: sysdeps
 # One extension zip per platform (Linux x86-64, Windows x64, macOS arm64) in dist/, wheels bundled.
 extension: env
 	$(PY) tools/build_extension.py --out dist
+
+# ~10 minutes of property-based fuzzing of every reader; crash files go to tests/fuzz_corpus/ (replayed by make test).
+fuzz: env
+	$(PY) tools/fuzz.py --minutes 10
 
 bench: env
 	$(PY) -m bench

@@ -16,6 +16,7 @@ import numpy as np
 from .errors import ConvergenceError, GeometryError, InputError
 from .fileio import write_json
 from .progress import CancelFn, ProgressFn, check_cancel, no_progress
+from .formats.values import load_json
 
 DEFAULT_VOXELS_M = (0.5, 0.25, 0.1, 0.04)  # a 0.5 m first level escapes repeated walls
 
@@ -202,7 +203,7 @@ def read_pairs(path) -> tuple[np.ndarray, np.ndarray]:
     """PAIRS.json ``{"pairs": [{"source": [x, y, z], "target": [x, y, z]}, ...]}`` -> (source, target)."""
     path = Path(path)
     try:
-        data = json.loads(path.read_text(encoding="utf-8"))
+        data = load_json(path)
     except FileNotFoundError:
         raise InputError(f"{path}: pairs file does not exist") from None
     except json.JSONDecodeError as exc:
@@ -236,7 +237,7 @@ def read_transform(path) -> AlignResult:
     """TRANSFORM.json as written by write_transform (unknown keys ignored)."""
     path = Path(path)
     try:
-        data = json.loads(path.read_text(encoding="utf-8"))
+        data = load_json(path)
         M = np.asarray(data["matrix"], dtype=np.float64)
     except FileNotFoundError:
         raise InputError(f"{path}: transform file does not exist") from None

@@ -7,6 +7,7 @@ alignment, ``--icp`` refines it; with neither, ``--init`` (a TRANSFORM.json) or 
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import numpy as np
@@ -50,10 +51,24 @@ def load_map(path, spacing_m: float = 0.05):
     return cloud.points, cloud.normals
 
 
+def _positive_list(text: str, option: str) -> tuple[float, ...]:
+    try:
+        values = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        raise InputError(f"{option} must be comma-separated numbers (metres), got {text!r}") from None
+    if not values or not all(math.isfinite(v) and v > 0 for v in values):
+        raise InputError(f"{option} must be numbers > 0 (metres), got {text!r}")
+    return values
+
+
 def run(args) -> int:
     if not (args.pairs or args.icp or args.global_):
         raise InputError("give --pairs, --global and/or --icp")
-    voxels = tuple(float(v) for v in args.voxels.split(","))
+    voxels = _positive_list(args.voxels, "--voxels")
+    for name in ("global_voxel", "map_spacing"):
+        v = getattr(args, name)
+        if not (math.isfinite(v) and v > 0):
+            raise InputError(f"--{name.replace('_', '-')} must be a number > 0 (metres), got {v}")
     source = read_cloud(args.source)
     result = None
     if args.pairs:

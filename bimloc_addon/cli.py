@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import math
 import os
 import sys
 import traceback
@@ -69,12 +70,29 @@ def check_outputs(args: argparse.Namespace) -> None:
         seen[real] = dest
 
 
+# Number options that only make sense above zero (metres, Hz, points per m², depth units per metre).
+POSITIVE_OPTIONS = {"density", "voxel", "global_voxel", "map_spacing", "rate", "depth_scale", "hfov_deg",
+                    "vfov_deg", "dfov_deg", "smoothing"}
+
+
+def check_numbers(args: argparse.Namespace) -> None:
+    """Every number option finite (argparse's float() takes 'nan' and 'inf'); some must be > 0."""
+    from .errors import InputError
+
+    for dest, value in vars(args).items():
+        if isinstance(value, float) and not math.isfinite(value):
+            raise InputError(f"--{dest.replace('_', '-')} must be a finite number, got {value}")
+        if dest in POSITIVE_OPTIONS and isinstance(value, int | float) and value <= 0:
+            raise InputError(f"--{dest.replace('_', '-')} must be > 0, got {value}")
+
+
 def run_command(module, args: argparse.Namespace) -> int:
     """A command's ``run`` with its outputs checked first and written as one transaction (all replaced at
     the end, or none). Commands that read back what they wrote (``run``, ``demo``, ``synth``) set
     ``OUTPUT_TRANSACTION = False``: their own steps are atomic file by file (``run``: step by step)."""
     from .fileio import output_transaction
 
+    check_numbers(args)
     check_outputs(args)
     if not getattr(module, "OUTPUT_TRANSACTION", True):
         return int(module.run(args) or 0)

@@ -44,6 +44,7 @@ from pathlib import Path
 from .cli import is_output
 from .errors import BimlocError, InputError
 from .fileio import write_json
+from .formats.values import read_text
 
 PROJECT_KEYS = {"name": str, "out": str, "report": bool, "blend": str}
 STATE_FILE = "PROJECT.json"
@@ -147,7 +148,7 @@ def load_project(path) -> Project:
     if not path.is_file():
         raise InputError(f"{path}: project file not found")
     try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
+        data = tomllib.loads(read_text(path, "project file"))
     except tomllib.TOMLDecodeError as exc:
         raise InputError(f"{path}: not valid TOML ({exc})") from None
     unknown = set(data) - {"project", "step"}

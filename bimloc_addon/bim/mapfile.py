@@ -29,6 +29,7 @@ from ..errors import InputError
 from ..fileio import atomic_path, write_json
 from ..formats.cloud_headers import parse_ply_header
 from .sampling import BimMap
+from ..formats.values import load_json
 
 FORMAT = "bimloc-map/1"
 _PLY_TYPES = {"char": "i1", "uchar": "u1", "short": "<i2", "ushort": "<u2", "int": "<i4", "uint": "<u4",
@@ -40,8 +41,11 @@ FACE_DTYPE = np.dtype([("n", "u1"), ("v", "<i4", (3,)), ("element", "<i4")])
 
 
 def sidecar_paths(map_path) -> tuple[Path, Path, Path]:
-    """(MAP.ply, MAP.elements.json, MAP.mesh.ply) for a map path (with or without .ply)."""
+    """(MAP.ply, MAP.elements.json, MAP.mesh.ply) for a map path (with or without .ply; any other suffix is
+    an error, since the map is always PLY)."""
     p = Path(map_path)
+    if p.suffix and p.suffix.lower() != ".ply" and not p.suffix[1:].isdigit():
+        raise InputError(f"{p}: a BIMLoc map is a PLY file: name it {p.with_suffix('.ply').name} (or give no suffix)")
     stem = p.with_suffix("") if p.suffix.lower() == ".ply" else p
     return stem.with_suffix(".ply"), Path(f"{stem}.elements.json"), Path(f"{stem}.mesh.ply")
 
@@ -133,7 +137,7 @@ def read_map(map_path) -> BimMap:
         raise InputError(f"{ply}: not a BIMLoc map (no vertex element with an 'element' property)")
     mesh = read_ply(mesh_path)
     try:
-        meta = json.loads(elements_path.read_text(encoding="utf-8"))
+        meta = load_json(elements_path)
     except FileNotFoundError:
         raise InputError(f"{elements_path}: file does not exist (written beside {ply.name})") from None
     except json.JSONDecodeError as exc:

@@ -14,6 +14,7 @@ the reason. Nothing is dropped silently.
 from __future__ import annotations
 
 import multiprocessing
+import math
 import re
 import time
 from dataclasses import dataclass, field
@@ -172,7 +173,25 @@ def open_ifc(path):
                          "(expected IFC2X3, IFC4 or IFC4X3)")
     if not f.by_type("IfcProject"):
         raise InputError(f"{path}: no IfcProject: the file is truncated or not a complete IFC model")
+    _check_length_unit(path, f)
     return f
+
+
+def _check_length_unit(path, f) -> None:
+    """The project's length unit must convert to metres (an unknown unit name is an error, not metres)."""
+    import ifcopenshell.util.unit as uu
+
+    for unit in f.by_type("IfcSIUnit"):
+        if unit.UnitType == "LENGTHUNIT" and unit.Name != "METRE":
+            raise InputError(f"{path}: #{unit.id()} IfcSIUnit: unknown length unit name {unit.Name!r} "
+                             "(expected METRE, with an optional prefix such as MILLI)")
+    try:
+        scale = uu.calculate_unit_scale(f)
+    except Exception as exc:  # ifcopenshell fails inside on unknown names (AttributeError, KeyError, ...)
+        raise InputError(f"{path}: the project's length unit cannot be converted to metres "
+                         f"({type(exc).__name__}: {exc})") from None
+    if not (isinstance(scale, int | float) and math.isfinite(scale) and scale > 0):
+        raise InputError(f"{path}: the project's length unit gives the scale {scale!r} to metres")
 
 
 def has_body(product, cache: dict | None = None) -> bool:

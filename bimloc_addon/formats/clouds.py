@@ -18,6 +18,7 @@ import numpy as np
 from ..errors import InputError
 from ..fileio import atomic_path
 from .cloud_headers import check_ply_cloud, parse_pcd_header
+from .values import read_text
 from ..transforms import make_pose, matrix_to_quat, quat_to_matrix
 
 OPEN3D_SUFFIXES = (".ply", ".pcd")
@@ -137,30 +138,29 @@ _TEXT_LAYOUTS = {3: "x y z", 4: "x y z intensity", 6: "x y z r g b", 7: "x y z i
 
 def _read_text(path: Path) -> PointCloud:
     rows, lines, ncols = [], [], None
-    with path.open(encoding="utf-8", errors="replace") as fh:
-        for lineno, line in enumerate(fh, 1):
-            s = line.strip()
-            if not s or s.startswith(("#", "//")):
-                continue
-            parts = s.replace(",", " ").split()
-            if ncols is None and len(parts) == 1 and path.suffix.lower() == ".pts":
-                continue  # PTS point count
-            if ncols is None:
-                if len(parts) not in _TEXT_LAYOUTS:
-                    raise InputError(f"{path}:{lineno}: expected 3, 4, 6 or 7 columns "
-                                     f"({'; '.join(_TEXT_LAYOUTS.values())}), got {len(parts)}")
-                ncols = len(parts)
-            elif len(parts) != ncols:
-                raise InputError(f"{path}:{lineno}: expected {ncols} columns '{_TEXT_LAYOUTS[ncols]}' as on "
-                                 f"line {lines[0]}, got {len(parts)}")
-            try:
-                vals = [float(p) for p in parts]
-            except ValueError:
-                raise InputError(f"{path}:{lineno}: non-numeric field in {s!r}") from None
-            if not all(np.isfinite(vals)):
-                raise InputError(f"{path}:{lineno}: NaN or infinite value in {s!r}")
-            rows.append(vals)
-            lines.append(lineno)
+    for lineno, line in enumerate(read_text(path, "point cloud file").splitlines(), 1):
+        s = line.strip()
+        if not s or s.startswith(("#", "//")):
+            continue
+        parts = s.replace(",", " ").split()
+        if ncols is None and len(parts) == 1 and path.suffix.lower() == ".pts":
+            continue  # PTS point count
+        if ncols is None:
+            if len(parts) not in _TEXT_LAYOUTS:
+                raise InputError(f"{path}:{lineno}: expected 3, 4, 6 or 7 columns "
+                                 f"({'; '.join(_TEXT_LAYOUTS.values())}), got {len(parts)}")
+            ncols = len(parts)
+        elif len(parts) != ncols:
+            raise InputError(f"{path}:{lineno}: expected {ncols} columns '{_TEXT_LAYOUTS[ncols]}' as on "
+                             f"line {lines[0]}, got {len(parts)}")
+        try:
+            vals = [float(p) for p in parts]
+        except ValueError:
+            raise InputError(f"{path}:{lineno}: non-numeric field in {s!r}") from None
+        if not all(np.isfinite(vals)):
+            raise InputError(f"{path}:{lineno}: NaN or infinite value in {s!r}")
+        rows.append(vals)
+        lines.append(lineno)
     if not rows:
         raise InputError(f"{path}: the cloud has no points")
     a = np.array(rows, dtype=np.float64)

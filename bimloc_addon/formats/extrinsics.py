@@ -16,6 +16,7 @@ import numpy as np
 from ..errors import InputError
 from ..fileio import write_json
 from .trajectory import Trajectory
+from .values import load_json
 
 KEYS = ("camera_to_body", "lidar_to_body")
 
@@ -49,7 +50,7 @@ def _matrix(path, key, value) -> np.ndarray:
 def read_extrinsics(path) -> Extrinsics:
     path = Path(path)
     try:
-        data = json.loads(path.read_text(encoding="utf-8"))
+        data = load_json(path)
     except FileNotFoundError:
         raise InputError(f"{path}: extrinsics file does not exist") from None
     except json.JSONDecodeError as exc:

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
+from .values import read_text
 
 
 def read_file_list(index, what: str = "file", must_exist: bool = True) -> list[tuple[float, Path]]:
@@ -16,7 +17,7 @@ def read_file_list(index, what: str = "file", must_exist: bool = True) -> list[t
     the file and line."""
     index = Path(index)
     out: list[tuple[float, Path]] = []
-    for lineno, line in enumerate(index.read_text(encoding="utf-8", errors="replace").splitlines(), 1):
+    for lineno, line in enumerate(read_text(index, f"{what} list").splitlines(), 1):
         s = line.strip()
         if not s or s.startswith("#"):
             continue

@@ -102,6 +102,9 @@ def _check_header(path: Path, suffix: str) -> None:
         m = re.search(r"^POINTS\s+(\d+)", text, re.M)
         if m and int(m.group(1)) == 0:
             raise InputError(f"{path}: the scan is empty (POINTS 0)")
+    from ..formats.cloud_headers import check_ply_cloud, parse_pcd_header  # header and size, before open3d
+
+    (check_ply_cloud if suffix == ".ply" else parse_pcd_header)(path)
 
 
 def _read_kitti_bin(path: Path, timestamp: float) -> Scan:

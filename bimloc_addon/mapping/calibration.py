@@ -8,6 +8,7 @@ pixel in OpenCV pixel-centre coordinates (pixel (0, 0)'s centre is (0, 0)) and i
 from __future__ import annotations
 
 import csv
+import io
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -16,6 +17,7 @@ import numpy as np
 from ..camera import Intrinsics
 from ..errors import ConvergenceError, GeometryError, InputError
 from ..transforms import invert, make_pose, rotvec_to_matrix
+from ..formats.values import read_text
 
 _ALIASES = {
     "u_px": ("u_px", "u", "px_u", "pixel_u"),
@@ -37,8 +39,8 @@ def read_points(path) -> SurveyedPoints:
     path = Path(path)
     if not path.is_file():
         raise InputError(f"{path}: surveyed points file does not exist")
-    with path.open(newline="", encoding="utf-8") as fh:
-        rows = [r for r in csv.reader(fh) if r and not r[0].lstrip().startswith("#")]
+    text = read_text(path, "surveyed points file")
+    rows = [r for r in csv.reader(io.StringIO(text, newline="")) if r and not r[0].lstrip().startswith("#")]
     if not rows:
         raise InputError(f"{path}: empty")
     header = [h.strip().lower() for h in rows[0]]
@@ -56,6 +58,8 @@ def read_points(path) -> SurveyedPoints:
             world.append([float(r[cols["x"]]), float(r[cols["y"]]), float(r[cols["z"]])])
         except (ValueError, IndexError):
             raise InputError(f"{path}:{lineno}: expected numbers for u_px, v_px, x, y, z, got {r}") from None
+        if not np.isfinite(px[-1] + world[-1]).all():
+            raise InputError(f"{path}:{lineno}: u_px, v_px, x, y, z must be finite numbers, got {r}")
         names.append(r[name_col] if name_col is not None and name_col < len(r) else str(lineno - 1))
     return SurveyedPoints(np.array(px).reshape(-1, 2), np.array(world).reshape(-1, 3), names)
 

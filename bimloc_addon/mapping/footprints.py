@@ -14,6 +14,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ..errors import InputError
+from ..formats.values import load_json
 
 
 @dataclass(frozen=True)
@@ -63,7 +64,7 @@ def read_classes(path) -> Footprints:
     if not path.is_file():
         raise InputError(f"{path}: classes file does not exist")
     try:
-        data = json.loads(path.read_text(encoding="utf-8"))
+        data = load_json(path)
     except json.JSONDecodeError as exc:
         raise InputError(f"{path}:{exc.lineno}: not valid JSON ({exc.msg})") from None
     if not isinstance(data, dict):

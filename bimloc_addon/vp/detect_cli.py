@@ -24,6 +24,7 @@ from ..formats.intrinsics import read_intrinsics
 from ..transforms import quat_to_matrix
 from .manhattan import ManhattanResult, estimate_from_pose, estimate_prior_free
 from .segments import detect_segments
+from ..formats.values import load_json
 
 
 def add_arguments(p):
@@ -53,7 +54,7 @@ def read_manhattan(path) -> np.ndarray:
     """3x3 rotation from JSON (rows, or an object with "R"); checked orthonormal to 1e-3."""
     path = Path(path)
     try:
-        data = json.loads(path.read_text(encoding="utf-8"))
+        data = load_json(path)
     except (OSError, json.JSONDecodeError) as exc:
         raise InputError(f"{path}: cannot read a JSON 3x3 rotation ({exc})") from None
     if isinstance(data, dict):

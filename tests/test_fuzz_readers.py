@@ -1,0 +1,57 @@
+"""Property-based fuzz of every reader (tests/fuzz_targets.py): random bytes and mutations of a valid file
+give a result or the project's own error, never another exception. Cheap here (a fixed, derandomized set
+of examples per reader); ``make fuzz`` runs the long search, and the crash files it keeps in
+tests/fuzz_corpus/ are replayed below."""
+
+from __future__ import annotations
+
+import itertools
+
+import pytest
+from hypothesis import HealthCheck, given, settings
+
+from tests.fuzz_targets import BY_NAME, CORPUS, TARGETS, inputs, run_target
+
+EXAMPLES = {"ifc": 6, "rtabmap-db": 8, "project-toml": 10}
+_SEEDS: dict[str, bytes] = {}
+_COUNTER = itertools.count()
+
+
+def _seed(target, tmp_path_factory) -> bytes:
+    if target.name not in _SEEDS:
+        _SEEDS[target.name] = target.seed(tmp_path_factory.mktemp(f"seed-{target.name}"))
+    return _SEEDS[target.name]
+
+
+@pytest.mark.parametrize("target", TARGETS, ids=lambda t: t.name)
+def test_reader_survives_fuzz(target, tmp_path_factory):
+    seed = _seed(target, tmp_path_factory)
+    folder = tmp_path_factory.mktemp(f"fuzz-{target.name}")
+    seed_path = folder / f"seed{target.suffix}"
+    seed_path.write_bytes(seed)
+    assert run_target(target, seed_path) == "ok"  # the seed is a valid file: mutations start from real data
+
+    @settings(max_examples=EXAMPLES.get(target.name, 14), deadline=None, derandomize=True, database=None,
+              suppress_health_check=list(HealthCheck))
+    @given(inputs(seed))
+    def fuzz(data):
+        path = folder / f"case{next(_COUNTER)}{target.suffix}"
+        path.write_bytes(data)
+        try:
+            assert run_target(target, path) in ("ok", "error")
+        finally:
+            path.unlink()
+
+    fuzz()
+
+
+CASES = sorted(p for p in CORPUS.glob("*/*") if p.is_file()) if CORPUS.is_dir() else []
+
+
+@pytest.mark.parametrize("case", CASES, ids=lambda p: f"{p.parent.name}/{p.name}")
+def test_fuzz_corpus_replays_cleanly(case, tmp_path):
+    """Files that once crashed a reader (kept by ``make fuzz``) now give a result or a BimlocError."""
+    target = BY_NAME[case.parent.name]
+    path = tmp_path / f"case{target.suffix}"
+    path.write_bytes(case.read_bytes())
+    assert run_target(target, path) in ("ok", "error")
