@@ -10,6 +10,7 @@ from ..bimloc_addon.bim.map_cli import make_map
 from ..bimloc_addon.bim.mapfile import read_map
 from ..bimloc_addon.bim.sampling import DEFAULT_DENSITY_PTS_PER_M2
 from ..bimloc_addon.errors import BimlocError, InputError
+from ..bimloc_addon.fileio import output_transaction
 from . import convert
 
 
@@ -47,7 +48,8 @@ class BIMLOC_OT_bim_map(bpy.types.Operator):
                 raise InputError("no IFC given and no imported IFC object in this file")
             out = Path(bpy.path.abspath(self.out)) if self.out else Path(ifc).with_suffix(".map.ply")
             exclude = [c.strip() for c in self.exclude.split(",") if c.strip()]
-            summary = make_map(ifc, out, self.storey or None, self.density, exclude, self.keep_hidden)
+            with output_transaction():  # MAP.ply, .elements.json, .mesh.ply: all replaced or none
+                summary = make_map(ifc, out, self.storey or None, self.density, exclude, self.keep_hidden)
             if self.show:
                 self._show(context, out)
         except BimlocError as exc:

@@ -10,7 +10,7 @@ from bpy.props import EnumProperty, IntProperty, StringProperty
 
 from ..bimloc_addon.bim.model import load_model
 from ..bimloc_addon.errors import BimlocError
-from ..bimloc_addon.fileio import write_json
+from ..bimloc_addon.fileio import output_transaction, write_json
 from ..bimloc_addon.formats.intrinsics import read_intrinsics
 from ..bimloc_addon.formats.trajectory import read_tum
 from ..bimloc_addon.render.keyframes import render_keyframes
@@ -44,9 +44,10 @@ class BIMLOC_OT_render_keyframes(bpy.types.Operator):
                 out = str(Path(bpy.path.abspath(self.poses_path)).parent / out[2:])
             out = bpy.path.abspath(out)
             wm.progress_begin(0, len(traj))
-            records = render_keyframes(model, intr, traj.timestamps, traj.poses, out, self.engine,
-                                       self.samples, progress=lambda done, *_: wm.progress_update(done))
-            write_json(f"{out}/keyframes.json", {"engine": self.engine, "frames": records})
+            with output_transaction():  # the images and keyframes.json: all replaced or none
+                records = render_keyframes(model, intr, traj.timestamps, traj.poses, out, self.engine,
+                                           self.samples, progress=lambda done, *_: wm.progress_update(done))
+                write_json(f"{out}/keyframes.json", {"engine": self.engine, "frames": records})
         except BimlocError as exc:
             self.report({"ERROR"}, str(exc))
             set_step_state(context.scene, "keyframes", "failed", message=str(exc))

@@ -202,6 +202,8 @@ def write_bad_ifc_files(folder, sample_path) -> dict[str, str]:
     (folder / "notes.ifc").write_text("not an ifc\n")
     (folder / "truncated.ifc").write_text(text[: len(text) // 2])
     (folder / "schema.ifc").write_text(text.replace("FILE_SCHEMA(('IFC4'))", "FILE_SCHEMA(('IFC9'))"))
+    assert ".METRE." in text
+    (folder / "unit.ifc").write_text(text.replace(".METRE.", ".FURLONG.", 1))  # no such SI unit name
     f = ifcopenshell.api.run("project.create_file", version="IFC4")
     ifcopenshell.api.run("root.create_entity", f, ifc_class="IfcProject", name="Empty")
     f.write(str(folder / "empty.ifc"))
@@ -210,5 +212,6 @@ def write_bad_ifc_files(folder, sample_path) -> dict[str, str]:
         "notes.ifc": "not an IFC",
         "truncated.ifc": "truncated",
         "schema.ifc": "unknown IFC schema",
+        "unit.ifc": "unknown length unit",
         "empty.ifc": "no products with a body",
     }
