@@ -23,10 +23,11 @@ def make_map(ifc, out, storey=None, density=DEFAULT_DENSITY_PTS_PER_M2, exclude=
              progress=None, cancelled=None) -> dict:
     """Load, sample and write a map; returns a summary (counts, paths, failures)."""
     from ..progress import no_progress
-    from .mapfile import write_map
+    from .mapfile import sidecar_paths, write_map
     from .model import load_model
     from .sampling import build_map
 
+    sidecar_paths(out)  # a wrong suffix is refused before the work
     progress = progress or no_progress
     model = load_model(ifc, exclude_classes=tuple(DEFAULT_EXCLUDE) + tuple(exclude),
                        storeys=[storey] if storey else None, progress=progress, cancelled=cancelled)
