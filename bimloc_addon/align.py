@@ -15,8 +15,8 @@ import numpy as np
 
 from .errors import ConvergenceError, GeometryError, InputError
 from .fileio import write_json
-from .progress import CancelFn, ProgressFn, check_cancel, no_progress
 from .formats.values import load_json
+from .progress import CancelFn, ProgressFn, check_cancel, no_progress
 
 DEFAULT_VOXELS_M = (0.5, 0.25, 0.1, 0.04)  # a 0.5 m first level escapes repeated walls
 

@@ -26,7 +26,8 @@ def _check_range(intr) -> None:
     for name in ("width", "height"):
         v = getattr(intr, name)
         if not isinstance(v, int | np.integer) or not 0 < v <= MAX_IMAGE_PX:
-            raise InputError(f"intrinsics: {name} must be a whole number of pixels in 1..{MAX_IMAGE_PX}, got {v!r}")
+            raise InputError(f"intrinsics: {name} must be a whole number of pixels in 1..{MAX_IMAGE_PX}, "
+                             f"got {v!r}")
     for name in ("fx", "fy", "cx", "cy"):
         v = getattr(intr, name)
         try:
@@ -37,17 +38,20 @@ def _check_range(intr) -> None:
             raise InputError(f"intrinsics: {name} must be a finite number, got {v!r}")
     for name in ("fx", "fy"):
         if not 0 < float(getattr(intr, name)) <= MAX_FOCAL_PX:
-            raise InputError(f"intrinsics: {name} must be in (0, {MAX_FOCAL_PX:g}] px, got {getattr(intr, name)!r}")
+            raise InputError(f"intrinsics: {name} must be in (0, {MAX_FOCAL_PX:g}] px, "
+                             f"got {getattr(intr, name)!r}")
     for name, size in (("cx", intr.width), ("cy", intr.height)):
         if abs(float(getattr(intr, name))) > 10 * size:
-            raise InputError(f"intrinsics: {name} = {getattr(intr, name)!r} px is far outside the image ({size} px)")
+            raise InputError(f"intrinsics: {name} = {getattr(intr, name)!r} px is far outside the image "
+                             f"({size} px)")
     for k, c in enumerate(intr.coeffs):
         try:
             ok = math.isfinite(float(c)) and abs(float(c)) <= 1e6
         except (TypeError, ValueError, OverflowError):
             ok = False
         if not ok:
-            raise InputError(f"intrinsics: distortion coeffs[{k}] must be a finite number (|c| <= 1e6), got {c!r}")
+            raise InputError(f"intrinsics: distortion coeffs[{k}] must be a finite number (|c| <= 1e6), "
+                             f"got {c!r}")
 
 
 @dataclass(frozen=True)

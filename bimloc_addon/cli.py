@@ -65,7 +65,8 @@ def check_outputs(args: argparse.Namespace) -> None:
                 raise OutputError(f"--{dest.replace('_', '-')} {value} is the input --{in_dest.rstrip('_')}"
                                   f": refusing to overwrite an input")
         if real in seen:
-            raise OutputError(f"--{dest.replace('_', '-')} and --{seen[real].replace('_', '-')} name the same "
+            raise OutputError(f"--{dest.replace('_', '-')} and --{seen[real].replace('_', '-')} name the "
+                              "same "
                               f"file {value}")
         seen[real] = dest
 

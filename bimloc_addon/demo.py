@@ -9,7 +9,6 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-
 # reads back what it wrote: no command-wide output transaction (cli.run_command)
 OUTPUT_TRANSACTION = False
 

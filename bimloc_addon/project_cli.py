@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-
 # reads back what it wrote: no command-wide output transaction (cli.run_command)
 OUTPUT_TRANSACTION = False
 

@@ -10,9 +10,9 @@ from __future__ import annotations
 
 import json
 import re
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 from hypothesis import strategies as st
@@ -61,9 +61,11 @@ def _write_cloud(mode="binary"):
 
 def _ascii_ply(p):
     rows = "".join(f"{x:.4f} {y:.4f} {z:.4f} 0 0 1\n" for x, y, z in _cloud(8).points)
-    p.write_text("ply\nformat ascii 1.0\ncomment fuzz seed\nelement vertex 8\nproperty float x\n"
-                 "property float y\nproperty float z\nproperty float nx\nproperty float ny\nproperty float nz\n"
-                 f"end_header\n{rows}")
+    p.write_text(
+        "ply\nformat ascii 1.0\ncomment fuzz seed\nelement vertex 8\nproperty float x\n"
+        "property float y\nproperty float z\nproperty float nx\nproperty float ny\nproperty float nz\n"
+        f"end_header\n{rows}"
+    )
 
 
 def _traj(n=6):
@@ -71,8 +73,9 @@ def _traj(n=6):
     from bimloc_addon.transforms import axis_rotation, make_pose
 
     ts = 10.0 + 0.1 * np.arange(n)
-    return Trajectory(ts, np.array([make_pose(axis_rotation("z", 0.1 * k), [0.1 * k, 0.02 * k, 1.0])
-                                    for k in range(n)]))
+    return Trajectory(
+        ts, np.array([make_pose(axis_rotation("z", 0.1 * k), [0.1 * k, 0.02 * k, 1.0]) for k in range(n)])
+    )
 
 
 def _w(fn_name, module, args):
@@ -99,12 +102,35 @@ def _mesh_ply(p):
 
 
 def _coco(p):
-    p.write_text(json.dumps({
-        "images": [{"id": 1, "frame_index": 0, "width": 640, "height": 480, "timestamp": 0.5,
-                    "file_name": "a.png"}, {"id": 2, "frame_index": 1, "width": 640, "height": 480}],
-        "annotations": [{"image_id": 1, "bbox": [10.5, 20, 30, 40], "category_id": 1, "score": 0.9,
-                         "track_id": 3}, {"image_id": 2, "bbox": [100, 120, 20, 60], "category_id": 2}],
-        "categories": [{"id": 1, "name": "person"}, {"id": 2, "name": "cone"}]}, indent=1))
+    p.write_text(
+        json.dumps(
+            {
+                "images": [
+                    {
+                        "id": 1,
+                        "frame_index": 0,
+                        "width": 640,
+                        "height": 480,
+                        "timestamp": 0.5,
+                        "file_name": "a.png",
+                    },
+                    {"id": 2, "frame_index": 1, "width": 640, "height": 480},
+                ],
+                "annotations": [
+                    {
+                        "image_id": 1,
+                        "bbox": [10.5, 20, 30, 40],
+                        "category_id": 1,
+                        "score": 0.9,
+                        "track_id": 3,
+                    },
+                    {"image_id": 2, "bbox": [100, 120, 20, 60], "category_id": 2},
+                ],
+                "categories": [{"id": 1, "name": "person"}, {"id": 2, "name": "cone"}],
+            },
+            indent=1,
+        )
+    )
 
 
 def _rtab_db(p):
@@ -120,19 +146,32 @@ def _ifc(p):
 
 
 def _project(p):
-    p.write_text('[project]\nname = "fuzz"\nout = "out-fuzz"\nreport = false\n\n[[step]]\nrun = "camera-info"\n'
-                 'width = 640\nheight = 480\nhfov_deg = 60.0\nout = "K.json"\n')
+    p.write_text(
+        '[project]\nname = "fuzz"\nout = "out-fuzz"\nreport = false\n\n[[step]]\nrun = "camera-info"\n'
+        'width = 640\nheight = 480\nhfov_deg = 60.0\nout = "K.json"\n'
+    )
 
 
-INTR = {"width": 640, "height": 480, "fx": 500.0, "fy": 501.0, "cx": 319.5, "cy": 239.5,
-        "distortion": {"model": "opencv", "coeffs": [-0.1, 0.01, 0.0, 0.0, 0.0]}}
-ROS_YAML = ("image_width: 640\nimage_height: 480\ncamera_name: cam\ncamera_matrix:\n  rows: 3\n  cols: 3\n"
-            "  data: [500.0, 0.0, 319.5, 0.0, 501.0, 239.5, 0.0, 0.0, 1.0]\ndistortion_model: plumb_bob\n"
-            "distortion_coefficients:\n  rows: 1\n  cols: 5\n  data: [-0.1, 0.01, 0.0, 0.0, 0.0]\n")
-OCV_YAML = ("%YAML:1.0\n---\nimage_width: 640\nimage_height: 480\ncamera_matrix: !!opencv-matrix\n   rows: 3\n"
-            "   cols: 3\n   dt: d\n   data: [ 500., 0., 319.5, 0., 501., 239.5, 0., 0., 1. ]\n"
-            "distortion_coefficients: !!opencv-matrix\n   rows: 1\n   cols: 5\n   dt: d\n"
-            "   data: [ -0.1, 0.01, 0., 0., 0. ]\n")
+INTR = {
+    "width": 640,
+    "height": 480,
+    "fx": 500.0,
+    "fy": 501.0,
+    "cx": 319.5,
+    "cy": 239.5,
+    "distortion": {"model": "opencv", "coeffs": [-0.1, 0.01, 0.0, 0.0, 0.0]},
+}
+ROS_YAML = (
+    "image_width: 640\nimage_height: 480\ncamera_name: cam\ncamera_matrix:\n  rows: 3\n  cols: 3\n"
+    "  data: [500.0, 0.0, 319.5, 0.0, 501.0, 239.5, 0.0, 0.0, 1.0]\ndistortion_model: plumb_bob\n"
+    "distortion_coefficients:\n  rows: 1\n  cols: 5\n  data: [-0.1, 0.01, 0.0, 0.0, 0.0]\n"
+)
+OCV_YAML = (
+    "%YAML:1.0\n---\nimage_width: 640\nimage_height: 480\ncamera_matrix: !!opencv-matrix\n   rows: 3\n"
+    "   cols: 3\n   dt: d\n   data: [ 500., 0., 319.5, 0., 501., 239.5, 0., 0., 1. ]\n"
+    "distortion_coefficients: !!opencv-matrix\n   rows: 1\n   cols: 5\n   dt: d\n"
+    "   data: [ -0.1, 0.01, 0., 0., 0. ]\n"
+)
 
 
 def _reader(module: str, fn: str, **kw):
@@ -148,65 +187,192 @@ F = "bimloc_addon.formats."
 TARGETS = [
     Target("cloud-ply-binary", ".ply", _written(_write_cloud(), ".ply"), _reader(F + "clouds", "read_cloud")),
     Target("cloud-ply-ascii", ".ply", _written(_ascii_ply, ".ply"), _reader(F + "clouds", "read_cloud")),
-    Target("cloud-pcd-binary", ".pcd", _written(_write_cloud("binary"), ".pcd"),
-           _reader(F + "clouds", "read_cloud")),
-    Target("cloud-pcd-ascii", ".pcd", _written(_write_cloud("ascii"), ".pcd"), _reader(F + "clouds", "read_cloud")),
-    Target("cloud-pcd-compressed", ".pcd", _written(_write_cloud("binary_compressed"), ".pcd"),
-           _reader(F + "clouds", "read_cloud")),
+    Target(
+        "cloud-pcd-binary",
+        ".pcd",
+        _written(_write_cloud("binary"), ".pcd"),
+        _reader(F + "clouds", "read_cloud"),
+    ),
+    Target(
+        "cloud-pcd-ascii",
+        ".pcd",
+        _written(_write_cloud("ascii"), ".pcd"),
+        _reader(F + "clouds", "read_cloud"),
+    ),
+    Target(
+        "cloud-pcd-compressed",
+        ".pcd",
+        _written(_write_cloud("binary_compressed"), ".pcd"),
+        _reader(F + "clouds", "read_cloud"),
+    ),
     Target("cloud-xyz", ".xyz", _written(_write_cloud(), ".xyz"), _reader(F + "clouds", "read_cloud")),
     Target("cloud-pts", ".pts", _written(_write_cloud(), ".pts"), _reader(F + "clouds", "read_cloud")),
-    Target("map-points-ply", ".ply", _written(_map_ply, ".ply"), _reader("bimloc_addon.bim.mapfile", "read_ply")),
-    Target("map-mesh-ply", ".ply", _written(_mesh_ply, ".ply"), _reader("bimloc_addon.bim.mapfile", "read_ply")),
-    Target("scan-pcd", ".pcd", _written(_write_cloud("binary"), ".pcd"),
-           _reader("bimloc_addon.lidar.scans", "read_scan_file")),
-    Target("scan-ply", ".ply", _written(_write_cloud(), ".ply"), _reader("bimloc_addon.lidar.scans", "read_scan_file")),
-    Target("intrinsics-json", ".json", _text(json.dumps(INTR, indent=1)), _reader(F + "intrinsics", "read_intrinsics")),
+    Target(
+        "map-points-ply", ".ply", _written(_map_ply, ".ply"), _reader("bimloc_addon.bim.mapfile", "read_ply")
+    ),
+    Target(
+        "map-mesh-ply", ".ply", _written(_mesh_ply, ".ply"), _reader("bimloc_addon.bim.mapfile", "read_ply")
+    ),
+    Target(
+        "scan-pcd",
+        ".pcd",
+        _written(_write_cloud("binary"), ".pcd"),
+        _reader("bimloc_addon.lidar.scans", "read_scan_file"),
+    ),
+    Target(
+        "scan-ply",
+        ".ply",
+        _written(_write_cloud(), ".ply"),
+        _reader("bimloc_addon.lidar.scans", "read_scan_file"),
+    ),
+    Target(
+        "intrinsics-json",
+        ".json",
+        _text(json.dumps(INTR, indent=1)),
+        _reader(F + "intrinsics", "read_intrinsics"),
+    ),
     Target("intrinsics-ros-yaml", ".yaml", _text(ROS_YAML), _reader(F + "intrinsics", "read_intrinsics")),
     Target("intrinsics-opencv-yaml", ".yaml", _text(OCV_YAML), _reader(F + "intrinsics", "read_intrinsics")),
-    Target("camera-json", ".json", _text(json.dumps({**INTR, "position": [1.0, 2.0, 3.0], "yaw_deg": 30.0,
-                                                      "pitch_deg": -40.0, "roll_deg": 0.0}, indent=1)),
-           _reader(F + "camera_file", "read_camera_file")),
+    Target(
+        "camera-json",
+        ".json",
+        _text(
+            json.dumps(
+                {**INTR, "position": [1.0, 2.0, 3.0], "yaw_deg": 30.0, "pitch_deg": -40.0, "roll_deg": 0.0},
+                indent=1,
+            )
+        ),
+        _reader(F + "camera_file", "read_camera_file"),
+    ),
     Target("coco-json", ".json", _written(_coco, ".json"), _reader(F + "detections", "read_coco")),
-    Target("mot-csv", ".txt", _text("1,1,10.5,20,30,40,0.9,-1,-1,-1\n1,2,100,120,20,60,1,-1,-1,-1\n"
-                                    "2,1,12,21,30,40,0.8,-1,-1,-1\n"), _reader(F + "detections", "read_mot")),
-    Target("yolo-txt", ".txt", _text("0 0.5 0.5 0.1 0.2 0.9\n1 0.25 0.75 0.05 0.1\n"),
-           _reader(F + "detections", "read_yolo", width=640, height=480, names=["person", "cone"])),
-    Target("tum", ".txt", _written(_w("write_tum", F + "trajectory", lambda: (_traj(),)), ".txt"),
-           _reader(F + "trajectory", "read_tum")),
-    Target("kitti", ".txt", _written(_w("write_kitti", F + "trajectory", lambda: (_traj(),)), ".txt"),
-           _reader(F + "trajectory", "read_kitti")),
-    Target("euroc", ".csv", _written(_w("write_euroc", F + "trajectory", lambda: (_traj(),)), ".csv"),
-           _reader(F + "trajectory", "read_euroc")),
-    Target("rtabmap-poses", ".txt", _written(_w("write_rtabmap_poses", F + "trajectory", lambda: (_traj(), 11)),
-                                             ".txt"), _reader(F + "trajectory", "read_rtabmap_poses")),
-    Target("trajectory-any", ".txt", _written(_w("write_tum", F + "trajectory", lambda: (_traj(),)), ".txt"),
-           _reader(F + "trajectory", "read_trajectory")),
+    Target(
+        "mot-csv",
+        ".txt",
+        _text("1,1,10.5,20,30,40,0.9,-1,-1,-1\n1,2,100,120,20,60,1,-1,-1,-1\n2,1,12,21,30,40,0.8,-1,-1,-1\n"),
+        _reader(F + "detections", "read_mot"),
+    ),
+    Target(
+        "yolo-txt",
+        ".txt",
+        _text("0 0.5 0.5 0.1 0.2 0.9\n1 0.25 0.75 0.05 0.1\n"),
+        _reader(F + "detections", "read_yolo", width=640, height=480, names=["person", "cone"]),
+    ),
+    Target(
+        "tum",
+        ".txt",
+        _written(_w("write_tum", F + "trajectory", lambda: (_traj(),)), ".txt"),
+        _reader(F + "trajectory", "read_tum"),
+    ),
+    Target(
+        "kitti",
+        ".txt",
+        _written(_w("write_kitti", F + "trajectory", lambda: (_traj(),)), ".txt"),
+        _reader(F + "trajectory", "read_kitti"),
+    ),
+    Target(
+        "euroc",
+        ".csv",
+        _written(_w("write_euroc", F + "trajectory", lambda: (_traj(),)), ".csv"),
+        _reader(F + "trajectory", "read_euroc"),
+    ),
+    Target(
+        "rtabmap-poses",
+        ".txt",
+        _written(_w("write_rtabmap_poses", F + "trajectory", lambda: (_traj(), 11)), ".txt"),
+        _reader(F + "trajectory", "read_rtabmap_poses"),
+    ),
+    Target(
+        "trajectory-any",
+        ".txt",
+        _written(_w("write_tum", F + "trajectory", lambda: (_traj(),)), ".txt"),
+        _reader(F + "trajectory", "read_trajectory"),
+    ),
     Target("rtabmap-db", ".db", _written(_rtab_db, ".db"), _reader(F + "trajectory", "read_rtabmap_db")),
     Target("times", ".txt", _text("0.0\n0.1\n0.2\n0.30000001\n"), _reader(F + "trajectory", "read_times")),
-    Target("pairs-json", ".json", _text(json.dumps({"pairs": [{"source": [0, 0, 0], "target": [1, 2, 3]},
-                                                              {"source": [1, 0, 0], "target": [2, 2, 3]}]})),
-           _reader("bimloc_addon.align", "read_pairs")),
-    Target("transform-json", ".json", _text(json.dumps({"matrix": np.eye(4).tolist(), "method": "pairs",
-                                                        "rmse_m": 0.01, "fitness": 1.0})),
-           _reader("bimloc_addon.align", "read_transform")),
-    Target("extrinsics-json", ".json", _text(json.dumps({"camera_to_body": np.eye(4).tolist()})),
-           _reader(F + "extrinsics", "read_extrinsics")),
-    Target("classes-json", ".json", _text(json.dumps({"person": {"radius_m": 0.3, "height_m": 1.7},
-                                                      "cone": {"radius_m": 0.15, "height_m": 0.5,
-                                                               "top_radius_m": 0.02}})),
-           _reader("bimloc_addon.mapping.footprints", "read_classes")),
-    Target("survey-csv", ".csv", _text("name,u_px,v_px,x,y,z\na,100,200,1.0,2.0,0.0\nb,300,220,2.0,2.5,0.0\n"),
-           _reader("bimloc_addon.mapping.calibration", "read_points")),
-    Target("project-toml", ".toml", _written(_project, ".toml"), _reader("bimloc_addon.project", "load_project")),
+    Target(
+        "pairs-json",
+        ".json",
+        _text(
+            json.dumps(
+                {
+                    "pairs": [
+                        {"source": [0, 0, 0], "target": [1, 2, 3]},
+                        {"source": [1, 0, 0], "target": [2, 2, 3]},
+                    ]
+                }
+            )
+        ),
+        _reader("bimloc_addon.align", "read_pairs"),
+    ),
+    Target(
+        "transform-json",
+        ".json",
+        _text(json.dumps({"matrix": np.eye(4).tolist(), "method": "pairs", "rmse_m": 0.01, "fitness": 1.0})),
+        _reader("bimloc_addon.align", "read_transform"),
+    ),
+    Target(
+        "extrinsics-json",
+        ".json",
+        _text(json.dumps({"camera_to_body": np.eye(4).tolist()})),
+        _reader(F + "extrinsics", "read_extrinsics"),
+    ),
+    Target(
+        "classes-json",
+        ".json",
+        _text(
+            json.dumps(
+                {
+                    "person": {"radius_m": 0.3, "height_m": 1.7},
+                    "cone": {"radius_m": 0.15, "height_m": 0.5, "top_radius_m": 0.02},
+                }
+            )
+        ),
+        _reader("bimloc_addon.mapping.footprints", "read_classes"),
+    ),
+    Target(
+        "survey-csv",
+        ".csv",
+        _text("name,u_px,v_px,x,y,z\na,100,200,1.0,2.0,0.0\nb,300,220,2.0,2.5,0.0\n"),
+        _reader("bimloc_addon.mapping.calibration", "read_points"),
+    ),
+    Target(
+        "project-toml", ".toml", _written(_project, ".toml"), _reader("bimloc_addon.project", "load_project")
+    ),
     Target("ifc", ".ifc", _written(_ifc, ".ifc"), _reader("bimloc_addon.bim.model", "open_ifc")),
+    Target("ifc-geometry", ".ifc", _written(_ifc, ".ifc"), _reader("bimloc_addon.bim.model", "load_model")),
+    Target("cloud-las", ".las", _written(_write_cloud(), ".las"), _reader(F + "clouds", "read_cloud")),
+    Target("cloud-e57", ".e57", _written(_write_cloud(), ".e57"), _reader(F + "clouds", "read_cloud")),
 ]
 BY_NAME = {t.name: t for t in TARGETS}
 
 # --- strategies -----------------------------------------------------------------------------------------
 NUMBER = re.compile(rb"-?\d+(?:\.\d+)?(?:[eE][-+]?\d+)?")
-REPLACEMENTS = [b"nan", b"NaN", b"inf", b"-inf", b"Infinity", b"1e400", b"-1e400", b"1" + b"0" * 40, b"-1",
-                b"0", b"1e-320", b"4294967296", b"2147483648", b"\"x\"", b"[]", b"{}", b"null", b"true", b"0.5",
-                b"x", b"", b"\xff\xfe", b"1,2", b"-0"]
+REPLACEMENTS = [
+    b"nan",
+    b"NaN",
+    b"inf",
+    b"-inf",
+    b"Infinity",
+    b"1e400",
+    b"-1e400",
+    b"1" + b"0" * 40,
+    b"-1",
+    b"0",
+    b"1e-320",
+    b"4294967296",
+    b"2147483648",
+    b'"x"',
+    b"[]",
+    b"{}",
+    b"null",
+    b"true",
+    b"0.5",
+    b"x",
+    b"",
+    b"\xff\xfe",
+    b"1,2",
+    b"-0",
+]
 
 
 @st.composite
@@ -215,8 +381,22 @@ def mutations(draw, seed: bytes) -> bytes:
     inserted, flipped or removed."""
     data = bytearray(seed)
     for _ in range(draw(st.integers(1, 4))):
-        op = draw(st.sampled_from(["number", "number", "number", "truncate", "delete_line", "dup_line",
-                                   "swap_lines", "insert", "flip", "cut"]))
+        op = draw(
+            st.sampled_from(
+                [
+                    "number",
+                    "number",
+                    "number",
+                    "truncate",
+                    "delete_line",
+                    "dup_line",
+                    "swap_lines",
+                    "insert",
+                    "flip",
+                    "cut",
+                ]
+            )
+        )
         if op == "number":
             spans = [m.span() for m in NUMBER.finditer(bytes(data))]
             if spans:
@@ -244,15 +424,20 @@ def mutations(draw, seed: bytes) -> bytes:
             data[at] = draw(st.integers(0, 255))
         elif op == "cut" and data:
             a = draw(st.integers(0, len(data) - 1))
-            del data[a: a + draw(st.integers(1, 64))]
+            del data[a : a + draw(st.integers(1, 64))]
     return bytes(data)
 
 
 def inputs(seed: bytes):
     """Random bytes, the seed's first line followed by random bytes, or a mutation of the seed."""
     head = seed.split(b"\n", 1)[0] + b"\n"
-    return st.one_of(st.binary(max_size=512), st.binary(max_size=256).map(lambda b: head + b),
-                     mutations(seed), mutations(seed), mutations(seed))
+    return st.one_of(
+        st.binary(max_size=512),
+        st.binary(max_size=256).map(lambda b: head + b),
+        mutations(seed),
+        mutations(seed),
+        mutations(seed),
+    )
 
 
 def run_target(target: Target, path: Path):

@@ -52,7 +52,8 @@ def test_output_directory_is_one_line_and_debug_prints_the_traceback(tmp_path, c
     assert cli.main(["camera-info", str(k), "--out", str(tmp_path), "--debug"]) == 1
     err = capsys.readouterr().err
     assert "Traceback (most recent call last)" in err and err.strip().splitlines()[-1].startswith(
-        "bimloc camera-info: error: ")
+        "bimloc camera-info: error: "
+    )
     assert cli.main(["camera-info", str(k), "--out", str(k / "K2.json")]) == 1  # a folder that is a file
     assert "cannot create its folder" in capsys.readouterr().err
 
@@ -87,8 +88,21 @@ def test_align_failing_late_replaces_no_output(tmp_path, capsys):
     out = tmp_path / "T.json"
     out.write_text("the user's transform")
     # --trajectory without --trajectory-out fails after TRANSFORM.json was produced
-    rc = cli.main(["align", "--source", str(src), "--target", str(src), "--pairs", str(pairs),
-                   "--trajectory", str(tmp_path / "traj.txt"), "--out", str(out)])
+    rc = cli.main(
+        [
+            "align",
+            "--source",
+            str(src),
+            "--target",
+            str(src),
+            "--pairs",
+            str(pairs),
+            "--trajectory",
+            str(tmp_path / "traj.txt"),
+            "--out",
+            str(out),
+        ]
+    )
     assert rc == 1 and "--trajectory needs --trajectory-out" in capsys.readouterr().err
     assert out.read_text() == "the user's transform"
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
@@ -98,29 +112,75 @@ def test_output_equal_to_an_input_is_refused_before_work(tmp_path, capsys):
     write_tum(tmp_path / "ref.txt", _traj())
     write_tum(tmp_path / "est.txt", _traj())
     before = (tmp_path / "ref.txt").read_bytes()
-    rc = cli.main(["evaluate", "--ref", str(tmp_path / "ref.txt"), "--est", str(tmp_path / "est.txt"),
-                   "--out", str(tmp_path / "ref.txt")])
+    rc = cli.main(
+        [
+            "evaluate",
+            "--ref",
+            str(tmp_path / "ref.txt"),
+            "--est",
+            str(tmp_path / "est.txt"),
+            "--out",
+            str(tmp_path / "ref.txt"),
+        ]
+    )
     assert rc == 1 and (tmp_path / "ref.txt").read_bytes() == before
     assert "--out" in (err := capsys.readouterr().err) and "is the input --ref" in err
     with pytest.raises(OutputError, match="same file"):
-        cli.check_outputs(cli.argparse.Namespace(out=str(tmp_path / "x.txt"), trajectory_out=str(tmp_path / "x.txt")))
+        cli.check_outputs(
+            cli.argparse.Namespace(out=str(tmp_path / "x.txt"), trajectory_out=str(tmp_path / "x.txt"))
+        )
 
 
 def test_number_options_must_be_finite(tmp_path, capsys):
     write_tum(tmp_path / "t.txt", _traj())
-    rc = cli.main(["evaluate", "--ref", str(tmp_path / "t.txt"), "--est", str(tmp_path / "t.txt"),
-                   "--delta", "nan", "--out", str(tmp_path / "R.json")])
+    rc = cli.main(
+        [
+            "evaluate",
+            "--ref",
+            str(tmp_path / "t.txt"),
+            "--est",
+            str(tmp_path / "t.txt"),
+            "--delta",
+            "nan",
+            "--out",
+            str(tmp_path / "R.json"),
+        ]
+    )
     assert rc == 1 and "--delta must be a finite number" in capsys.readouterr().err
-    rc = cli.main(["align", "--source", str(tmp_path / "t.txt"), "--target", str(tmp_path / "t.txt"), "--icp",
-                   "--voxels", "0", "--out", str(tmp_path / "T.json")])
+    rc = cli.main(
+        [
+            "align",
+            "--source",
+            str(tmp_path / "t.txt"),
+            "--target",
+            str(tmp_path / "t.txt"),
+            "--icp",
+            "--voxels",
+            "0",
+            "--out",
+            str(tmp_path / "T.json"),
+        ]
+    )
     assert rc == 1 and "--voxels must be numbers > 0" in capsys.readouterr().err
 
 
 def test_results_are_strict_json(tmp_path):
     write_tum(tmp_path / "one.txt", _traj(1))
     out = tmp_path / "R.json"
-    assert cli.main(["evaluate", "--ref", str(tmp_path / "one.txt"), "--est", str(tmp_path / "one.txt"),
-                     "--out", str(out)]) == 0
+    assert (
+        cli.main(
+            [
+                "evaluate",
+                "--ref",
+                str(tmp_path / "one.txt"),
+                "--est",
+                str(tmp_path / "one.txt"),
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     res = _strict(out.read_text())  # no NaN/Infinity tokens
     assert res["pairs"] == 1 and res["rpe_trans_m"]["rmse"] is None and res["ate_trans_m"]["max"] == 0.0
 
@@ -133,12 +193,17 @@ def test_bim_map_refuses_another_suffix_before_work(tmp_path, capsys):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["m.ifc"]
 
 
-@pytest.mark.parametrize("steps,match", [
-    ('out = "../../escape.json"', "must stay inside the project's out folder"),
-    ('out = "/tmp/elsewhere.json"', "must stay inside the project's out folder"),
-    ('out = "K.json"\n[[step]]\nrun = "camera-info"\nrealsense_d435i = true\nout = "sub/../K.json"',
-     r"step\[1\].out writes the same path"),
-])
+@pytest.mark.parametrize(
+    "steps,match",
+    [
+        ('out = "../../escape.json"', "must stay inside the project's out folder"),
+        ('out = "/tmp/elsewhere.json"', "must stay inside the project's out folder"),
+        (
+            'out = "K.json"\n[[step]]\nrun = "camera-info"\nrealsense_d435i = true\nout = "sub/../K.json"',
+            r"step\[1\].out writes the same path",
+        ),
+    ],
+)
 def test_project_outputs_stay_inside_and_distinct(tmp_path, steps, match):
     p = tmp_path / "p.toml"
     p.write_text(f'[project]\nout = "o"\n[[step]]\nrun = "camera-info"\nrealsense_d435i = true\n{steps}\n')
@@ -152,18 +217,26 @@ def test_clouds_that_crashed_open3d_are_refused_in_a_subprocess(tmp_path):
     files = {
         "three.ply": b"ply\nformat ascii 1.0\ncomment\n",
         "normal_y.pcd": b"VERSION .7\nFIELDS x y z normal_y\nSIZE 4 4 4 4\nTYPE F F F F\nCOUNT 1 1 1 1\n"
-                        b"WIDTH 2\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS 2\nDATA ascii\n1 2 3 0\n4 5 6 1\n",
+        b"WIDTH 2\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS 2\nDATA ascii\n1 2 3 0\n4 5 6 1\n",
         "huge.ply": b"ply\nformat binary_little_endian 1.0\nelement vertex 400000000\nproperty float x\n"
-                    b"property float y\nproperty float z\nend_header\n" + b"\0" * 12,
+        b"property float y\nproperty float z\nend_header\n" + b"\0" * 12,
     }
     for name, data in files.items():
         (tmp_path / name).write_bytes(data)
-    script = ("import sys\nfrom bimloc_addon.formats.clouds import read_cloud\nfrom bimloc_addon.lidar.scans import "
-              "read_scan_file\nfrom bimloc_addon.errors import InputError\nfor p in sys.argv[1:]:\n"
-              "    for read in (read_cloud, read_scan_file):\n        try:\n            read(p)\n"
-              "            print('read', p)\n        except InputError as e:\n            print('error', e)\n")
-    out = subprocess.run([sys.executable, "-c", script, *(str(tmp_path / n) for n in files)], capture_output=True,
-                         text=True, timeout=300, cwd=Path(__file__).resolve().parents[1])
+    script = (
+        "import sys\nfrom bimloc_addon.formats.clouds import read_cloud\n"
+        "from bimloc_addon.lidar.scans import read_scan_file\nfrom bimloc_addon.errors import InputError\n"
+        "for p in sys.argv[1:]:\n"
+        "    for read in (read_cloud, read_scan_file):\n        try:\n            read(p)\n"
+        "            print('read', p)\n        except InputError as e:\n            print('error', e)\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", script, *(str(tmp_path / n) for n in files)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        cwd=Path(__file__).resolve().parents[1],
+    )
     assert out.returncode == 0, out.stderr[-2000:]
     lines = out.stdout.strip().splitlines()
     assert len(lines) == 6 and all(ln.startswith("error") for ln in lines), lines

@@ -209,5 +209,5 @@ def test_repeated_stamps_match_evo(tmp_path, kind, align, delta, unit):
     assert res["timestamps"]["dropped"] == 0
     assert res["timestamps"]["est"]["decreasing"] == (1 if kind == "tum-unsorted" else 0)
     for rot in (False, True):
-        _compare(res, _evo_figures(ref_path, tmp_path / "est.txt", "euroc" if kind == "euroc" else "tum", align,
-                                   delta, unit, rot), rot)
+        evo_kind = "euroc" if kind == "euroc" else "tum"
+        _compare(res, _evo_figures(ref_path, tmp_path / "est.txt", evo_kind, align, delta, unit, rot), rot)

@@ -12,7 +12,7 @@ from hypothesis import HealthCheck, given, settings
 
 from tests.fuzz_targets import BY_NAME, CORPUS, TARGETS, inputs, run_target
 
-EXAMPLES = {"ifc": 6, "rtabmap-db": 8, "project-toml": 10}
+EXAMPLES = {"ifc": 6, "ifc-geometry": 3, "rtabmap-db": 8, "project-toml": 10, "cloud-e57": 8}
 _SEEDS: dict[str, bytes] = {}
 _COUNTER = itertools.count()
 
@@ -31,8 +31,13 @@ def test_reader_survives_fuzz(target, tmp_path_factory):
     seed_path.write_bytes(seed)
     assert run_target(target, seed_path) == "ok"  # the seed is a valid file: mutations start from real data
 
-    @settings(max_examples=EXAMPLES.get(target.name, 14), deadline=None, derandomize=True, database=None,
-              suppress_health_check=list(HealthCheck))
+    @settings(
+        max_examples=EXAMPLES.get(target.name, 14),
+        deadline=None,
+        derandomize=True,
+        database=None,
+        suppress_health_check=list(HealthCheck),
+    )
     @given(inputs(seed))
     def fuzz(data):
         path = folder / f"case{next(_COUNTER)}{target.suffix}"

@@ -14,7 +14,6 @@ from __future__ import annotations
 import argparse
 import hashlib
 import json
-import os
 import shutil
 import subprocess
 import sys
@@ -97,8 +96,16 @@ def main() -> int:
         end = time.monotonic() + share
         while time.monotonic() < end - 1:
             folder = Path(tempfile.mkdtemp(prefix=f"fuzz-{t.name}-"))
-            cmd = [sys.executable, __file__, "--worker", t.name, "--seconds", str(end - time.monotonic()),
-                   "--folder", str(folder)]
+            cmd = [
+                sys.executable,
+                __file__,
+                "--worker",
+                t.name,
+                "--seconds",
+                str(end - time.monotonic()),
+                "--folder",
+                str(folder),
+            ]
             log = (folder / "stderr.log").open("wb")  # a file, not a pipe: open3d's warnings would fill it
             proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=log)
             while proc.poll() is None:
@@ -111,7 +118,9 @@ def main() -> int:
                     break
             rc = proc.returncode
             log.close()
-            counts = json.loads((folder / "counts.json").read_text()) if (folder / "counts.json").exists() else {}
+            counts = (
+                json.loads((folder / "counts.json").read_text()) if (folder / "counts.json").exists() else {}
+            )
             for k, v in counts.items():
                 totals[k] += v
             for f in sorted((folder / "found").glob(f"*{t.suffix}")) if (folder / "found").is_dir() else []:
@@ -125,14 +134,23 @@ def main() -> int:
                 err = (folder / "stderr.log").read_bytes().decode(errors="replace").strip().splitlines()
                 keep(corpus, t.name, current.read_bytes(), t.suffix, f"{kind} (rc {rc}) {err[-1:]}")
             shutil.rmtree(folder, ignore_errors=True)
-        totals["cases"] = totals["ok"] + totals["error"] + totals["crash"] + totals["signal"] + totals["stall"]
+        totals["cases"] = (
+            totals["ok"] + totals["error"] + totals["crash"] + totals["signal"] + totals["stall"]
+        )
         summary[t.name] = totals
         found_any |= bool(totals["crash"] or totals["signal"] or totals["stall"])
         print(f"{t.name:24s} {json.dumps(totals)}", flush=True)
-    print(json.dumps({"targets": len(summary), "cases": sum(s["cases"] for s in summary.values()),
-                      "crash": sum(s["crash"] for s in summary.values()),
-                      "signal": sum(s["signal"] for s in summary.values()),
-                      "stall": sum(s["stall"] for s in summary.values())}))
+    print(
+        json.dumps(
+            {
+                "targets": len(summary),
+                "cases": sum(s["cases"] for s in summary.values()),
+                "crash": sum(s["crash"] for s in summary.values()),
+                "signal": sum(s["signal"] for s in summary.values()),
+                "stall": sum(s["stall"] for s in summary.values()),
+            }
+        )
+    )
     return 1 if found_any else 0
 
 

@@ -28,8 +28,8 @@ import numpy as np
 from ..errors import InputError
 from ..fileio import atomic_path, write_json
 from ..formats.cloud_headers import parse_ply_header
-from .sampling import BimMap
 from ..formats.values import load_json
+from .sampling import BimMap
 
 FORMAT = "bimloc-map/1"
 _PLY_TYPES = {"char": "i1", "uchar": "u1", "short": "<i2", "ushort": "<u2", "int": "<i4", "uint": "<u4",
@@ -45,7 +45,8 @@ def sidecar_paths(map_path) -> tuple[Path, Path, Path]:
     an error, since the map is always PLY)."""
     p = Path(map_path)
     if p.suffix and p.suffix.lower() != ".ply" and not p.suffix[1:].isdigit():
-        raise InputError(f"{p}: a BIMLoc map is a PLY file: name it {p.with_suffix('.ply').name} (or give no suffix)")
+        raise InputError(f"{p}: a BIMLoc map is a PLY file: name it {p.with_suffix('.ply').name} "
+                         "(or give no suffix)")
     stem = p.with_suffix("") if p.suffix.lower() == ".ply" else p
     return stem.with_suffix(".ply"), Path(f"{stem}.elements.json"), Path(f"{stem}.mesh.ply")
 
@@ -115,7 +116,10 @@ def read_ply(path) -> dict[str, np.ndarray]:
 def _ordered(el, fields):
     """The fields in the header's order (parse_ply_header keeps lists apart from fixed properties)."""
     order = {name: k for k, name in enumerate(el.order)}
-    return sorted(fields, key=lambda f: order[f[0].removesuffix("__n")] - (0.5 if f[0].endswith("__n") else 0))
+    def rank(f):
+        return order[f[0].removesuffix("__n")] - (0.5 if f[0].endswith("__n") else 0)
+
+    return sorted(fields, key=rank)
 
 
 def write_map(map_path, bim_map: BimMap) -> tuple[Path, Path, Path]:

@@ -13,8 +13,8 @@ the reason. Nothing is dropped silently.
 
 from __future__ import annotations
 
-import multiprocessing
 import math
+import multiprocessing
 import re
 import time
 from dataclasses import dataclass, field

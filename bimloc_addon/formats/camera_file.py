@@ -46,7 +46,8 @@ def camera_from_dict(d: dict, source: str = "<dict>") -> FixedCamera:
     elif "position" in d:
         try:
             pos = np.asarray(d["position"], dtype=np.float64).reshape(3)
-            angles = [math.radians(number(d.get(k, 0.0), source, k)) for k in ("yaw_deg", "pitch_deg", "roll_deg")]
+            angles = [math.radians(number(d.get(k, 0.0), source, k))
+                      for k in ("yaw_deg", "pitch_deg", "roll_deg")]
         except (TypeError, ValueError, OverflowError):
             raise InputError(
                 f"{source}: 'position' must be [x, y, z] and the angles numbers (degrees)"

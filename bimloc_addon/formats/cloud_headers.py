@@ -14,9 +14,24 @@ from pathlib import Path
 from ..errors import InputError
 
 MAX_HEADER_BYTES = 1 << 16
-PLY_TYPES = {"char": 1, "uchar": 1, "short": 2, "ushort": 2, "int": 4, "uint": 4, "float": 4, "double": 8,
-             "int8": 1, "uint8": 1, "int16": 2, "uint16": 2, "int32": 4, "uint32": 4, "float32": 4,
-             "float64": 8}
+PLY_TYPES = {
+    "char": 1,
+    "uchar": 1,
+    "short": 2,
+    "ushort": 2,
+    "int": 4,
+    "uint": 4,
+    "float": 4,
+    "double": 8,
+    "int8": 1,
+    "uint8": 1,
+    "int16": 2,
+    "uint16": 2,
+    "int32": 4,
+    "uint32": 4,
+    "float32": 4,
+    "float64": 8,
+}
 PLY_FORMATS = ("ascii", "binary_little_endian", "binary_big_endian")
 _FLOAT_TYPES = {"float", "double", "float32", "float64"}
 _NORMALS = {"ply": ("nx", "ny", "nz"), "pcd": ("normal_x", "normal_y", "normal_z")}
@@ -49,8 +64,10 @@ def _read_head(path: Path, magic_end: bytes, what: str) -> tuple[bytes, int]:
         head = fh.read(MAX_HEADER_BYTES)
     end = head.find(magic_end)
     if end < 0:
-        raise InputError(f"{path}: {what} header has no '{magic_end.decode().strip()}' line "
-                         f"within its first {MAX_HEADER_BYTES // 1024} KiB")
+        raise InputError(
+            f"{path}: {what} header has no '{magic_end.decode().strip()}' line "
+            f"within its first {MAX_HEADER_BYTES // 1024} KiB"
+        )
     return head, end
 
 
@@ -59,7 +76,9 @@ def _decode_header(path: Path, raw: bytes, what: str) -> list[str]:
         return raw.decode("ascii").splitlines()
     except UnicodeDecodeError as exc:
         line = raw[: exc.start].count(b"\n") + 1
-        raise InputError(f"{path}:{line}: the {what} header holds a non-ASCII byte (0x{raw[exc.start]:02x})") from None
+        raise InputError(
+            f"{path}:{line}: the {what} header holds a non-ASCII byte (0x{raw[exc.start]:02x})"
+        ) from None
 
 
 def _count(path, lineno, text: str, what: str) -> int:
@@ -94,15 +113,19 @@ def parse_ply_header(path) -> PlyHeader:
             if fmt is not None:
                 raise InputError(f"{path}:{lineno}: a second 'format' line")
             if len(tok) != 3 or tok[1] not in PLY_FORMATS or tok[2] != "1.0":
-                raise InputError(f"{path}:{lineno}: expected 'format ascii|binary_little_endian|"
-                                 f"binary_big_endian 1.0', got {line.strip()!r}")
+                raise InputError(
+                    f"{path}:{lineno}: expected 'format ascii|binary_little_endian|"
+                    f"binary_big_endian 1.0', got {line.strip()!r}"
+                )
             fmt = tok[1]
         elif tok[0] == "element":
             if len(tok) != 3:
                 raise InputError(f"{path}:{lineno}: expected 'element NAME COUNT', got {line.strip()!r}")
             if any(e.name == tok[1] for e in elements):
                 raise InputError(f"{path}:{lineno}: element {tok[1]!r} is declared twice")
-            elements.append(PlyElement(tok[1], _count(path, lineno, tok[2], f"the count of element {tok[1]}")))
+            elements.append(
+                PlyElement(tok[1], _count(path, lineno, tok[2], f"the count of element {tok[1]}"))
+            )
         elif tok[0] == "property":
             if not elements:
                 raise InputError(f"{path}:{lineno}: a property before any element")
@@ -112,14 +135,19 @@ def parse_ply_header(path) -> PlyHeader:
             elif len(tok) == 3:
                 types, name = [tok[1]], tok[2]
             else:
-                raise InputError(f"{path}:{lineno}: expected 'property TYPE NAME' or 'property list COUNT_TYPE "
-                                 f"TYPE NAME', got {line.strip()!r}")
+                raise InputError(
+                    f"{path}:{lineno}: expected 'property TYPE NAME' or 'property list COUNT_TYPE "
+                    f"TYPE NAME', got {line.strip()!r}"
+                )
             bad = [t for t in types if t not in PLY_TYPES]
             if bad:
-                raise InputError(f"{path}:{lineno}: unknown PLY type {bad[0]!r} (expected one of "
-                                 f"{', '.join(PLY_TYPES)})")
+                raise InputError(
+                    f"{path}:{lineno}: unknown PLY type {bad[0]!r} (expected one of {', '.join(PLY_TYPES)})"
+                )
             if name in {n for n, _ in el.properties} | {n for n, _, _ in el.lists}:
-                raise InputError(f"{path}:{lineno}: property {name!r} of element {el.name!r} is declared twice")
+                raise InputError(
+                    f"{path}:{lineno}: property {name!r} of element {el.name!r} is declared twice"
+                )
             el.order.append(name)
             if len(types) == 2:
                 if types[0] in _FLOAT_TYPES:
@@ -143,17 +171,22 @@ def _check_ply_body(path: Path, header: PlyHeader) -> None:
         rows = sum(e.count for e in header.elements)
         least = sum(e.count * 2 * max(1, len(e.properties) + len(e.lists)) for e in header.elements)
         if least > body:
-            raise InputError(f"{path}: truncated: the header announces {rows} rows, the body has {body} bytes")
+            raise InputError(
+                f"{path}: truncated: the header announces {rows} rows, the body has {body} bytes"
+            )
         with path.open("rb") as fh:
             fh.seek(header.body_start)
             lines = sum(1 for ln in fh if ln.strip())
         if lines < rows:
-            raise InputError(f"{path}: truncated: the header announces {rows} rows, the body has {lines} lines")
+            raise InputError(
+                f"{path}: truncated: the header announces {rows} rows, the body has {lines} lines"
+            )
         return
     need = sum(e.count * e.row_bytes for e in header.elements)
     if need > body:
-        raise InputError(f"{path}: truncated: the header announces at least {need} bytes of data, the body "
-                         f"has {body}")
+        raise InputError(
+            f"{path}: truncated: the header announces at least {need} bytes of data, the body has {body}"
+        )
 
 
 def check_ply_cloud(path) -> PlyHeader:
@@ -214,8 +247,9 @@ def parse_pcd_header(path) -> PcdHeader:
     while "DATA" not in values:
         nl = head.find(b"\n", pos)
         if nl < 0:
-            raise InputError(f"{path}: PCD header has no DATA line within its first "
-                             f"{MAX_HEADER_BYTES // 1024} KiB")
+            raise InputError(
+                f"{path}: PCD header has no DATA line within its first {MAX_HEADER_BYTES // 1024} KiB"
+            )
         lineno += 1
         line = _decode_header(path, head[pos:nl], "PCD")[0] if head[pos:nl].strip() else ""
         pos = nl + 1
@@ -235,19 +269,26 @@ def parse_pcd_header(path) -> PcdHeader:
     n = len(fields)
     sizes = [_count(path, values["SIZE"][0], s, "SIZE") for s in values["SIZE"][1]]
     types = [t.upper() for t in values["TYPE"][1]]
-    counts = ([_count(path, values["COUNT"][0], c, "COUNT") for c in values["COUNT"][1]]
-              if "COUNT" in values else [1] * n)
+    counts = (
+        [_count(path, values["COUNT"][0], c, "COUNT") for c in values["COUNT"][1]]
+        if "COUNT" in values
+        else [1] * n
+    )
     for key, seq in (("SIZE", sizes), ("TYPE", types), ("COUNT", counts)):
         if len(seq) != n:
-            raise InputError(f"{path}:{values.get(key, (None,))[0]}: {key} has {len(seq)} entries for {n} FIELDS")
+            raise InputError(
+                f"{path}:{values.get(key, (None,))[0]}: {key} has {len(seq)} entries for {n} FIELDS"
+            )
     named = [f for f in fields if f != "_"]  # PCL names padding fields '_'
     if len(set(named)) != len(named):
         dup = next(f for f in named if named.count(f) > 1)
         raise InputError(f"{path}:{values['FIELDS'][0]}: field {dup!r} is named twice")
     for f, s, t, c in zip(fields, sizes, types, counts, strict=True):
         if t not in _PCD_TYPE_SIZES or s not in _PCD_TYPE_SIZES[t]:
-            raise InputError(f"{path}:{values['TYPE'][0]}: field {f!r}: TYPE {t} with SIZE {s} is not valid "
-                             "(F: 4 or 8; I, U: 1, 2, 4 or 8)")
+            raise InputError(
+                f"{path}:{values['TYPE'][0]}: field {f!r}: TYPE {t} with SIZE {s} is not valid "
+                "(F: 4 or 8; I, U: 1, 2, 4 or 8)"
+            )
         if c < 1:
             raise InputError(f"{path}:{values['COUNT'][0]}: field {f!r}: COUNT must be >= 1")
     points = _count(path, values["POINTS"][0], (values["POINTS"][1] or [""])[0], "POINTS")
@@ -255,11 +296,14 @@ def parse_pcd_header(path) -> PcdHeader:
         w = _count(path, values["WIDTH"][0], (values["WIDTH"][1] or [""])[0], "WIDTH")
         h = _count(path, values["HEIGHT"][0], (values["HEIGHT"][1] or [""])[0], "HEIGHT")
         if w * h != points:
-            raise InputError(f"{path}:{values['POINTS'][0]}: POINTS {points} is not WIDTH x HEIGHT ({w} x {h})")
+            raise InputError(
+                f"{path}:{values['POINTS'][0]}: POINTS {points} is not WIDTH x HEIGHT ({w} x {h})"
+            )
     data = " ".join(values["DATA"][1]).lower()
     if data not in ("ascii", "binary", "binary_compressed"):
-        raise InputError(f"{path}:{values['DATA'][0]}: DATA must be ascii, binary or binary_compressed, "
-                         f"got {data!r}")
+        raise InputError(
+            f"{path}:{values['DATA'][0]}: DATA must be ascii, binary or binary_compressed, got {data!r}"
+        )
     header = PcdHeader(fields, sizes, types, counts, points, data, pos)
     names = {f: True for f in fields}
     _need_xyz(path, names, ("x", "y", "z"), "fields")
@@ -278,7 +322,9 @@ def _check_pcd_body(path: Path, h: PcdHeader) -> None:
     body = path.stat().st_size - h.body_start
     need = h.points * h.row_bytes
     if h.data == "binary" and need > body:
-        raise InputError(f"{path}: truncated: {h.points} points need {need} bytes of data, the body has {body}")
+        raise InputError(
+            f"{path}: truncated: {h.points} points need {need} bytes of data, the body has {body}"
+        )
     if h.data == "binary_compressed":
         with path.open("rb") as fh:
             fh.seek(h.body_start)
@@ -287,11 +333,13 @@ def _check_pcd_body(path: Path, h: PcdHeader) -> None:
             raise InputError(f"{path}: truncated: binary_compressed data has no size words")
         packed, unpacked = int.from_bytes(sizes[:4], "little"), int.from_bytes(sizes[4:], "little")
         if unpacked != need:
-            raise InputError(f"{path}: binary_compressed data unpacks to {unpacked} bytes, {h.points} points "
-                             f"need {need}")
+            raise InputError(
+                f"{path}: binary_compressed data unpacks to {unpacked} bytes, {h.points} points need {need}"
+            )
         if packed > body - 8 or packed == 0:
-            raise InputError(f"{path}: truncated: binary_compressed data of {packed} bytes, the body has "
-                             f"{body - 8}")
+            raise InputError(
+                f"{path}: truncated: binary_compressed data of {packed} bytes, the body has {body - 8}"
+            )
     if h.data == "ascii":
         if 2 * h.points * len(h.fields) > body:
             raise InputError(f"{path}: truncated: {h.points} points announced, the body has {body} bytes")

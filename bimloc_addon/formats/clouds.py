@@ -17,9 +17,9 @@ import numpy as np
 
 from ..errors import InputError
 from ..fileio import atomic_path
+from ..transforms import make_pose, matrix_to_quat, quat_to_matrix
 from .cloud_headers import check_ply_cloud, parse_pcd_header
 from .values import read_text
-from ..transforms import make_pose, matrix_to_quat, quat_to_matrix
 
 OPEN3D_SUFFIXES = (".ply", ".pcd")
 TEXT_SUFFIXES = (".xyz", ".pts", ".txt")

@@ -163,7 +163,8 @@ def read_coco(path) -> DetectionSet:
             raise InputError(f"{where} needs 'image_id' and 'bbox': [x, y, width, height]")
         bbox = a["bbox"]
         if not isinstance(bbox, list) or len(bbox) != 4:
-            raise InputError(f"{where} needs 'image_id' and 'bbox': [x, y, width, height], got bbox {bbox!r:.60}")
+            raise InputError(f"{where} needs 'image_id' and 'bbox': [x, y, width, height], "
+                             f"got bbox {bbox!r:.60}")
         x, y, w, h = (number(v, where, f"bbox[{k}]") for k, v in enumerate(bbox))
         iid = whole(a["image_id"], where, "image_id")
         cid = whole(a.get("category_id", 0), where, "category_id")
@@ -297,13 +298,15 @@ def read_mot(path, class_name: str = "person") -> DetectionSet:
         where = f"{path}:{lineno}"
         if len(parts) < 6:
             raise InputError(
-                f"{where}: expected 'frame, id, bb_left, bb_top, bb_width, bb_height, conf, …', got {s[:80]!r}"
+                f"{where}: expected 'frame, id, bb_left, bb_top, bb_width, bb_height, conf, …', "
+                f"got {s[:80]!r}"
             )
         frame, tid = parse_whole(parts[0], where, "frame"), parse_whole(parts[1], where, "id")
         left, top, w, h = (parse_number(v, where, n) for v, n in zip(parts[2:6], _MOT_BOX, strict=True))
         conf = parse_number(parts[6], where, "conf") if len(parts) > 6 else 1.0
         if w < 0 or h < 0 or max(abs(left), abs(top), w, h) > MAX_PIXEL:
-            raise InputError(f"{where}: box {left}, {top}, {w}, {h}: width and height must be >= 0 and the box "
+            raise InputError(f"{where}: box {left}, {top}, {w}, {h}: width and height must be >= 0 and the "
+                             "box "
                              f"within {MAX_PIXEL:g} px")
         x0, y0 = left - 1.0, top - 1.0
         rows.append((frame, (x0, y0, x0 + w, y0 + h), class_name, conf, tid, None, None))

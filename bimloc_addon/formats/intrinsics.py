@@ -123,7 +123,8 @@ def _read_fs(path: Path, cv2, body: str) -> Intrinsics:
                          f"(expected one of {sorted(_ROS_MODELS)})")
     for name, m in (("camera_matrix", K), ("distortion_coefficients", D)):
         if m is not None and (m.size > 64 or not np.isfinite(m).all()):
-            raise InputError(f"{path}: {name} must hold finite numbers (at most 64), got {m.ravel()[:9].tolist()}")
+            raise InputError(f"{path}: {name} must hold finite numbers (at most 64), "
+                             f"got {m.ravel()[:9].tolist()}")
     if K.size != 9:
         raise InputError(f"{path}: camera_matrix must hold 9 numbers (3x3), got {K.size}")
     coeffs = [] if D is None else [float(c) for c in D.ravel()]

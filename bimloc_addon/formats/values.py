@@ -25,7 +25,9 @@ def read_text(path, what: str = "file") -> str:
         return raw.decode("utf-8")
     except UnicodeDecodeError as exc:
         line = raw[: exc.start].count(b"\n") + 1
-        raise InputError(f"{path}:{line}: the {what} is not UTF-8 text (byte 0x{raw[exc.start]:02x})") from None
+        raise InputError(
+            f"{path}:{line}: the {what} is not UTF-8 text (byte 0x{raw[exc.start]:02x})"
+        ) from None
 
 
 def load_json(path, what: str = "JSON file"):

@@ -16,8 +16,8 @@ import numpy as np
 
 from ..camera import Intrinsics
 from ..errors import ConvergenceError, GeometryError, InputError
-from ..transforms import invert, make_pose, rotvec_to_matrix
 from ..formats.values import read_text
+from ..transforms import invert, make_pose, rotvec_to_matrix
 
 _ALIASES = {
     "u_px": ("u_px", "u", "px_u", "pixel_u"),

@@ -21,10 +21,10 @@ import numpy as np
 from ..errors import InputError
 from ..fileio import write_json
 from ..formats.intrinsics import read_intrinsics
+from ..formats.values import load_json
 from ..transforms import quat_to_matrix
 from .manhattan import ManhattanResult, estimate_from_pose, estimate_prior_free
 from .segments import detect_segments
-from ..formats.values import load_json
 
 
 def add_arguments(p):
