@@ -181,6 +181,11 @@ def _check_ply_body(path: Path, header: PlyHeader) -> None:
             raise InputError(
                 f"{path}: truncated: the header announces {rows} rows, the body has {lines} lines"
             )
+        skip = 0
+        for e in header.elements:  # rows of elements before 'vertex' are skipped, the vertex rows parsed
+            if e.name == "vertex" and not e.lists:
+                check_ascii_rows(path, header.body_start, skip, e.count, len(e.properties))
+            skip += e.count
         return
     need = sum(e.count * e.row_bytes for e in header.elements)
     if need > body:
@@ -348,3 +353,30 @@ def _check_pcd_body(path: Path, h: PcdHeader) -> None:
             lines = sum(1 for ln in fh if ln.strip())
         if lines < h.points:
             raise InputError(f"{path}: truncated: {h.points} points announced, the body has {lines} lines")
+        check_ascii_rows(path, h.body_start, 0, h.points, sum(h.counts))
+
+
+def check_ascii_rows(path: Path, body_start: int, skip: int, rows: int, columns: int) -> None:
+    """ASCII rows ``skip`` .. ``skip + rows`` of the body: each exactly ``columns`` numbers (open3d fills a
+    bad row with zeros or leaves it uninitialized instead of failing)."""
+    with path.open("rb") as fh:
+        lineno = fh.read(body_start).count(b"\n")
+        k = 0
+        for raw in fh:
+            lineno += 1
+            if not raw.strip():
+                continue
+            if k >= skip + rows:
+                break
+            if k >= skip:
+                tok = raw.split()
+                if len(tok) != columns:
+                    raise InputError(f"{path}:{lineno}: expected {columns} numbers, got {len(tok)}")
+                for t in tok:
+                    try:
+                        float(t)
+                    except ValueError:
+                        raise InputError(
+                            f"{path}:{lineno}: not a number: {t[:40].decode('latin-1')!r}"
+                        ) from None
+            k += 1
