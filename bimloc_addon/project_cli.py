@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+# reads back what it wrote: no command-wide output transaction (cli.run_command)
+OUTPUT_TRANSACTION = False
+
 
 def add_arguments(p):
     p.add_argument("project", help="project file (TOML): [project] and [[step]] tables")

@@ -18,6 +18,8 @@ import numpy as np
 from ..errors import InputError
 from ..fileio import atomic_path
 from ..transforms import make_pose, matrix_to_quat, quat_to_matrix
+from .cloud_headers import check_ply_cloud, parse_pcd_header
+from .values import read_text
 
 OPEN3D_SUFFIXES = (".ply", ".pcd")
 TEXT_SUFFIXES = (".xyz", ".pts", ".txt")
@@ -95,18 +97,18 @@ def _finish(path, pts, colors=None, normals=None, intensity=None, scan_poses=(),
 
 # --- open3d: PLY, PCD -----------------------------------------------------------------------------------
 def _read_open3d(path: Path) -> PointCloud:
+    """PLY/PCD through open3d, after the header and the body's size were checked in Python."""
     import open3d as o3d
 
-    pc = o3d.io.read_point_cloud(str(path), remove_nan_points=False, remove_infinite_points=False)
+    if path.suffix.lower() == ".ply":
+        n = next(e.count for e in check_ply_cloud(path).elements if e.name == "vertex")
+    else:
+        n = parse_pcd_header(path).points
+    pc = o3d.io.read_point_cloud(str(path), format="ply" if path.suffix.lower() == ".ply" else "pcd",
+                                 remove_nan_points=False, remove_infinite_points=False)
     pts = np.asarray(pc.points)
-    if len(pts) == 0:
-        with path.open("rb") as fh:
-            head = fh.read(4096)
-        if path.suffix.lower() == ".ply" and not head.startswith(b"ply"):
-            raise InputError(f"{path}:1: not a PLY file (it must start with 'ply')")
-        if b"POINTS 0" in head or b"element vertex 0" in head:
-            raise InputError(f"{path}: the cloud has no points")
-        raise InputError(f"{path}: open3d read no points (malformed header or data?)")
+    if len(pts) != n:
+        raise InputError(f"{path}: malformed data: the header announces {n} points, open3d read {len(pts)}")
     colors = np.asarray(pc.colors).copy() if pc.has_colors() else None
     normals = np.asarray(pc.normals).copy() if pc.has_normals() else None
     return _finish(path, pts.copy(), colors, normals)
@@ -136,30 +138,29 @@ _TEXT_LAYOUTS = {3: "x y z", 4: "x y z intensity", 6: "x y z r g b", 7: "x y z i
 
 def _read_text(path: Path) -> PointCloud:
     rows, lines, ncols = [], [], None
-    with path.open(encoding="utf-8", errors="replace") as fh:
-        for lineno, line in enumerate(fh, 1):
-            s = line.strip()
-            if not s or s.startswith(("#", "//")):
-                continue
-            parts = s.replace(",", " ").split()
-            if ncols is None and len(parts) == 1 and path.suffix.lower() == ".pts":
-                continue  # PTS point count
-            if ncols is None:
-                if len(parts) not in _TEXT_LAYOUTS:
-                    raise InputError(f"{path}:{lineno}: expected 3, 4, 6 or 7 columns "
-                                     f"({'; '.join(_TEXT_LAYOUTS.values())}), got {len(parts)}")
-                ncols = len(parts)
-            elif len(parts) != ncols:
-                raise InputError(f"{path}:{lineno}: expected {ncols} columns '{_TEXT_LAYOUTS[ncols]}' as on "
-                                 f"line {lines[0]}, got {len(parts)}")
-            try:
-                vals = [float(p) for p in parts]
-            except ValueError:
-                raise InputError(f"{path}:{lineno}: non-numeric field in {s!r}") from None
-            if not all(np.isfinite(vals)):
-                raise InputError(f"{path}:{lineno}: NaN or infinite value in {s!r}")
-            rows.append(vals)
-            lines.append(lineno)
+    for lineno, line in enumerate(read_text(path, "point cloud file").splitlines(), 1):
+        s = line.strip()
+        if not s or s.startswith(("#", "//")):
+            continue
+        parts = s.replace(",", " ").split()
+        if ncols is None and len(parts) == 1 and path.suffix.lower() == ".pts":
+            continue  # PTS point count
+        if ncols is None:
+            if len(parts) not in _TEXT_LAYOUTS:
+                raise InputError(f"{path}:{lineno}: expected 3, 4, 6 or 7 columns "
+                                 f"({'; '.join(_TEXT_LAYOUTS.values())}), got {len(parts)}")
+            ncols = len(parts)
+        elif len(parts) != ncols:
+            raise InputError(f"{path}:{lineno}: expected {ncols} columns '{_TEXT_LAYOUTS[ncols]}' as on "
+                             f"line {lines[0]}, got {len(parts)}")
+        try:
+            vals = [float(p) for p in parts]
+        except ValueError:
+            raise InputError(f"{path}:{lineno}: non-numeric field in {s!r}") from None
+        if not all(np.isfinite(vals)):
+            raise InputError(f"{path}:{lineno}: NaN or infinite value in {s!r}")
+        rows.append(vals)
+        lines.append(lineno)
     if not rows:
         raise InputError(f"{path}: the cloud has no points")
     a = np.array(rows, dtype=np.float64)
