@@ -19,6 +19,10 @@ A project file::
     file = "{out}/scene/intrinsics.json"   # {out} = the out folder, {project} = this file's folder
     out = "K.json"
 
+    [[sequence]]                 # optional: steps naming {sequence.…} run once per sequence
+    name = "day1"                # its outputs go under <out>/day1/ ({seq_out}); label NN-command@day1
+    frames = "/data/day1/rgb"    # any other field is a string {sequence.frames}
+
 Each step runs in this process through its command's ``run(args)``; its output goes to
 ``<out>/logs/NN-<command>.log`` as well. A step is skipped when its outputs exist, are newer than its
 inputs (files and folders its options name) and its options are unchanged since its last run. Every bad
@@ -45,6 +49,7 @@ from .errors import BimlocError, InputError
 from .fileio import write_json
 
 PROJECT_KEYS = {"name": str, "out": str, "report": bool, "blend": str}
+SEQUENCE_MARKERS = ("{sequence.", "{seq_out}")
 STATE_FILE = "PROJECT.json"
 # Commands a project cannot run as a step.
 NOT_STEPS = {"run"}
@@ -68,12 +73,14 @@ class Step:
     command: str
     options: dict
     label: str = ""
+    sequence: dict | None = None  # the [[sequence]] table this copy of the step runs for
     argv: list[str] = field(default_factory=list)
     inputs: list[Path] = field(default_factory=list)
     outputs: list[Path] = field(default_factory=list)
 
     def __post_init__(self):
-        self.label = self.label or f"{self.index:02d}-{self.command}"
+        suffix = f"@{self.sequence['name']}" if self.sequence else ""
+        self.label = self.label or f"{self.index:02d}-{self.command}{suffix}"
 
 
 @dataclass
@@ -152,9 +159,11 @@ def load_project(path) -> Project:
         data = tomllib.loads(path.read_text(encoding="utf-8"))
     except tomllib.TOMLDecodeError as exc:
         raise InputError(f"{path}: not valid TOML ({exc})") from None
-    unknown = set(data) - {"project", "step"}
+    unknown = set(data) - {"project", "step", "sequence"}
     if unknown:
-        raise InputError(f"{path}: unknown table {sorted(unknown)[0]!r}; expected [project] and [[step]]")
+        raise InputError(
+            f"{path}: unknown table {sorted(unknown)[0]!r}; expected [project], [[step]] and [[sequence]]"
+        )
     head = data.get("project", {})
     if not isinstance(head, dict):
         raise InputError(f"{path}: project must be a table [project]")
@@ -172,6 +181,7 @@ def load_project(path) -> Project:
     if not isinstance(raw_steps, list) or not raw_steps:
         raise InputError(f'{path}: no steps: expected one or more [[step]] tables with run = "<command>"')
     commands = _commands()
+    sequences = _sequences(path, data.get("sequence"))
     steps = []
     for i, raw in enumerate(raw_steps, 1):
         where = f"{path}: step[{i}]"
@@ -196,22 +206,77 @@ def load_project(path) -> Project:
             needed = action.required or (not action.option_strings and action.nargs is None)
             if needed and dest not in options:
                 raise InputError(f"{where}: {command!r} needs {dest.rstrip('_')} ({_expected(action)})")
-        steps.append(Step(i, command, options))
+        if any(isinstance(v, str) and any(m in v for m in SEQUENCE_MARKERS) for v in options.values()):
+            if not sequences:
+                raise InputError(f"{where}: names {{sequence.…}} or {{seq_out}} but no [[sequence]] is given")
+            for seq in sequences:
+                for value in options.values():
+                    _check_sequence_fields(f"{where}", value, seq)
+                steps.append(Step(i, command, options, sequence=seq))
+        else:
+            steps.append(Step(i, command, options))
     return Project(path, name, out, head.get("report", True), head.get("blend", ""), steps)
+
+
+def _sequences(path: Path, raw) -> list[dict]:
+    """The [[sequence]] tables: each a unique, filename-safe ``name`` and string fields."""
+    if raw is None:
+        return []
+    if not isinstance(raw, list):
+        raise InputError(f"{path}: sequence must be an array of tables [[sequence]]")
+    sequences, names = [], set()
+    for i, seq in enumerate(raw, 1):
+        where = f"{path}: sequence[{i}]"
+        if not isinstance(seq, dict):
+            raise InputError(f"{where}: expected a table [[sequence]]")
+        name = seq.get("name")
+        if not isinstance(name, str) or not name or not all(c.isalnum() or c in "-_." for c in name):
+            raise InputError(f"{where}.name = {name!r}: expected a name of letters, digits, '-', '_', '.'")
+        if name in names:
+            raise InputError(f"{where}.name = {name!r}: two sequences have this name")
+        names.add(name)
+        for key, value in seq.items():
+            if not isinstance(value, str | int | float) or isinstance(value, bool):
+                raise InputError(f"{where}.{key} = {value!r}: expected a string or a number")
+        sequences.append({k: str(v) for k, v in seq.items()})
+    return sequences
+
+
+def _check_sequence_fields(where: str, value, seq: dict) -> None:
+    if not isinstance(value, str):
+        return
+    for part in value.split("{sequence.")[1:]:
+        key = part.split("}", 1)[0]
+        if key not in seq:
+            raise InputError(
+                f"{where}: {{sequence.{key}}}: sequence {seq['name']!r} has no field {key!r}; "
+                f"it has {', '.join(sorted(seq))}"
+            )
 
 
 def _option_names(actions: dict) -> list[str]:
     return [a.option_strings[0] if a.option_strings else dest for dest, a in actions.items()]
 
 
-def _resolve(project: Project, dest: str, value):
-    """Paths: outputs under the out folder; {out}/{project} expanded; an existing relative path is
-    taken relative to the project file. Other values pass through."""
+def _expand(project: Project, step: Step, value: str) -> str:
+    text = value.replace("{out}", str(project.out)).replace("{project}", str(project.path.parent))
+    if step.sequence:
+        text = text.replace("{seq_out}", str(project.out / step.sequence["name"]))
+        for key, field_value in step.sequence.items():
+            text = text.replace(f"{{sequence.{key}}}", field_value)
+    return text
+
+
+def _resolve(project: Project, step: Step, dest: str, value):
+    """Paths: outputs under the out folder (a sequence's under <out>/<name>); {out}, {project},
+    {seq_out} and {sequence.KEY} expanded; an existing relative path is taken relative to the project
+    file. Other values pass through."""
     if not isinstance(value, str):
         return value
-    text = value.replace("{out}", str(project.out)).replace("{project}", str(project.path.parent))
+    text = _expand(project, step, value)
     if _is_output(dest):
-        return str((project.out / text).resolve())
+        base = project.out / step.sequence["name"] if step.sequence else project.out
+        return str((base / text).resolve())
     if text != value:
         return str(Path(text).resolve())
     candidate = project.path.parent / text
@@ -225,7 +290,7 @@ def prepare(project: Project, step: Step) -> None:
     positional = []
     for dest, value in step.options.items():
         action = actions[dest]
-        value = _resolve(project, dest, value)
+        value = _resolve(project, step, dest, value)
         if isinstance(value, str) and not action.choices and value:
             p = Path(value)
             if _is_output(dest):
@@ -240,6 +305,21 @@ def prepare(project: Project, step: Step) -> None:
         else:
             argv += [action.option_strings[0], str(value)]
     step.argv, step.inputs, step.outputs = positional + argv, inputs, outputs
+
+
+def referenced_paths(project: Project, step: Step) -> tuple[list[Path], list[Path]]:
+    """The paths a step reads (options naming {out}, {seq_out} or {project}) and writes, whether they
+    exist yet or not: what the batch runner orders steps by."""
+    reads, writes = [], []
+    for dest, value in step.options.items():
+        if not isinstance(value, str) or not value:
+            continue
+        resolved = Path(_resolve(project, step, dest, value))
+        if _is_output(dest):
+            writes.append(resolved)
+        elif _expand(project, step, value) != value:
+            reads.append(resolved)
+    return reads, writes
 
 
 def _newest(path: Path) -> float:
@@ -328,18 +408,16 @@ class ProjectRun:
             "started_at": time.time(),
             "steps": [],
         }
+        self._entries: dict[int, dict] = {}
         self.done = 0
 
     @property
     def total(self) -> int:
         return len(self.project.steps)
 
-    def next_step(self) -> dict | None:
-        """Run or skip the next step; raises its error (recorded in PROJECT.json) when it fails."""
-        if self.done >= self.total:
-            return None
-        step = self.project.steps[self.done]
-        self.done += 1
+    def plan(self, step: Step) -> tuple[dict, bool]:
+        """Resolve the step's paths now and build its PROJECT.json entry; True when it is to be skipped
+        (not selected by ``only``, or fresh) — the entry then already says so."""
         prepare(self.project, step)
         entry = {
             "label": step.label,
@@ -349,44 +427,70 @@ class ProjectRun:
             "outputs": [str(p) for p in step.outputs],
             "log": str(self.project.out / "logs" / f"{step.label}.log"),
         }
-        self.summary["steps"].append(entry)
         wanted = self.only is None or step.command in self.only or step.label in self.only
         if not wanted or (not self.force and is_fresh(step, self.previous.get(step.label))):
             old = self.previous.get(step.label, {})
             entry.update(status="skipped", seconds=old.get("seconds", 0.0), ran_at=old.get("ran_at"))
+            return entry, True
+        return entry, False
+
+    def record(self, step: Step, entry: dict) -> None:
+        """Add (or replace) the step's entry, in the file's step order, and write PROJECT.json."""
+        self._entries[self.project.steps.index(step)] = entry
+        self.summary["steps"] = [self._entries[k] for k in sorted(self._entries)]
+        write_json(self.state_path, self.summary)
+
+    def next_step(self) -> dict | None:
+        """Run or skip the next step; raises its error (recorded in PROJECT.json) when it fails."""
+        if self.done >= self.total:
+            return None
+        step = self.project.steps[self.done]
+        self.done += 1
+        entry, skip = self.plan(step)
+        if skip:
+            self.record(step, entry)
             self.echo(f"== {step.label}: up to date, skipped")
             return entry
         self.echo(f"== {step.label}: bimloc {step.command} {' '.join(step.argv)}")
-        t0 = time.perf_counter()
-        try:
-            rc = _run_command(step, Path(entry["log"]))
-        except BimlocError as exc:
-            entry.update(status="failed", seconds=time.perf_counter() - t0, error=str(exc))
-            write_json(self.state_path, self.summary)
-            raise
-        entry.update(status="ran" if rc == 0 else "failed", seconds=time.perf_counter() - t0,
-                     ran_at=time.time(), returncode=rc)
-        write_json(self.state_path, self.summary)
-        if rc != 0:
-            raise InputError(f"step[{step.index}] ({step.command}) exited with status {rc}; "
-                             f"see {entry['log']}")
+        entry.update(run_prepared_step(step, Path(entry["log"])))
+        self.record(step, entry)
+        if entry["status"] == "failed":
+            raise InputError(entry["error"])
         return entry
 
     def finish(self) -> dict:
         """After the last step: PROJECT.json, the .blend and the report; returns the summary."""
-        project, summary = self.project, self.summary
-        summary["finished_at"] = time.time()
-        write_json(self.state_path, summary)
-        if project.blend:
-            summary["blend"] = str(write_blend(project, summary))
-            self.echo(f"== blend: {summary['blend']}")
-        if project.report:
-            from .report import write_report
+        return finish_project(self.project, self.summary, self.echo)
 
-            summary["report"] = str(write_report(project.out, project.out / "report"))
-            self.echo(f"== report: {summary['report']}")
-        write_json(self.state_path, summary)
-        return summary
+
+def run_prepared_step(step: Step, log_path: Path) -> dict:
+    """Run a prepared step here; the PROJECT.json fields it adds (status, seconds, error …)."""
+    t0 = time.perf_counter()
+    try:
+        rc = _run_command(step, log_path)
+    except BimlocError as exc:
+        return {"status": "failed", "seconds": time.perf_counter() - t0, "error": str(exc)}
+    result = {"status": "ran" if rc == 0 else "failed", "seconds": time.perf_counter() - t0,
+              "ran_at": time.time(), "returncode": rc}
+    if rc != 0:
+        result["error"] = f"step[{step.index}] ({step.command}) exited with status {rc}; see {log_path}"
+    return result
+
+
+def finish_project(project: Project, summary: dict, echo=print) -> dict:
+    """PROJECT.json, then the .blend and the report the project asks for; returns the summary."""
+    summary["finished_at"] = time.time()
+    write_json(project.out / STATE_FILE, summary)
+    if project.blend:
+        summary["blend"] = str(write_blend(project, summary))
+        echo(f"== blend: {summary['blend']}")
+    if project.report:
+        from .report import write_report
+
+        summary["report"] = str(write_report(project.out, project.out / "report"))
+        echo(f"== report: {summary['report']}")
+    write_json(project.out / STATE_FILE, summary)
+    return summary
 
 
 def run_project(path, force: bool = False, only: list[str] | None = None, echo=print) -> dict:

@@ -1,0 +1,242 @@
+"""Batch projects on Dask: step order from paths, sequences, serial-identical outputs, failures that leave
+the rest going, worker loss, and resuming a run."""
+
+import filecmp
+import json
+import os
+import shutil
+import signal
+import textwrap
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from bimloc_addon.cli import main
+from bimloc_addon.errors import InputError
+from bimloc_addon.project import load_project, run_project
+from bimloc_addon.project_batch import run_batch, step_dependencies
+
+DATA = Path(__file__).resolve().parent.parent.parent / "shared" / "data"
+TRAJ = DATA / "trajectories"
+IFC = DATA / "ifc"
+needs_data = pytest.mark.skipif(not DATA.is_dir(), reason="../shared/data (real test files) not present")
+
+PROJECT = """
+[project]
+name = "{name}"
+out = "out-{name}"
+report = {report}
+
+[[step]]
+run = "camera-info"
+width = 640
+height = 480
+hfov-deg = 60
+out = "K.json"
+
+[[step]]
+run = "evaluate"
+ref = "{traj}/freiburg1_xyz-groundtruth.txt"
+est = "{{sequence.est}}"
+align = "se3"
+out = "RESULT.json"
+
+[[step]]
+run = "camera-info"
+file = "{{out}}/K.json"
+out = "K2.json"
+
+[[step]]
+run = "bim-map"
+ifc = "{ifc}/SmallModelIfc2x3.ifc"
+density = 20
+out = "map/MAP.ply"
+
+[[sequence]]
+name = "rgbd"
+est = "{traj}/freiburg1_xyz-rgbdslam.txt"
+
+[[sequence]]
+name = "drift"
+est = "{traj}/freiburg1_xyz-rgbdslam_drift.txt"
+"""
+
+
+def _project(folder: Path, name: str, report: str = "false", text: str = PROJECT) -> Path:
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / f"{name}.toml"
+    path.write_text(textwrap.dedent(text).format(name=name, report=report, traj=TRAJ, ifc=IFC))
+    return path
+
+
+@pytest.fixture(scope="module")
+def client():
+    distributed = pytest.importorskip("dask.distributed")
+    cluster = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                       dashboard_address=None)
+    with distributed.Client(cluster) as c:
+        yield c
+    cluster.close()
+
+
+@needs_data
+def test_sequences_and_dependencies(tmp_path):
+    project = load_project(_project(tmp_path, "p"))
+    labels = [s.label for s in project.steps]
+    assert labels == ["01-camera-info", "02-evaluate@rgbd", "02-evaluate@drift", "03-camera-info",
+                      "04-bim-map"]
+    # Only the second camera-info reads an earlier output; the rest are independent.
+    assert step_dependencies(project) == {0: set(), 1: set(), 2: set(), 3: {0}, 4: set()}
+
+
+def test_sequence_errors_name_the_field(tmp_path):
+    text = "[[step]]\nrun = 'camera-info'\nfile = '{{sequence.k}}'\nout = 'K.json'\n"
+    with pytest.raises(InputError, match=r"names \{sequence.…\} .* but no \[\[sequence\]\]"):
+        load_project(_project(tmp_path, "a", text=text))
+    with pytest.raises(InputError, match=r"sequence 'x' has no field 'k'; it has j, name"):
+        load_project(_project(tmp_path, "b", text=text + "[[sequence]]\nname = 'x'\nj = 'K.json'\n"))
+    with pytest.raises(InputError, match=r"sequence\[2\]\.name = 'x': two sequences have this name"):
+        load_project(_project(tmp_path, "c", text=text + "[[sequence]]\nname = 'x'\nk = 'a'\n" * 2))
+
+
+def _compare_trees(serial: Path, batch: Path) -> int:
+    """Every output file byte for byte, but logs, PROJECT.json and the report (times differ)."""
+    files = [p.relative_to(serial) for p in serial.rglob("*")
+             if p.is_file() and p.name != "PROJECT.json" and p.relative_to(serial).parts[0] not in ("logs",)]
+    assert sorted(files) == sorted(p.relative_to(batch) for p in batch.rglob("*")
+                                   if p.is_file() and p.name != "PROJECT.json"
+                                   and p.relative_to(batch).parts[0] not in ("logs",))
+    for rel in files:
+        assert filecmp.cmp(serial / rel, batch / rel, shallow=False), rel
+    return len(files)
+
+
+@needs_data
+@pytest.mark.slow
+def test_batch_outputs_match_a_serial_run_and_rerun_skips(tmp_path, client, capsys):
+    serial = [_project(tmp_path / "serial", n) for n in ("p1", "p2")]
+    for path in serial:
+        run_project(path)
+    batch = [_project(tmp_path / "batch", n) for n in ("p1", "p2")]
+    summaries = run_batch(batch, client=client)
+    assert [s["status"] for s in summaries] == ["done", "done"]
+    for s_path, b_path in zip(serial, batch, strict=True):
+        name = s_path.stem
+        assert _compare_trees(s_path.parent / f"out-{name}", b_path.parent / f"out-{name}") == 7
+        state = json.loads((b_path.parent / f"out-{name}" / "PROJECT.json").read_text())
+        assert [e["label"] for e in state["steps"]] == [e["label"] for e in
+                                                        json.loads((s_path.parent / f"out-{name}" /
+                                                                    "PROJECT.json").read_text())["steps"]]
+        assert {e["status"] for e in state["steps"]} == {"ran"}
+    ate = json.loads((tmp_path / "batch" / "out-p1" / "rgbd" / "RESULT.json").read_text())["ate_trans_m"]
+    assert ate["rmse"] == pytest.approx(0.013470, abs=1e-6)  # evo's figure (shared/data/README.md)
+    out = capsys.readouterr().out
+    assert "batch p1: 5/5 done (0 up to date), 0 running, 0 failed" in out
+    # A second run skips everything; a deleted output re-runs only its step.
+    (tmp_path / "batch" / "out-p2" / "drift" / "RESULT.json").unlink()
+    again = run_batch(batch, client=client)
+    assert [e["status"] for e in again[0]["steps"]] == ["skipped"] * 5
+    assert [e["status"] for e in again[1]["steps"]] == ["skipped", "skipped", "ran", "skipped", "skipped"]
+
+
+@needs_data
+@pytest.mark.slow
+def test_failed_step_blocks_its_dependents_only_and_resumes(tmp_path, client):
+    text = PROJECT.replace('file = "{{out}}/K.json"', 'file = "{{project}}/given.json"')
+    text += '\n[[step]]\nrun = "camera-info"\nfile = "{{out}}/K2.json"\nout = "K3.json"\n'
+    path = _project(tmp_path, "f", text=text)
+    (summary,) = run_batch([path], client=client)
+    status = {e["label"]: e["status"] for e in summary["steps"]}
+    assert summary["status"] == "failed"
+    assert status == {"01-camera-info": "ran", "02-evaluate@rgbd": "ran", "02-evaluate@drift": "ran",
+                      "03-camera-info": "failed", "04-bim-map": "ran", "05-camera-info": "blocked"}
+    failed = next(e for e in summary["steps"] if e["status"] == "failed")
+    assert "given.json" in failed["error"]
+    blocked = next(e for e in summary["steps"] if e["status"] == "blocked")
+    assert "03-camera-info" in blocked["error"]
+    # PROJECT.json holds every finished task: a new run skips them and runs only what is left.
+    shutil.copy(tmp_path / "out-f" / "K.json", tmp_path / "given.json")
+    (summary,) = run_batch([path], client=client)
+    status = {e["label"]: e["status"] for e in summary["steps"]}
+    assert summary["status"] == "done"
+    assert status == {"01-camera-info": "skipped", "02-evaluate@rgbd": "skipped",
+                      "02-evaluate@drift": "skipped", "03-camera-info": "ran", "04-bim-map": "skipped",
+                      "05-camera-info": "ran"}
+
+
+@needs_data
+def test_cli_needs_workers_for_several_projects_and_dask_for_workers(tmp_path, capsys):
+    a, b = _project(tmp_path, "a"), _project(tmp_path, "b")
+    assert main(["run", str(a), str(b)]) == 1
+    assert "several projects run on Dask workers: add --workers N" in capsys.readouterr().err
+    assert main(["run", str(a), "--workers", "0"]) == 1
+    assert "--workers 0: expected 1 or more" in capsys.readouterr().err
+
+
+@needs_data
+@pytest.mark.slow
+def test_cli_runs_projects_on_a_local_cluster_and_writes_the_batch_page(tmp_path, capsys):
+    paths = [_project(tmp_path, n, report="true") for n in ("a", "b")]
+    (tmp_path / "b.toml").write_text((tmp_path / "b.toml").read_text().replace("/freiburg1_xyz-rgbdslam.txt",
+                                                                               "/missing.txt"))
+    rc = main(["run", *map(str, paths), "--workers", "2", "--batch-out", str(tmp_path / "batch")])
+    out = capsys.readouterr().out
+    assert rc == 1 and "1 of 2 project(s) failed: b" in out
+    assert "batch: 2 project(s) on 2 worker(s)" in out
+    records = {r["name"]: r for r in json.loads((tmp_path / "batch" / "BATCH.json").read_text())["projects"]}
+    assert records["a"]["status"] == "done" and records["b"]["status"] == "failed"
+    assert records["a"]["figures"]["rgbd ate_trans_m"] == pytest.approx(0.013470, abs=1e-6)
+    assert Path(records["a"]["report"]).is_file() and records["b"]["report"] is None
+    assert any("02-evaluate@rgbd" in e and "missing.txt" in e for e in records["b"]["errors"])
+    page = (tmp_path / "batch" / "batch.html").read_text()
+    assert "href='../out-a/report/report.html'" in page and "missing.txt" in page
+
+
+SLOW_STEP = """
+[project]
+name = "k"
+out = "out-k"
+report = false
+
+[[step]]
+run = "bim-map"
+ifc = "{ifc}/duplex.ifc"
+density = 100
+out = "map/MAP.ply"
+
+[[step]]
+run = "camera-info"
+width = 640
+height = 480
+hfov-deg = 60
+out = "K.json"
+"""
+
+
+@needs_data
+@pytest.mark.slow
+def test_a_killed_worker_has_its_task_rerun_elsewhere(tmp_path, client):
+    path = _project(tmp_path, "k", text=SLOW_STEP)
+    pids = client.run(os.getpid)
+    result = {}
+    runner = threading.Thread(target=lambda: result.update(s=run_batch([path], client=client)))
+    runner.start()
+    victim = None
+    deadline = time.monotonic() + 60
+    while victim is None and time.monotonic() < deadline:
+        for address, keys in client.processing().items():
+            if any("bim-map" in str(k) for k in keys):
+                victim = address
+        time.sleep(0.05)
+    assert victim is not None, "the bim-map task never started"
+    time.sleep(0.5)  # it is importing/triangulating now
+    os.kill(pids[victim], signal.SIGKILL)
+    runner.join(timeout=180)
+    assert not runner.is_alive()
+    (summary,) = result["s"]
+    assert summary["status"] == "done"
+    assert [e["status"] for e in summary["steps"]] == ["ran", "ran"]
+    assert (tmp_path / "out-k" / "map" / "MAP.ply").stat().st_size > 1_000_000
+    assert pids[victim] not in client.run(os.getpid).values()
