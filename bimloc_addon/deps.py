@@ -123,6 +123,19 @@ def require(*modules: str) -> None:
         raise InputError("; ".join(bad))
 
 
+# Optional: projects on Dask workers (``run --workers``, the sidebar's scheduler address).
+DASK_HINT = ("install dask[distributed] into Blender's Python: "
+             "<blender>/<version>/python/bin/python3 -m pip install 'dask[distributed]'")
+
+
+@cache
+def optional_available(module: str) -> bool:
+    """Is an optional package (not bundled with the extension) importable?"""
+    import importlib.util
+
+    return importlib.util.find_spec(module) is not None
+
+
 def summary() -> str:
     """One line per dependency: name, version, and ok or the problem."""
     return "\n".join(f"{s.name} {s.version or '-'}: {'ok' if s.ok else s.message}"

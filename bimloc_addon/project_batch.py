@@ -15,6 +15,7 @@ that read its outputs are ``blocked``, and every other task goes on.
 from __future__ import annotations
 
 import logging
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -22,8 +23,6 @@ from pathlib import Path
 from .errors import InputError
 from .fileio import write_json
 from .project import Project, ProjectRun, Step, finish_project, referenced_paths
-
-DASK_HINT = "pip install 'dask[distributed]' (in Blender: into its Python, or beside the extension)"
 
 
 def _overlaps(a: Path, b: Path) -> bool:
@@ -135,10 +134,12 @@ def _client(workers: int | None, scheduler: str | None):
     try:
         from dask.distributed import Client, LocalCluster
     except ImportError:
+        from .deps import DASK_HINT
+
         raise InputError(f"running on workers needs Dask distributed: {DASK_HINT}") from None
     if scheduler:
         try:
-            return Client(scheduler, timeout=10), None
+            return Client(scheduler, timeout=5), None
         except (OSError, TimeoutError) as exc:
             raise InputError(f"--scheduler {scheduler}: no Dask scheduler answered ({exc})") from None
     cluster = LocalCluster(
@@ -159,10 +160,11 @@ def dashboard_address(client) -> str | None:
 
 def run_batch(
     paths, workers: int | None = None, scheduler: str | None = None, force: bool = False,
-    only: list[str] | None = None, echo=print, client=None,
+    only: list[str] | None = None, echo=print, client=None, stop: threading.Event | None = None,
 ) -> list[dict]:
     """Run every project's steps on Dask workers; returns each project's PROJECT.json summary (with its
-    ``status``: done or failed). ``client``: an existing ``dask.distributed.Client`` (tests, the sidebar).
+    ``status``: done, failed or cancelled). ``client``: an existing ``dask.distributed.Client`` (tests);
+    ``stop``: once set, no further step is submitted and those in flight are cancelled.
     """
     projects = []
     for path in paths:
@@ -180,7 +182,8 @@ def run_batch(
         link = dashboard_address(client)
         echo(f"batch: {len(projects)} project(s) on {n_workers} worker(s) at {client.scheduler.address}"
              + (f", dashboard {link}" if link else ""))
-        return _drive(client, projects, BatchProgress(projects, n_workers), force, echo)
+        return _drive(client, projects, BatchProgress(projects, n_workers), force, echo,
+                      stop or threading.Event())
     finally:
         if own:
             client.close()
@@ -188,7 +191,8 @@ def run_batch(
                 cluster.close()
 
 
-def _drive(client, projects: list[_ProjectTasks], progress: BatchProgress, force: bool, echo) -> list[dict]:
+def _drive(client, projects: list[_ProjectTasks], progress: BatchProgress, force: bool, echo,
+           stop: threading.Event) -> list[dict]:
     from dask.distributed import as_completed
 
     run_step, finish = _remote("run_step_task"), _remote("finish_task")
@@ -201,6 +205,11 @@ def _drive(client, projects: list[_ProjectTasks], progress: BatchProgress, force
         echo(f"batch {tasks.name}: {tasks.run.summary['status']}")
 
     def submit_ready(tasks: _ProjectTasks) -> None:
+        if stop.is_set():
+            if not tasks.count("running") and not tasks.run.summary.get("finished_at"):
+                tasks.run.summary["finished_at"] = time.time()
+                _close(tasks, {"status": "cancelled"})
+            return
         for j in tasks.ready():
             step: Step = tasks.run.project.steps[j]
             entry, skip = tasks.run.plan(step)
@@ -229,14 +238,19 @@ def _drive(client, projects: list[_ProjectTasks], progress: BatchProgress, force
         submit_ready(tasks)
         echo(progress.line(tasks))
     for future in pending:
+        if stop.is_set():
+            client.cancel([f for f in owner if f is not future])
         tasks, j, entry = owner.pop(future)
         try:
             result = future.result()
-        except Exception as exc:  # a bug in a step, or a worker lost too often: recorded, the rest goes on
-            result = {"status": "failed", "seconds": 0.0, "error": f"{type(exc).__name__}: {exc}"}
+        except BaseException as exc:  # a bug in a step, a worker lost too often, or cancelled: recorded
+            if isinstance(exc, KeyboardInterrupt | SystemExit):
+                raise
+            status = "cancelled" if future.cancelled() else "failed"
+            result = {"status": status, "seconds": 0.0, "error": f"{type(exc).__name__}: {exc}"}
         if j is None:
-            if result.get("status") == "failed":
-                _close(tasks, {"status": "failed", "error": result["error"]})
+            if result.get("status") in ("failed", "cancelled"):
+                _close(tasks, {"status": result["status"], "error": result["error"]})
             else:
                 _close(tasks, {**result, "status": "done"})
             continue
@@ -254,3 +268,41 @@ def _drive(client, projects: list[_ProjectTasks], progress: BatchProgress, force
         submit_ready(tasks)
         echo(progress.line(tasks) + " · " + progress.line())
     return [t.run.summary for t in projects]
+
+
+class BackgroundBatch:
+    """``run_batch`` in a thread, for a UI that polls: ``line`` (the latest progress line), ``done`` and
+    ``total`` (steps), ``finished``, ``summaries`` or ``error`` once finished; ``cancel()`` stops it."""
+
+    def __init__(self, paths, scheduler: str | None = None, workers: int | None = None, force: bool = False):
+        self.line, self.done, self.total = "starting…", 0, 0
+        self.summaries: list[dict] | None = None
+        self.error: str | None = None
+        self._stop = threading.Event()
+        self._thread = threading.Thread(
+            target=self._run, args=(list(paths), scheduler, workers, force), daemon=True
+        )
+        self._thread.start()
+
+    def _echo(self, text: str) -> None:
+        self.line = text
+        if text.startswith("batch all: ") or (text.startswith("batch ") and " · batch all: " in text):
+            counts = text.rsplit("batch all: ", 1)[1].split(" ", 1)[0]
+            self.done, self.total = (int(n) for n in counts.split("/"))
+
+    def _run(self, paths, scheduler, workers, force) -> None:
+        try:
+            self.summaries = run_batch(paths, workers=workers, scheduler=scheduler, force=force,
+                                       echo=self._echo, stop=self._stop)
+        except Exception as exc:  # shown in the UI; a bug still has its type in the message
+            self.error = str(exc) if isinstance(exc, InputError) else f"{type(exc).__name__}: {exc}"
+
+    @property
+    def finished(self) -> bool:
+        return not self._thread.is_alive()
+
+    def cancel(self) -> None:
+        self._stop.set()
+
+    def join(self, timeout: float | None = None) -> None:
+        self._thread.join(timeout)

@@ -188,11 +188,30 @@ class BIMLOC_OT_run_project(bpy.types.Operator):
 
     def _start(self, context):
         from ..bimloc_addon.project import ProjectRun
+        from ..panels.preferences import preferences
 
         path = context.scene.bimloc.project_path
         if not path:
             raise BimlocError("no project file: set Project in the BIMLoc panel")
-        self._run = ProjectRun(bpy.path.abspath(path), self.force)
+        self._path = bpy.path.abspath(path)
+        prefs = preferences(context)
+        self._scheduler = prefs.scheduler_address.strip() if prefs is not None else ""
+        self._run = None if self._scheduler else ProjectRun(self._path, self.force)
+
+    def _remote_finished(self, context, summaries) -> set:
+        from ..bimloc_addon.project import WORKFLOW_STEP
+
+        (summary,) = summaries
+        record_project_states(context.scene, summary, WORKFLOW_STEP)
+        failed = [s for s in summary["steps"] if s["status"] in ("failed", "blocked")]
+        if summary.get("status") != "done":
+            message = failed[0].get("error", "") if failed else summary.get("error", "")
+            self.report({"ERROR"}, f"project {summary['name']} {summary.get('status')}: {message}")
+            return {"CANCELLED"}
+        ran = sum(s["status"] == "ran" for s in summary["steps"])
+        self.report({"INFO"}, f"project {summary['name']} on {self._scheduler}: {ran} steps ran, "
+                              f"{len(summary['steps']) - ran} up to date")
+        return {"FINISHED"}
 
     def _finished(self, context) -> set:
         summary = self._run.summary
@@ -205,6 +224,12 @@ class BIMLOC_OT_run_project(bpy.types.Operator):
     def execute(self, context):
         try:
             self._start(context)
+            if self._scheduler:
+                from ..bimloc_addon.project_batch import run_batch
+
+                summaries = run_batch([self._path], scheduler=self._scheduler, force=self.force,
+                                      echo=lambda _text: None)
+                return self._remote_finished(context, summaries)
             while run_project_step(context, self._run):
                 pass
         except BimlocError as exc:
@@ -219,8 +244,12 @@ class BIMLOC_OT_run_project(bpy.types.Operator):
             self.report({"ERROR"}, str(exc))
             return {"CANCELLED"}
         wm = context.window_manager
-        self._timer = wm.event_timer_add(0.1, window=context.window)
-        wm.progress_begin(0, self._run.total)
+        self._timer = wm.event_timer_add(0.1 if self._run else 0.5, window=context.window)
+        if self._run is None:  # on the scheduler: a thread waits for the tasks, the timer shows progress
+            from ..bimloc_addon.project_batch import BackgroundBatch
+
+            self._batch = BackgroundBatch([self._path], scheduler=self._scheduler, force=self.force)
+        wm.progress_begin(0, self._run.total if self._run else 100)
         wm.modal_handler_add(self)
         return {"RUNNING_MODAL"}
 
@@ -231,6 +260,8 @@ class BIMLOC_OT_run_project(bpy.types.Operator):
         context.workspace.status_text_set(None)
 
     def modal(self, context, event):
+        if self._run is None:
+            return self._modal_remote(context, event)
         if event.type == "ESC":
             self._end(context)
             self.report({"WARNING"}, f"project stopped after {self._run.done} of {self._run.total} steps")
@@ -249,6 +280,25 @@ class BIMLOC_OT_run_project(bpy.types.Operator):
             return {"RUNNING_MODAL"}
         self._end(context)
         return self._finished(context)
+
+
+    def _modal_remote(self, context, event):
+        batch = self._batch
+        if event.type == "ESC":
+            batch.cancel()
+            self.report({"WARNING"}, "project cancelled: no further step is sent; running ones are stopped")
+        if event.type != "TIMER":
+            return {"PASS_THROUGH"}
+        if batch.total:
+            context.window_manager.progress_update(int(100 * batch.done / batch.total))
+        context.workspace.status_text_set(f"BIMLoc project on {self._scheduler}: {batch.line}")
+        if not batch.finished:
+            return {"RUNNING_MODAL"}
+        self._end(context)
+        if batch.error:
+            self.report({"ERROR"}, batch.error)
+            return {"CANCELLED"}
+        return self._remote_finished(context, batch.summaries)
 
 
 classes = (BIMLOC_OT_write_report, BIMLOC_OT_run_project)

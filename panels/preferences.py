@@ -27,6 +27,10 @@ class BIMLOC_AP_preferences(bpy.types.AddonPreferences):
                                  description="Cameras at or above this rotation error are flagged")
     report_dir: StringProperty(name="Report folder", subtype="DIR_PATH", default="//bimloc_report",
                                description="Where the panel's Write Report puts report.html and its plots")
+    scheduler_address: StringProperty(
+        name="Dask scheduler", default="",
+        description="Run Project sends the project to this Dask scheduler (tcp://host:8786) instead of "
+                    "running it in this Blender; needs dask[distributed]")
 
     def draw(self, context):
         draw_preferences(self.layout, self)
@@ -38,8 +42,10 @@ def draw_preferences(layout, prefs) -> None:
 
     col = layout.column()
     for name in ("default_intrinsics_path", "keyframe_every", "photo_opacity", "error_good_m",
-                 "error_bad_m", "error_bad_deg", "report_dir"):
+                 "error_bad_m", "error_bad_deg", "report_dir", "scheduler_address"):
         col.prop(prefs, name)
+    if prefs.scheduler_address and not deps.optional_available("distributed"):
+        col.label(text=f"Dask is not installed: {deps.DASK_HINT}", icon="ERROR")
     box = layout.box().column(align=True)
     box.label(text="Dependencies")
     for status in deps.check_dependencies():

@@ -240,3 +240,48 @@ def test_a_killed_worker_has_its_task_rerun_elsewhere(tmp_path, client):
     assert [e["status"] for e in summary["steps"]] == ["ran", "ran"]
     assert (tmp_path / "out-k" / "map" / "MAP.ply").stat().st_size > 1_000_000
     assert pids[victim] not in client.run(os.getpid).values()
+
+
+@needs_data
+@pytest.mark.slow
+def test_background_batch_reports_progress_until_done(tmp_path, client):
+    from bimloc_addon.project_batch import BackgroundBatch
+
+    path = _project(tmp_path, "bg")
+    batch = BackgroundBatch([path], scheduler=client.scheduler.address)
+    lines = set()
+    deadline = time.monotonic() + 120
+    while not batch.finished and time.monotonic() < deadline:
+        lines.add(batch.line)
+        time.sleep(0.02)
+    assert batch.finished and batch.error is None
+    assert (batch.done, batch.total) == (5, 5)
+    assert batch.summaries[0]["status"] == "done"
+    assert any(line.startswith("batch bg: ") for line in lines)
+
+
+@needs_data
+@pytest.mark.slow
+@pytest.mark.blender
+def test_sidebar_run_project_sends_it_to_the_scheduler_in_the_preferences(bpy_scene, addon, tmp_path,
+                                                                            client):
+    import bpy
+
+    path = _project(tmp_path, "ui")
+    prefs = addon.panels.preferences.preferences(bpy.context)
+    bpy_scene.bimloc.project_path = str(path)
+    prefs.scheduler_address = client.scheduler.address
+    try:
+        assert bpy.ops.bimloc.run_project() == {"FINISHED"}
+        state = addon.panels.state.get_step_state(bpy_scene, "capture")
+        assert state[0] == "done"
+        steps = json.loads((tmp_path / "out-ui" / "PROJECT.json").read_text())["steps"]
+        assert [s["status"] for s in steps] == ["ran"] * 5
+        prefs.scheduler_address = "tcp://127.0.0.1:9"  # nothing listens: the error names the address
+        with pytest.raises(RuntimeError, match=r"tcp://127.0.0.1:9: no Dask scheduler answered"):
+            bpy.ops.bimloc.run_project(force=True)
+    finally:
+        prefs.scheduler_address = ""
+        bpy_scene.bimloc.project_path = ""
+        for step in addon.panels.state.STEP_IDS:
+            addon.panels.state.set_step_state(bpy_scene, step, "not_run", {})
