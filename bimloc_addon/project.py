@@ -201,7 +201,9 @@ def load_project(path) -> Project:
             if dest not in actions:
                 names = ", ".join(sorted(a.lstrip("-") for a in _option_names(actions)))
                 raise InputError(f"{where}.{key}: unknown option of {command!r}; expected one of {names}")
-            options[dest] = _check_value(f"{where}.{key}", actions[dest], value)
+            per_sequence = isinstance(value, str) and any(m in value for m in SEQUENCE_MARKERS)
+            # A value naming a sequence field is checked once that field is filled in, below.
+            options[dest] = value if per_sequence else _check_value(f"{where}.{key}", actions[dest], value)
         for dest, action in actions.items():
             needed = action.required or (not action.option_strings and action.nargs is None)
             if needed and dest not in options:
@@ -210,16 +212,21 @@ def load_project(path) -> Project:
             if not sequences:
                 raise InputError(f"{where}: names {{sequence.…}} or {{seq_out}} but no [[sequence]] is given")
             for seq in sequences:
-                for value in options.values():
-                    _check_sequence_fields(f"{where}", value, seq)
-                steps.append(Step(i, command, options, sequence=seq))
+                filled = {}
+                for dest, value in options.items():
+                    _check_sequence_fields(where, value, seq)
+                    if isinstance(value, str) and "{sequence." in value:
+                        value = _fill_sequence_fields(value, seq)
+                        value = _check_value(f"{where}.{dest} ({seq['name']})", actions[dest], value)
+                    filled[dest] = value
+                steps.append(Step(i, command, filled, sequence=seq))
         else:
             steps.append(Step(i, command, options))
     return Project(path, name, out, head.get("report", True), head.get("blend", ""), steps)
 
 
 def _sequences(path: Path, raw) -> list[dict]:
-    """The [[sequence]] tables: each a unique, filename-safe ``name`` and string fields."""
+    """The [[sequence]] tables: each a unique, filename-safe ``name`` and string or number fields."""
     if raw is None:
         return []
     if not isinstance(raw, list):
@@ -238,8 +245,17 @@ def _sequences(path: Path, raw) -> list[dict]:
         for key, value in seq.items():
             if not isinstance(value, str | int | float) or isinstance(value, bool):
                 raise InputError(f"{where}.{key} = {value!r}: expected a string or a number")
-        sequences.append({k: str(v) for k, v in seq.items()})
+        sequences.append(dict(seq))
     return sequences
+
+
+def _fill_sequence_fields(value: str, seq: dict):
+    """``{sequence.KEY}`` replaced by the field; a value that is only that keeps the field's type."""
+    for key, field_value in seq.items():
+        if value == f"{{sequence.{key}}}":
+            return field_value
+        value = value.replace(f"{{sequence.{key}}}", str(field_value))
+    return value
 
 
 def _check_sequence_fields(where: str, value, seq: dict) -> None:
@@ -262,14 +278,12 @@ def _expand(project: Project, step: Step, value: str) -> str:
     text = value.replace("{out}", str(project.out)).replace("{project}", str(project.path.parent))
     if step.sequence:
         text = text.replace("{seq_out}", str(project.out / step.sequence["name"]))
-        for key, field_value in step.sequence.items():
-            text = text.replace(f"{{sequence.{key}}}", field_value)
     return text
 
 
 def _resolve(project: Project, step: Step, dest: str, value):
-    """Paths: outputs under the out folder (a sequence's under <out>/<name>); {out}, {project},
-    {seq_out} and {sequence.KEY} expanded; an existing relative path is taken relative to the project
+    """Paths: outputs under the out folder (a sequence's under <out>/<name>); {out}, {project} and
+    {seq_out} expanded ({sequence.KEY} was filled in by load_project); an existing relative path is taken relative to the project
     file. Other values pass through."""
     if not isinstance(value, str):
         return value

@@ -3,6 +3,7 @@ the rest going, worker loss, and resuming a run."""
 
 import filecmp
 import json
+import math
 import os
 import shutil
 import signal
@@ -285,3 +286,16 @@ def test_sidebar_run_project_sends_it_to_the_scheduler_in_the_preferences(bpy_sc
         bpy_scene.bimloc.project_path = ""
         for step in addon.panels.state.STEP_IDS:
             addon.panels.state.set_step_state(bpy_scene, step, "not_run", {})
+
+
+def test_sequence_fields_are_checked_as_the_option_wants_them(tmp_path):
+    text = ("[[step]]\nrun = 'camera-info'\nwidth = 640\nheight = 480\nhfov-deg = '{{sequence.hfov}}'\n"
+            "out = 'K.json'\n[[sequence]]\nname = 'wide'\nhfov = 90\n[[sequence]]\nname = 'odd'\nhfov = 'x'\n")
+    with pytest.raises(InputError, match=r"step\[1\]\.hfov_deg \(odd\) = 'x': expected a number"):
+        load_project(_project(tmp_path, "a", text=text))
+    project = load_project(_project(tmp_path, "b", text=text.replace("'x'", "60.5")))
+    assert [s.options["hfov_deg"] for s in project.steps] == [90, 60.5]
+    (summary,) = [run_project(project.path)]
+    assert [e["label"] for e in summary["steps"]] == ["01-camera-info@wide", "01-camera-info@odd"]
+    k = json.loads((tmp_path / "out" / "b" / "odd" / "K.json").read_text())
+    assert k["fx"] == pytest.approx(320 / math.tan(math.radians(60.5 / 2)), rel=1e-9)
