@@ -283,8 +283,8 @@ def _expand(project: Project, step: Step, value: str) -> str:
 
 def _resolve(project: Project, step: Step, dest: str, value):
     """Paths: outputs under the out folder (a sequence's under <out>/<name>); {out}, {project} and
-    {seq_out} expanded ({sequence.KEY} was filled in by load_project); an existing relative path is taken relative to the project
-    file. Other values pass through."""
+    {seq_out} expanded ({sequence.KEY} was filled in by load_project); an existing relative path is
+    taken relative to the project file. Other values pass through."""
     if not isinstance(value, str):
         return value
     text = _expand(project, step, value)

@@ -290,7 +290,8 @@ def test_sidebar_run_project_sends_it_to_the_scheduler_in_the_preferences(bpy_sc
 
 def test_sequence_fields_are_checked_as_the_option_wants_them(tmp_path):
     text = ("[[step]]\nrun = 'camera-info'\nwidth = 640\nheight = 480\nhfov-deg = '{{sequence.hfov}}'\n"
-            "out = 'K.json'\n[[sequence]]\nname = 'wide'\nhfov = 90\n[[sequence]]\nname = 'odd'\nhfov = 'x'\n")
+            "out = 'K.json'\n[[sequence]]\nname = 'wide'\nhfov = 90\n"
+            "[[sequence]]\nname = 'odd'\nhfov = 'x'\n")
     with pytest.raises(InputError, match=r"step\[1\]\.hfov_deg \(odd\) = 'x': expected a number"):
         load_project(_project(tmp_path, "a", text=text))
     project = load_project(_project(tmp_path, "b", text=text.replace("'x'", "60.5")))
