@@ -300,3 +300,36 @@ def test_sequence_fields_are_checked_as_the_option_wants_them(tmp_path):
     assert [e["label"] for e in summary["steps"]] == ["01-camera-info@wide", "01-camera-info@odd"]
     k = json.loads((tmp_path / "out" / "b" / "odd" / "K.json").read_text())
     assert k["fx"] == pytest.approx(320 / math.tan(math.radians(60.5 / 2)), rel=1e-9)
+
+
+@needs_data
+@pytest.mark.slow
+def test_a_run_killed_midway_skips_its_finished_tasks_when_started_again(tmp_path):
+    import subprocess
+    import sys
+
+    text = SLOW_STEP.replace('name = "k"', 'name = "r"').replace("out-k", "out-r")
+    path = _project(tmp_path, "r", text=text)
+    state = tmp_path / "out-r" / "PROJECT.json"
+    cmd = [sys.executable, "-m", "bimloc_addon", "run", str(path), "--workers", "2",
+           "--batch-out", str(tmp_path / "batch")]
+    root = Path(__file__).resolve().parent.parent
+    proc = subprocess.Popen(cmd, cwd=root, start_new_session=True, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline:  # camera-info is recorded while bim-map still runs
+            if state.is_file() and '"02-camera-info"' in state.read_text():
+                break
+            time.sleep(0.05)
+        else:
+            pytest.fail("camera-info was never recorded")
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)  # the driver and its LocalCluster, mid bim-map
+        proc.wait()
+    recorded = json.loads(state.read_text())["steps"]
+    assert [(e["label"], e["status"]) for e in recorded] == [("02-camera-info", "ran")]
+    again = subprocess.run(cmd, cwd=root, capture_output=True, text=True, timeout=300)
+    assert again.returncode == 0, again.stderr[-2000:]
+    statuses = {e["label"]: e["status"] for e in json.loads(state.read_text())["steps"]}
+    assert statuses == {"01-bim-map": "ran", "02-camera-info": "skipped"}
