@@ -6,3 +6,7 @@ Heavy dependencies are imported by the submodules that need them, so importing t
 """
 
 __version__ = "0.1.0"
+
+from .tbb import preload_bpy_tbb as _preload_bpy_tbb
+
+_preload_bpy_tbb()  # bpy's libtbb before open3d's, so both load in either order (see tbb.py)

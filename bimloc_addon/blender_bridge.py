@@ -51,7 +51,16 @@ def _enabled_addon():
 
 def blender_layer():
     """Enable the add-on from this checkout in the running bpy and return its package module."""
-    import bpy  # noqa: F401  (Blender or the bpy module must be importable here)
+    try:
+        import bpy  # noqa: F401  (Blender or the bpy module must be importable here)
+    except ImportError as exc:
+        from .errors import InputError
+        from .tbb import explain_bpy_import_error
+
+        fix = explain_bpy_import_error(exc)
+        if fix:
+            raise InputError(fix) from None
+        raise
 
     mod = _enabled_addon()
     if mod is not None:

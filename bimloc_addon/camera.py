@@ -12,6 +12,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from .compat import undistort_points
 from .errors import InputError
 
 MODELS = ("none", "opencv", "fisheye")
@@ -156,7 +157,7 @@ class Intrinsics:
             out = cv2.fisheye.undistortPoints(px, self.K, self.dist)
         else:
             crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-12)
-            out = cv2.undistortPointsIter(px, self.K, self.dist, None, None, crit)
+            out = undistort_points(px, self.K, self.dist, crit)
         return out.reshape(-1, 2)
 
     def undistort_px(self, px, target: Intrinsics | None = None) -> np.ndarray:

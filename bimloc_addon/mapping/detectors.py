@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..compat import hog_people_detector
 from ..errors import InputError
 from ..formats.detections import COCO80, FrameDetections
 
@@ -24,10 +25,7 @@ class HogPeopleDetector:
     def __init__(
         self, win_stride: int = 8, scale: float = 1.05, min_score: float = 0.3, max_width: int = 960
     ):
-        import cv2
-
-        self.hog = cv2.HOGDescriptor()
-        self.hog.setSVMDetector(cv2.HOGDescriptor_getDefaultPeopleDetector())
+        self.hog = hog_people_detector()
         self.win_stride, self.scale, self.min_score, self.max_width = win_stride, scale, min_score, max_width
 
     def __call__(self, image: np.ndarray, frame: int = 0, timestamp: float | None = None) -> FrameDetections:
