@@ -29,7 +29,8 @@ class Dependency:
 
 
 DEPENDENCIES = (
-    Dependency("numpy", "numpy", (1, 23), (2,), "arrays (provided by Blender 4.2–5.0: numpy 1.26)"),
+    Dependency("numpy", "numpy", (1, 23), (3,),
+               "arrays (provided by Blender: numpy 1.26 in 4.2–5.0, numpy 2 in 5.1–5.3)"),
     Dependency("cv2", "opencv-python-headless", (4, 8), None, "images, lines, undistortion, video"),
     Dependency("open3d", "open3d", (0, 18), None, "raycasting BIM views, ICP, point clouds"),
     Dependency("ifcopenshell", "ifcopenshell", (0, 8), None, "reading IFC models"),
