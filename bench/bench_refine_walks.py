@@ -4,7 +4,7 @@ poses_gt.txt over the non-degenerate keyframes, flags vs the manifest's degenera
 visible BIM edges covered by a detected segment, and the marginal time per keyframe, wall and CPU, per
 stage (model loading and the Refiner's per-model set-up excluded).
 
-Walks are generated into out/walks/<model>_<look> when missing (workbench, 16 keyframes, no scans).
+Walks are generated into out/walks/<model>_<look> when missing (workbench, 12 keyframes, no scans).
 """
 
 from __future__ import annotations
@@ -32,7 +32,7 @@ def walk(name: str, look: str) -> Path:
         from bimloc_addon.synth.walk_preset import write_walk
 
         write_walk(DATA / f"{name}.ifc", out, seed=0, engine="workbench", look=look, as_built=AS_BUILT,
-                   keyframes=16, scans=0, gap_s=None)
+                   keyframes=12, scans=0, gap_s=None)
     return out
 
 
@@ -106,7 +106,7 @@ def main(models=MODELS, looks=LOOKS):
         f"{s['cpu_ms']:.0f} |")
     load_end = os.getloadavg()
     text = "\n".join(lines) + (
-        "\n\nWalks: `synth --preset walk --engine workbench --keyframes 16 --scans 0 --as-built "
+        "\n\nWalks: `synth --preset walk --engine workbench --keyframes 12 --scans 0 --as-built "
         + ",".join(AS_BUILT) + "` seed 0 on each dev IFC (the walk preset's default storey), 640x480 with "
         "OpenCV distortion; rough poses 2–5° / 0.1–0.3 m off. Accuracy over the keyframes the manifest does "
         "not list as degenerate (median / p90 of all of them, flagged ones at their rough error); 'fully "

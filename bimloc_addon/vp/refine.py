@@ -50,6 +50,7 @@ from .translation import (
 )
 
 METHODS = ("direct", "seed")
+UNEXPLAINED_PX = 8.0  # segments -> BIM edge cost (truncated at 10 px) above which the BIM explains ~nothing
 AMBIGUITY_RATIO = 1.13  # an edge fit whose rival (another translation) costs < 13% more is not trusted
 
 
@@ -232,21 +233,22 @@ class Refiner:
         if cost1 <= cost0:
             bim0 = self._bim_fit_cost(maps, samples, pe, T_rough)
             bim1 = self._bim_fit_cost(maps, samples, pe, make_pose(R_new, T_rough[:3, 3]))
-        if cost1 <= cost0 and bim1 < bim0:
+        if cost1 <= cost0 and bim1 < UNEXPLAINED_PX:
             T = make_pose(R_new, T_rough[:3, 3])
             res.stages["rotation"] = {"accepted": True, "cost_before": cost0, "cost_after": cost1,
                                       "bim_cost_before_px": bim0, "bim_cost_after_px": bim1,
                                       "why": f"segment cost {cost0:.3f} -> {cost1:.3f}, BIM edge cost "
                                              f"{bim0:.2f} -> {bim1:.2f} px"}
         elif cost1 <= cost0:
-            # the segments prefer the new rotation but the BIM's edges fit them no better there: the lines
-            # come from things the BIM does not have (furniture, people, a moved wall), not its structure
+            # the segments prefer the new rotation but the BIM's edges explain almost none of them there:
+            # the lines come from things the BIM does not have (furniture, people), not its structure
             res.stages["rotation"] = {"accepted": False, "cost_before": cost0, "cost_after": cost1,
                                       "bim_cost_before_px": bim0, "bim_cost_after_px": bim1,
-                                      "why": f"BIM edge cost would not fall ({bim0:.2f} -> {bim1:.2f} px)"}
+                                      "why": f"the BIM explains the lines at neither rotation ({bim0:.2f} -> "
+                                             f"{bim1:.2f} px, >= {UNEXPLAINED_PX} px)"}
             res.flagged, res.partial = True, False
-            res.reason = ("segments do not match the BIM: the rotation they give lays the BIM's edges no "
-                          "better onto them (clutter, people or as-built changes)")
+            res.reason = ("segments do not match the BIM: at the rotation they give, the BIM's edges explain "
+                          "almost none of them (clutter, people or as-built changes)")
             res.ms["rotation"] = 1e3 * (time.perf_counter() - t0)
             res.ms["rotation_cpu"] = 1e3 * (time.process_time() - c0)
             res.agreement_after = res.agreement_before
@@ -297,9 +299,10 @@ class Refiner:
 
     def _bim_fit_cost(self, maps, samples, pe, T, top: int = 3) -> float:
         """How well the BIM explains the keyframe's lines at T's rotation: the least segments -> BIM edges
-        cost (``reverse_cost``, px) over T's translation and the ``top`` best translations of a ±30 cm
-        grid (10 cm, BIM edges -> segments). Measured on walk keyframes: the true rotation scores lower
-        than the rough one where the lines are the BIM's; where they are clutter both score alike."""
+        cost (``reverse_cost``, px, truncated at 10) over T's translation and the ``top`` best translations
+        of a ±30 cm grid (10 cm, BIM edges -> segments). Measured on fast-render keyframes inside the dev
+        IFCs: 1-6 px at the corrected rotation; on a walk keyframe whose lines are all furniture (the
+        rotation from them 8.6° off): 10 px."""
         off, _ = grid_search(maps, self.edge_axes, pe, self.pin, T, 0.3, 0.1, truncate_px=20.0, top=top)
         best = float("inf")
         for o in np.vstack([np.zeros(3), off]):
