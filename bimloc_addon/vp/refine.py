@@ -50,7 +50,10 @@ from .translation import (
 )
 
 METHODS = ("direct", "seed")
-UNEXPLAINED_PX = 8.0  # segments -> BIM edge cost (truncated at 10 px) above which the BIM explains ~nothing
+# segments -> BIM edge cost (px, truncated at 10) at a corrected rotation above which the BIM does not
+# explain the lines: measured (``Refiner._bim_fit_cost``), correct rotations 1.0-5.6 px (fast-raycast
+# keyframes in the five dev IFCs, walk keyframes of duplex), rotations 4-14° off 6.3-10 px
+UNEXPLAINED_PX = 6.0
 AMBIGUITY_RATIO = 1.13  # an edge fit whose rival (another translation) costs < 13% more is not trusted
 
 
@@ -244,7 +247,7 @@ class Refiner:
             # the lines come from things the BIM does not have (furniture, people), not its structure
             res.stages["rotation"] = {"accepted": False, "cost_before": cost0, "cost_after": cost1,
                                       "bim_cost_before_px": bim0, "bim_cost_after_px": bim1,
-                                      "why": f"the BIM explains the lines at neither rotation ({bim0:.2f} -> "
+                                      "why": f"the BIM does not explain the lines at the new rotation ({bim0:.2f} -> "
                                              f"{bim1:.2f} px, >= {UNEXPLAINED_PX} px)"}
             res.flagged, res.partial = True, False
             res.reason = ("segments do not match the BIM: at the rotation they give, the BIM's edges explain "
@@ -300,9 +303,7 @@ class Refiner:
     def _bim_fit_cost(self, maps, samples, pe, T, top: int = 3) -> float:
         """How well the BIM explains the keyframe's lines at T's rotation: the least segments -> BIM edges
         cost (``reverse_cost``, px, truncated at 10) over T's translation and the ``top`` best translations
-        of a ±30 cm grid (10 cm, BIM edges -> segments). Measured on fast-render keyframes inside the dev
-        IFCs: 1-6 px at the corrected rotation; on a walk keyframe whose lines are all furniture (the
-        rotation from them 8.6° off): 10 px."""
+        of a ±30 cm grid (10 cm, BIM edges -> segments); see ``UNEXPLAINED_PX``."""
         off, _ = grid_search(maps, self.edge_axes, pe, self.pin, T, 0.3, 0.1, truncate_px=20.0, top=top)
         best = float("inf")
         for o in np.vstack([np.zeros(3), off]):
