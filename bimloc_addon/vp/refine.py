@@ -1,9 +1,13 @@
 """Correct rough camera poses against a BIM from one keyframe each: ``direct`` (default) and ``seed``.
 
 ``direct``: (1) rotation from the keyframe's segments and the BIM's dominant directions (the detector's
-robust SO(3) refinement seeded with the rough rotation); (2) translation, rotation held, by
+robust SO(3) refinement seeded with the rough rotation), kept only when the BIM's edges explain the
+keyframe's lines at it (``UNEXPLAINED_PX``; else the frame is flagged: its lines are clutter, people or
+as-built changes); (2) translation, rotation held, by
 point-to-plane ICP of the depth image against the mesh when depth is given, then by matching the BIM's
-projected feature edges to the keyframe's segments of the same Manhattan direction. Each stage is
+projected feature edges to the keyframe's segments of the same Manhattan direction, scored two-way
+(BIM edges -> segments and segments -> BIM edges) with the edges visible from the rough pose (one
+visibility pass per keyframe, edges culled to the view). Each stage is
 accepted only when its own residual improves; a flagged frame (too few lines, one direction, clutter)
 keeps its rough pose. ``seed``: the paper's iterative correction (``seed.py``).
 
@@ -232,23 +236,22 @@ class Refiner:
         # the corrections move it by decimetres; samples that leave the image are dropped when projected
         pe = self.visible_edges(T_rough)
         samples = segment_samples(segs, key.assignment)
-        bim0 = bim1 = None
+        bim1 = None
         if cost1 <= cost0:
-            bim0 = self._bim_fit_cost(maps, samples, pe, T_rough)
             bim1 = self._bim_fit_cost(maps, samples, pe, make_pose(R_new, T_rough[:3, 3]))
         if cost1 <= cost0 and bim1 < UNEXPLAINED_PX:
             T = make_pose(R_new, T_rough[:3, 3])
             res.stages["rotation"] = {"accepted": True, "cost_before": cost0, "cost_after": cost1,
-                                      "bim_cost_before_px": bim0, "bim_cost_after_px": bim1,
-                                      "why": f"segment cost {cost0:.3f} -> {cost1:.3f}, BIM edge cost "
-                                             f"{bim0:.2f} -> {bim1:.2f} px"}
+                                      "bim_cost_after_px": bim1,
+                                      "why": f"segment cost {cost0:.3f} -> {cost1:.3f}, segments -> BIM "
+                                             f"edges {bim1:.2f} px"}
         elif cost1 <= cost0:
             # the segments prefer the new rotation but the BIM's edges explain almost none of them there:
             # the lines come from things the BIM does not have (furniture, people), not its structure
             res.stages["rotation"] = {"accepted": False, "cost_before": cost0, "cost_after": cost1,
-                                      "bim_cost_before_px": bim0, "bim_cost_after_px": bim1,
-                                      "why": f"the BIM does not explain the lines at the new rotation ({bim0:.2f} -> "
-                                             f"{bim1:.2f} px, >= {UNEXPLAINED_PX} px)"}
+                                      "bim_cost_after_px": bim1,
+                                      "why": f"the BIM does not explain the lines at the new rotation "
+                                             f"(segments -> BIM edges {bim1:.2f} px >= {UNEXPLAINED_PX} px)"}
             res.flagged, res.partial = True, False
             res.reason = ("segments do not match the BIM: at the rotation they give, the BIM's edges explain "
                           "almost none of them (clutter, people or as-built changes)")
