@@ -152,11 +152,23 @@ def errors(gt, T):
             float(np.linalg.norm(gt[:3, 3] - T[:3, 3])))
 
 
+def model_path(name: str) -> Path:
+    """A dev IFC by name, or ``large``: ``synth --preset large`` (34 storeys, >= 20,000 products)."""
+    if name == "large":
+        out = ROOT / "out" / "large"
+        if not (out / "model.ifc").is_file():
+            from bimloc_addon.synth.cli import generate
+
+            generate("large", out, seed=0)
+        return out / "model.ifc"
+    return DATA / f"{name}.ifc"
+
+
 def run_model(name: str, models: dict | None = None):
     from bimloc_addon.bim.model import load_model
     from bimloc_addon.vp.refine import Refiner
 
-    model = load_model(DATA / f"{name}.ifc")
+    model = load_model(model_path(name))
     t0, c0 = time.perf_counter(), time.process_time()
     refiner = Refiner.from_model(model, intrinsics())
     setup = (1e3 * (time.perf_counter() - t0), 1e3 * (time.process_time() - c0))
@@ -224,9 +236,24 @@ def main(models=MODELS):
                 f"{100 * s['coverage_med']:.0f}% | {s['lines_ms']:.0f} / {s['vps_ms']:.0f} / "
                 f"{s['rotation_ms']:.1f} / {s['translation_ms']:.0f} | {s['wall_ms']:.0f} / "
                 f"{s['cpu_ms']:.0f} |")
-    text = "\n".join(lines)
+    load_end = os.getloadavg()
+    text = "\n".join(lines) + (
+        f"\n\nKeyframes: {N_POSES} poses per model placed in free space inside it (eye height 1.5 m, floor "
+        "below, ceiling above, walls all round; `interior_poses`), rendered by the fast raycast engine "
+        "(640x480, f = 500 px, no distortion), grey Lambert shading + sensor noise σ 2 + JPEG q 85 "
+        "('as-is') or the same with a fifth of the contrast ('pale'); no clutter, no as-built changes "
+        "(the walk table below has them). Rough poses 2–5° / 0.1–0.3 m off. 'degenerate': the true view "
+        "shows < 150 px of BIM edges along two Manhattan directions. Errors: median / p90 over the "
+        "non-degenerate keyframes (flagged ones at their rough error). SmallModelIfc2x3 has no enclosed "
+        "free space the placer accepts (0 keyframes; its walk is below). Per-stage figures are CPU ms; "
+        "'rot.' includes the keyframe's one visibility pass and the BIM check of the rotation. "
+        f"Load average {load[0]:.1f} at start, {load_end[0]:.1f} at the end on 2 shared cores: judge "
+        "time on CPU, not wall.")
+    write_section("refine_models", "Refine on real models (fast-raycast keyframes inside the dev IFCs)",
+                  text, {"stats": stats, "load_average": [load, load_end],
+                         "setup_ms": {r["model"]: r["setup_ms"] for r in results},
+                         "frames": [row for r in results for row in r["rows"]]})
     print(text)
-    print("load", load)
     return results, stats, load, text
 
 
