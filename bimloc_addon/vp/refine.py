@@ -54,11 +54,14 @@ from .translation import (
 )
 
 METHODS = ("direct", "seed")
-# segments -> BIM edge cost (px, truncated at 10) at a corrected rotation above which the BIM does not
-# explain the lines: measured (``Refiner._bim_fit_cost``), correct rotations 1.0-5.6 px (fast-raycast
-# keyframes in the five dev IFCs, walk keyframes of duplex), rotations 4-14° off 6.3-10 px
-UNEXPLAINED_PX = 6.0
-AMBIGUITY_RATIO = 1.13  # an edge fit whose rival (another translation) costs < 13% more is not trusted
+# segments -> BIM edge cost (px, truncated at 10, ``Refiner._bim_fit_cost``) at the corrected rotation.
+# Measured: correct rotations 1.0-5.6 px on fast-raycast keyframes in the five dev IFCs and on duplex walk
+# keyframes, 2.8-7.2 px on the synthetic corridor; rotations 4-14° off on walks 6.3-10 px.
+UNEXPLAINED_PX = 8.0  # above: the BIM explains ~none of the lines; the frame is flagged
+WEAKLY_EXPLAINED_PX = 6.0  # above: rotation kept only within GRAY_ZONE_CHANGE_DEG, translation not fitted
+GRAY_ZONE_CHANGE_DEG = 5.0  # the largest rough rotation error the correction is built for
+AMBIGUITY_RATIO = 1.13
+VERIFY_MOVE_M = 0.2  # a translation fit moving the camera further is checked with its own visibility  # an edge fit whose rival (another translation) costs < 13% more is not trusted
 
 
 @dataclass
@@ -239,8 +242,16 @@ class Refiner:
         bim1 = None
         if cost1 <= cost0:
             bim1 = self._bim_fit_cost(maps, samples, pe, make_pose(R_new, T_rough[:3, 3]))
+        weak = cost1 <= cost0 and WEAKLY_EXPLAINED_PX <= bim1 < UNEXPLAINED_PX
+        if weak and partial is None and (key.prior_change_deg or 0.0) > GRAY_ZONE_CHANGE_DEG:
+            bim1 = UNEXPLAINED_PX  # weakly explained and a larger turn than rough poses need: not trusted
         if cost1 <= cost0 and bim1 < UNEXPLAINED_PX:
             T = make_pose(R_new, T_rough[:3, 3])
+            if weak and partial is None:
+                partial = R_cmn  # rotation only: the lines are not the BIM's enough to place the camera
+                res.partial = True
+                res.reason = (f"partial: the BIM explains the lines weakly (segments -> BIM edges {bim1:.2f} "
+                              f"px >= {WEAKLY_EXPLAINED_PX}); rotation corrected, translation kept")
             res.stages["rotation"] = {"accepted": True, "cost_before": cost0, "cost_after": cost1,
                                       "bim_cost_after_px": bim1,
                                       "why": f"segment cost {cost0:.3f} -> {cost1:.3f}, segments -> BIM "
@@ -254,7 +265,8 @@ class Refiner:
                                              f"(segments -> BIM edges {bim1:.2f} px >= {UNEXPLAINED_PX} px)"}
             res.flagged, res.partial = True, False
             res.reason = ("segments do not match the BIM: at the rotation they give, the BIM's edges explain "
-                          "almost none of them (clutter, people or as-built changes)")
+                          f"almost none of them, or weakly with a turn over {GRAY_ZONE_CHANGE_DEG:.0f}° "
+                          "(clutter, people or as-built changes)")
             res.ms["rotation"] = 1e3 * (time.perf_counter() - t0)
             res.ms["rotation_cpu"] = 1e3 * (time.process_time() - c0)
             res.agreement_after = res.agreement_before
@@ -379,6 +391,16 @@ class Refiner:
         why = ", ".join(f"{n}: {sc['edge_cost_px']:.2f} px"
                         + (f" / {sc['depth_rms_m']:.4f} m" if pts is not None else "")
                         for n, sc in scores.items())
+        if best != "rough" and scores[best]["moved_m"] > VERIFY_MOVE_M:
+            # the camera moved far enough to see other things: the winner must also beat the rough pose
+            # with the edges visible from where it puts the camera (a second visibility pass)
+            C = cands[best]
+            own = two_way_cost(maps, samples, self.edge_axes, self.visible_edges(C), self.pin, C)[0]
+            scores[best]["edge_cost_own_visibility_px"] = own
+            if own >= base["edge_cost_px"]:
+                why += (f"; {best} rejected: {own:.2f} px with the edges visible from its own pose, "
+                        f"not below the rough {base['edge_cost_px']:.2f} px")
+                best = "rough"
         if ambiguous:
             why += f"; edge fit ambiguous (a translation {rival_ratio:.2f}x as costly lies elsewhere)"
         res.stages["translation"] = {"accepted": best != "rough", "chosen": best, "candidates": scores,

@@ -1,0 +1,48 @@
+"""``refine --method direct`` on a walk through a real IFC (``synth --preset walk`` of House.ifc, Blender
+Workbench renders, furniture, people, a moved wall and a suspended ceiling in the rendered world, the
+manifest's degenerate keyframes): no refined pose worse than rough, and the accuracy bench_refine_walks
+reports for this model held on its non-degenerate keyframes."""
+
+import json
+
+import numpy as np
+import pytest
+
+from bimloc_addon.cli import main
+from bimloc_addon.formats.trajectory import read_tum
+from bimloc_addon.transforms import rotation_error_rad
+
+
+@pytest.mark.blender
+@pytest.mark.slow
+def test_direct_refinement_on_a_walk_through_house(shared_data, tmp_path):
+    from bimloc_addon.synth.walk_preset import write_walk
+
+    walk = tmp_path / "walk"
+    manifest = write_walk(shared_data / "ifc" / "House.ifc", walk, seed=0, engine="workbench",
+                          as_built=["moved-wall", "furniture", "people", "missing-floor", "ceiling"],
+                          keyframes=8, scans=0, gap_s=None)
+    assert main(["refine", "--model", str(walk / "model.ifc"), "--frames", str(walk), "--poses",
+                 str(walk / "poses_rough.txt"), "--intrinsics", str(walk / "intrinsics.json"),
+                 "--out", str(tmp_path / "refined.txt"), "--report", str(tmp_path / "report.json")]) == 0
+    report = json.loads((tmp_path / "report.json").read_text())
+    degenerate = {round(k["timestamp"], 3): bool(k["degenerate"]) for k in manifest["keyframes"]}
+    gt = read_tum(walk / "poses_gt.txt")
+    rows = []
+    for f in report["frames"]:
+        G, _ = gt.pose_at(f["timestamp"])
+        e = []
+        for key in ("pose_rough", "pose_refined"):
+            T = np.array(f[key])
+            e += [np.degrees(rotation_error_rad(G[:3, :3], T[:3, :3])), np.linalg.norm(G[:3, 3] - T[:3, 3])]
+        full = not f["flagged"] and not f["partial"]
+        rows.append((*e, full, degenerate[round(f["timestamp"], 3)]))
+    rows = np.array(rows, dtype=float)
+    r0, t0, r1, t1, full, degen = rows.T
+    assert len(rows) == 8
+    # zero refined poses worse than rough (0.05 deg / 1 cm slack), degenerate or not
+    assert np.all(r1 <= r0 + 0.05) and np.all(t1 <= t0 + 0.01), rows
+    ok = (full == 1) & (degen == 0)
+    assert ok.sum() >= 0.5 * (degen == 0).sum()
+    assert np.median(r1[ok]) < 0.3 < 2.0 < np.median(r0[ok])
+    assert np.median(t1[ok]) < np.median(t0[ok])
