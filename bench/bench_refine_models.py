@@ -199,7 +199,8 @@ def summarise(rows):
 
     nd = [r for r in rows if not r["degenerate"]]
     full = [r for r in nd if not r["flagged"] and not r["partial"]]
-    worse = [r for r in rows if r["rot_after"] > r["rot_before"] + 0.05 or r["tr_after"] > r["tr_before"] + 0.01]
+    worse = [r for r in rows
+             if r["rot_after"] > r["rot_before"] + 0.05 or r["tr_after"] > r["tr_before"] + 0.01]
     cov = [r["coverage"] for r in rows if r["coverage"] is not None and not r["degenerate"]]
     return {
         "n": len(rows), "n_degenerate": len(rows) - len(nd), "n_flagged": sum(r["flagged"] for r in rows),

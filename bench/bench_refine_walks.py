@@ -15,8 +15,6 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
-
 from bench.bench_refine_models import MODELS, edge_coverage, errors, summarise
 from bench.common import ROOT, write_section
 
@@ -76,9 +74,10 @@ def run_walk(folder: Path, refiner=None):
 
 def main(models=MODELS, looks=LOOKS):
     load = os.getloadavg()
-    lines = ["| model | look | triangles | keyframes | manifest degenerate / flagged / partial | fully refined "
-             "(non-degen.) | rot. median / p90 (°) | transl. median / p90 (cm) | worse than rough "
-             "| edges covered | CPU ms lines / VPs / rot. / transl. | ms per keyframe wall / CPU |",
+    lines = ["| model | look | triangles | keyframes | manifest degenerate / flagged / partial "
+             "| fully refined (non-degen.) | rot. median / p90 (°) | transl. median / p90 (cm) "
+             "| worse than rough | edges covered | CPU ms lines / VPs / rot. / transl. "
+             "| ms per keyframe wall / CPU |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     stats, all_rows = {}, []
     for name in models:
@@ -93,7 +92,8 @@ def main(models=MODELS, looks=LOOKS):
                 f"{s['n_partial']} | {s['full_pct']:.0f}% | {s['rot_med']:.3f} / {s['rot_p90']:.3f} | "
                 f"{100 * s['tr_med']:.1f} / {100 * s['tr_p90']:.1f} | {s['n_worse']} | "
                 f"{100 * s['coverage_med']:.0f}% | {s['lines_ms']:.0f} / {s['vps_ms']:.0f} / "
-                f"{s['rotation_ms']:.1f} / {s['translation_ms']:.0f} | {s['wall_ms']:.0f} / {s['cpu_ms']:.0f} |",
+                f"{s['rotation_ms']:.1f} / {s['translation_ms']:.0f} | {s['wall_ms']:.0f} / "
+                f"{s['cpu_ms']:.0f} |",
             )
             print(lines[-1], flush=True)
     s = summarise(all_rows)

@@ -60,8 +60,8 @@ METHODS = ("direct", "seed")
 UNEXPLAINED_PX = 8.0  # above: the BIM explains ~none of the lines; the frame is flagged
 WEAKLY_EXPLAINED_PX = 6.0  # above: rotation kept only within GRAY_ZONE_CHANGE_DEG, translation not fitted
 GRAY_ZONE_CHANGE_DEG = 5.0  # the largest rough rotation error the correction is built for
-AMBIGUITY_RATIO = 1.13
-VERIFY_MOVE_M = 0.2  # a translation fit moving the camera further is checked with its own visibility  # an edge fit whose rival (another translation) costs < 13% more is not trusted
+AMBIGUITY_RATIO = 1.13  # an edge fit whose rival (another translation) costs < 13% more is not trusted
+VERIFY_MOVE_M = 0.2  # a translation fit moving the camera further is checked with its own visibility
 
 
 @dataclass

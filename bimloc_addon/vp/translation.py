@@ -242,7 +242,8 @@ def align_edges(maps: LineMaps, axes: np.ndarray, pe: ProjectedEdges, intr: Intr
             break
         if any(np.linalg.norm(f.T_wc[:3, 3] - r.T_wc[:3, 3]) <= AMBIGUOUS_M for r in results):
             continue
-        T, it, weak, n_used = _gauss_newton(maps, axes, sub, intr, f.T_wc, gates_px, iterations, min_eig_ratio)
+        T, it, weak, n_used = _gauss_newton(maps, axes, sub, intr, f.T_wc, gates_px, iterations,
+                                            min_eig_ratio)
         results.append(EdgeFit(T, cost0, score(T), n_used, it, weak))
         origin.append(f.T_wc[:3, 3])
     best_i = min(range(len(results)), key=lambda i: results[i].cost_after)
