@@ -4,7 +4,7 @@ poses_gt.txt over the non-degenerate keyframes, flags vs the manifest's degenera
 visible BIM edges covered by a detected segment, and the marginal time per keyframe, wall and CPU, per
 stage (model loading and the Refiner's per-model set-up excluded).
 
-Walks are generated into out/walks/<model>_<look> when missing (workbench, 16 keyframes, no scans).
+Walks are generated into out/walks/<model>_<look> when missing (workbench, 12 keyframes, no scans).
 """
 
 from __future__ import annotations
@@ -14,8 +14,6 @@ import os
 import sys
 import time
 from pathlib import Path
-
-import numpy as np
 
 from bench.bench_refine_models import MODELS, edge_coverage, errors, summarise
 from bench.common import ROOT, write_section
@@ -32,7 +30,7 @@ def walk(name: str, look: str) -> Path:
         from bimloc_addon.synth.walk_preset import write_walk
 
         write_walk(DATA / f"{name}.ifc", out, seed=0, engine="workbench", look=look, as_built=AS_BUILT,
-                   keyframes=16, scans=0, gap_s=None)
+                   keyframes=12, scans=0, gap_s=None)
     return out
 
 
@@ -76,9 +74,10 @@ def run_walk(folder: Path, refiner=None):
 
 def main(models=MODELS, looks=LOOKS):
     load = os.getloadavg()
-    lines = ["| model | look | triangles | keyframes | manifest degenerate / flagged / partial | fully refined "
-             "(non-degen.) | rot. median / p90 (°) | transl. median / p90 (cm) | worse than rough "
-             "| edges covered | CPU ms lines / VPs / rot. / transl. | ms per keyframe wall / CPU |",
+    lines = ["| model | look | triangles | keyframes | manifest degenerate / flagged / partial "
+             "| fully refined (non-degen.) | rot. median / p90 (°) | transl. median / p90 (cm) "
+             "| worse than rough | edges covered | CPU ms lines / VPs / rot. / transl. "
+             "| ms per keyframe wall / CPU |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     stats, all_rows = {}, []
     for name in models:
@@ -93,7 +92,8 @@ def main(models=MODELS, looks=LOOKS):
                 f"{s['n_partial']} | {s['full_pct']:.0f}% | {s['rot_med']:.3f} / {s['rot_p90']:.3f} | "
                 f"{100 * s['tr_med']:.1f} / {100 * s['tr_p90']:.1f} | {s['n_worse']} | "
                 f"{100 * s['coverage_med']:.0f}% | {s['lines_ms']:.0f} / {s['vps_ms']:.0f} / "
-                f"{s['rotation_ms']:.1f} / {s['translation_ms']:.0f} | {s['wall_ms']:.0f} / {s['cpu_ms']:.0f} |",
+                f"{s['rotation_ms']:.1f} / {s['translation_ms']:.0f} | {s['wall_ms']:.0f} / "
+                f"{s['cpu_ms']:.0f} |",
             )
             print(lines[-1], flush=True)
     s = summarise(all_rows)
@@ -106,7 +106,7 @@ def main(models=MODELS, looks=LOOKS):
         f"{s['cpu_ms']:.0f} |")
     load_end = os.getloadavg()
     text = "\n".join(lines) + (
-        "\n\nWalks: `synth --preset walk --engine workbench --keyframes 16 --scans 0 --as-built "
+        "\n\nWalks: `synth --preset walk --engine workbench --keyframes 12 --scans 0 --as-built "
         + ",".join(AS_BUILT) + "` seed 0 on each dev IFC (the walk preset's default storey), 640x480 with "
         "OpenCV distortion; rough poses 2–5° / 0.1–0.3 m off. Accuracy over the keyframes the manifest does "
         "not list as degenerate (median / p90 of all of them, flagged ones at their rough error); 'fully "

@@ -1,9 +1,13 @@
 """Correct rough camera poses against a BIM from one keyframe each: ``direct`` (default) and ``seed``.
 
 ``direct``: (1) rotation from the keyframe's segments and the BIM's dominant directions (the detector's
-robust SO(3) refinement seeded with the rough rotation); (2) translation, rotation held, by
+robust SO(3) refinement seeded with the rough rotation), kept only when the BIM's edges explain the
+keyframe's lines at it (``UNEXPLAINED_PX``; else the frame is flagged: its lines are clutter, people or
+as-built changes); (2) translation, rotation held, by
 point-to-plane ICP of the depth image against the mesh when depth is given, then by matching the BIM's
-projected feature edges to the keyframe's segments of the same Manhattan direction. Each stage is
+projected feature edges to the keyframe's segments of the same Manhattan direction, scored two-way
+(BIM edges -> segments and segments -> BIM edges) with the edges visible from the rough pose (one
+visibility pass per keyframe, edges culled to the view). Each stage is
 accepted only when its own residual improves; a flagged frame (too few lines, one direction, clutter)
 keeps its rough pose. ``seed``: the paper's iterative correction (``seed.py``).
 
@@ -50,7 +54,14 @@ from .translation import (
 )
 
 METHODS = ("direct", "seed")
+# segments -> BIM edge cost (px, truncated at 10, ``Refiner._bim_fit_cost``) at the corrected rotation.
+# Measured: correct rotations 1.0-5.6 px on fast-raycast keyframes in the five dev IFCs and on duplex walk
+# keyframes, 2.8-7.2 px on the synthetic corridor; rotations 4-14° off on walks 6.3-10 px.
+UNEXPLAINED_PX = 8.0  # above: the BIM explains ~none of the lines; the frame is flagged
+WEAKLY_EXPLAINED_PX = 6.0  # above: rotation kept only within GRAY_ZONE_CHANGE_DEG, translation not fitted
+GRAY_ZONE_CHANGE_DEG = 5.0  # the largest rough rotation error the correction is built for
 AMBIGUITY_RATIO = 1.13  # an edge fit whose rival (another translation) costs < 13% more is not trusted
+VERIFY_MOVE_M = 0.2  # a translation fit moving the camera further is checked with its own visibility
 
 
 @dataclass
@@ -228,25 +239,34 @@ class Refiner:
         # the corrections move it by decimetres; samples that leave the image are dropped when projected
         pe = self.visible_edges(T_rough)
         samples = segment_samples(segs, key.assignment)
-        bim0 = bim1 = None
+        bim1 = None
         if cost1 <= cost0:
-            bim0 = self._bim_fit_cost(maps, samples, pe, T_rough)
             bim1 = self._bim_fit_cost(maps, samples, pe, make_pose(R_new, T_rough[:3, 3]))
-        if cost1 <= cost0 and bim1 < bim0:
+        weak = cost1 <= cost0 and WEAKLY_EXPLAINED_PX <= bim1 < UNEXPLAINED_PX
+        if weak and partial is None and (key.prior_change_deg or 0.0) > GRAY_ZONE_CHANGE_DEG:
+            bim1 = UNEXPLAINED_PX  # weakly explained and a larger turn than rough poses need: not trusted
+        if cost1 <= cost0 and bim1 < UNEXPLAINED_PX:
             T = make_pose(R_new, T_rough[:3, 3])
+            if weak and partial is None:
+                partial = R_cmn  # rotation only: the lines are not the BIM's enough to place the camera
+                res.partial = True
+                res.reason = (f"partial: the BIM explains the lines weakly (segments -> BIM edges {bim1:.2f} "
+                              f"px >= {WEAKLY_EXPLAINED_PX}); rotation corrected, translation kept")
             res.stages["rotation"] = {"accepted": True, "cost_before": cost0, "cost_after": cost1,
-                                      "bim_cost_before_px": bim0, "bim_cost_after_px": bim1,
-                                      "why": f"segment cost {cost0:.3f} -> {cost1:.3f}, BIM edge cost "
-                                             f"{bim0:.2f} -> {bim1:.2f} px"}
+                                      "bim_cost_after_px": bim1,
+                                      "why": f"segment cost {cost0:.3f} -> {cost1:.3f}, segments -> BIM "
+                                             f"edges {bim1:.2f} px"}
         elif cost1 <= cost0:
-            # the segments prefer the new rotation but the BIM's edges fit them no better there: the lines
-            # come from things the BIM does not have (furniture, people, a moved wall), not its structure
+            # the segments prefer the new rotation but the BIM's edges explain almost none of them there:
+            # the lines come from things the BIM does not have (furniture, people), not its structure
             res.stages["rotation"] = {"accepted": False, "cost_before": cost0, "cost_after": cost1,
-                                      "bim_cost_before_px": bim0, "bim_cost_after_px": bim1,
-                                      "why": f"BIM edge cost would not fall ({bim0:.2f} -> {bim1:.2f} px)"}
+                                      "bim_cost_after_px": bim1,
+                                      "why": f"the BIM does not explain the lines at the new rotation "
+                                             f"(segments -> BIM edges {bim1:.2f} px >= {UNEXPLAINED_PX} px)"}
             res.flagged, res.partial = True, False
-            res.reason = ("segments do not match the BIM: the rotation they give lays the BIM's edges no "
-                          "better onto them (clutter, people or as-built changes)")
+            res.reason = ("segments do not match the BIM: at the rotation they give, the BIM's edges explain "
+                          f"almost none of them, or weakly with a turn over {GRAY_ZONE_CHANGE_DEG:.0f}° "
+                          "(clutter, people or as-built changes)")
             res.ms["rotation"] = 1e3 * (time.perf_counter() - t0)
             res.ms["rotation_cpu"] = 1e3 * (time.process_time() - c0)
             res.agreement_after = res.agreement_before
@@ -297,9 +317,8 @@ class Refiner:
 
     def _bim_fit_cost(self, maps, samples, pe, T, top: int = 3) -> float:
         """How well the BIM explains the keyframe's lines at T's rotation: the least segments -> BIM edges
-        cost (``reverse_cost``, px) over T's translation and the ``top`` best translations of a ±30 cm
-        grid (10 cm, BIM edges -> segments). Measured on walk keyframes: the true rotation scores lower
-        than the rough one where the lines are the BIM's; where they are clutter both score alike."""
+        cost (``reverse_cost``, px, truncated at 10) over T's translation and the ``top`` best translations
+        of a ±30 cm grid (10 cm, BIM edges -> segments); see ``UNEXPLAINED_PX``."""
         off, _ = grid_search(maps, self.edge_axes, pe, self.pin, T, 0.3, 0.1, truncate_px=20.0, top=top)
         best = float("inf")
         for o in np.vstack([np.zeros(3), off]):
@@ -372,6 +391,16 @@ class Refiner:
         why = ", ".join(f"{n}: {sc['edge_cost_px']:.2f} px"
                         + (f" / {sc['depth_rms_m']:.4f} m" if pts is not None else "")
                         for n, sc in scores.items())
+        if best != "rough" and scores[best]["moved_m"] > VERIFY_MOVE_M:
+            # the camera moved far enough to see other things: the winner must also beat the rough pose
+            # with the edges visible from where it puts the camera (a second visibility pass)
+            C = cands[best]
+            own = two_way_cost(maps, samples, self.edge_axes, self.visible_edges(C), self.pin, C)[0]
+            scores[best]["edge_cost_own_visibility_px"] = own
+            if own >= base["edge_cost_px"]:
+                why += (f"; {best} rejected: {own:.2f} px with the edges visible from its own pose, "
+                        f"not below the rough {base['edge_cost_px']:.2f} px")
+                best = "rough"
         if ambiguous:
             why += f"; edge fit ambiguous (a translation {rival_ratio:.2f}x as costly lies elsewhere)"
         res.stages["translation"] = {"accepted": best != "rough", "chosen": best, "candidates": scores,
