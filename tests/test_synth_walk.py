@@ -187,3 +187,66 @@ def test_walk_needs_a_model():
 
     with pytest.raises(BimlocError, match="model"):
         generate("walk", "/nonexistent-out", seed=0)
+
+
+@pytest.mark.blender
+@pytest.mark.slow
+def test_degenerate_keyframes_are_real_and_the_others_show_two_directions(walk_small):
+    """The labelled keyframes see what their label says (raycast of the as-built world); every other
+    keyframe shows >= 2 vanishing directions of BIM edges at the pose written to poses_gt.txt."""
+    from bimloc_addon.formats.intrinsics import read_intrinsics
+    from bimloc_addon.formats.trajectory import read_tum
+    from bimloc_addon.render.raycast import MeshScene
+    from bimloc_addon.synth import images
+    from bimloc_addon.synth.scene import as_built_from_scene, combined
+    from bimloc_addon.synth.walk_views import ViewChecker
+
+    d, _ = walk_small
+    m = _manifest(d)
+    assert {x["kind"] for x in m["degenerate_frames"]} == {"blank_wall", "corner", "clutter"}
+    intr = read_intrinsics(d / "intrinsics.json")
+    gt = read_tum(d / "poses_gt.txt")
+    world = as_built_from_scene(d)
+    built = MeshScene(*combined(world))
+    materials = np.array([w["material"] for w in world])
+    _, planned = _planned_scene(d)
+    checker = ViewChecker(planned, built, materials, intr)
+    rays = images.camera_rays(intr)
+    for k, T in zip(m["keyframes"], gt.poses, strict=True):
+        d_world = rays @ T[:3, :3].T
+        t, face = built.cast(np.broadcast_to(T[:3, 3], d_world.shape), d_world)
+        z = t * rays[:, 2]
+        seen = materials[built.face_element[np.maximum(face, 0)]]
+        if k["degenerate"] == "blank_wall":
+            assert (face >= 0).all() and z.max() < 1.3 and np.mean(seen == "wall") > 0.99
+        elif k["degenerate"] == "clutter":
+            assert np.mean(seen == "clutter") > 0.3
+        elif k["degenerate"] == "corner":
+            assert np.median(z) < 2.5 and np.mean(seen == "wall") > 0.9
+            assert len(checker.vanishing_directions(T)) <= 1
+        else:
+            assert len(checker.vanishing_directions(T)) >= 2 and len(k["vanishing_directions"]) >= 2
+
+
+@pytest.mark.slow
+def test_looks_restyle_the_render_materials_only(shared_data):
+    """as-is takes the IFC's colours face by face, pale gives low-contrast pastels; geometry unchanged."""
+    from bimloc_addon.bim.model import load_model
+    from bimloc_addon.synth.scene import planned_meshes
+    from bimloc_addon.synth.walk_look import restyle
+    from bimloc_addon.synth.walk_world import kind_of
+
+    model = load_model(shared_data / "ifc" / "AC20-FZK-Haus.ifc")
+    world = planned_meshes(model, {e.guid: kind_of(e.ifc_class) for e in model.elements})
+    n_faces = sum(len(w["faces"]) for w in world)
+    ifc_rgb = {tuple(np.round(x["rgba"][:3], 4)) for x in model.materials}
+    rng = np.random.default_rng(0)
+    asis, mats = restyle(world, model, "as-is", rng)
+    assert sum(len(w["faces"]) for w in asis) == n_faces
+    used = {w["material"] for w in asis}
+    assert len(used) >= 5 and all(tuple(np.round(mats[u]["rgba"][:3], 4)) in ifc_rgb for u in used)
+    pale, mats = restyle(world, model, "pale", rng)
+    walls = [np.array(mats[w["material"]]["rgba"][:3]) for w in pale if w["material"].startswith("pale:wall")]
+    assert (
+        len(walls) > 5 and np.ptp(np.array(walls), axis=0).max() < 0.06 and min(w.min() for w in walls) > 0.75
+    )

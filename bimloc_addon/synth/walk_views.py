@@ -35,8 +35,8 @@ class ViewChecker:
         self.materials = built_materials  # material per as-built mesh (index = face_element)
         self.intr = intr
         self.scale = 640.0 / intr.width  # thresholds are for a 640 px wide image
-        f = intr.fx * 96.0 / intr.width
-        self.low = Intrinsics(96, 72, f, f * intr.fy / intr.fx, 47.5, 35.5)
+        self.low = intr.scaled(96.0 / intr.width)  # keeps the lens model: rays through distorted pixels
+        self.low_rays = self.low.rays(self.low.pixel_grid())
 
     def vanishing_directions(self, T: np.ndarray) -> list[dict]:
         """Directions (unit, world) with their visible image length (px, 640-wide) and line count."""
@@ -84,27 +84,32 @@ class ViewChecker:
         return len(self.vanishing_directions(T)) >= 2
 
     def classify(self, T: np.ndarray) -> str | None:
-        """'blank_wall', 'corner', 'clutter' or None from a low-resolution raycast at pose T."""
-        v = self.built.render(self.low, T, outputs=("normal",), stride=1)
-        hit = v.element >= 0
+        """'blank_wall', 'corner', 'clutter' or None from a low-resolution raycast at pose T (rays through
+        the distorted pixels of the real lens, 96 px wide)."""
+        d_world = self.low_rays @ T[:3, :3].T
+        t, face = self.built.cast(np.broadcast_to(T[:3, 3], d_world.shape), d_world)
+        hit = face >= 0
         n = hit.size
-        mats = np.where(hit, self.materials[np.maximum(v.element, 0)], "")
+        f = np.maximum(face, 0)
+        mats = np.where(hit, self.materials[self.built.face_element[f]], "")
         if (mats == "clutter").sum() >= 0.35 * n:
             return "clutter"
         if not hit.all():
             return None
-        planes, counts = np.unique(v.plane, return_counts=True)
+        depth = t * self.low_rays[:, 2]
+        plane = self.built.face_plane[face]
+        planes, counts = np.unique(plane, return_counts=True)
         order = np.argsort(-counts)
         wall = mats == "wall"
-        if counts[order[0]] >= 0.98 * n and v.depth.max() < 1.2 and wall.mean() > 0.98:
+        if counts[order[0]] >= 0.98 * n and depth.max() < 1.2 and wall.mean() > 0.98:
             return "blank_wall"
         if (
             len(order) >= 2
             and counts[order[:2]].sum() >= 0.97 * n
-            and v.depth.max() < 2.6
+            and depth.max() < 2.6
             and wall.mean() > 0.97
         ):
-            nrm = [v.normal[v.plane == planes[k]][0] for k in order[:2]]
+            nrm = [self.built.plane_normals[planes[k]] for k in order[:2]]
             vertical = all(abs(x[2]) < 0.1 for x in nrm)
             ang = np.degrees(np.arccos(np.clip(abs(float(np.dot(nrm[0], nrm[1]))), 0, 1)))
             if vertical and ang > 60 and len(self.vanishing_directions(T)) <= 1:

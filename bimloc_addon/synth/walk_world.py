@@ -7,8 +7,8 @@ As-built switches change only the rendered/scanned meshes (never the IFC) and ea
   from the route (``kind: moved``);
 - ``furniture``: 3-6 boxes (tables, cabinets) against walls, off the route (``kind: clutter``);
 - ``people``: 2-3 standing people near the route (``kind: person``);
-- ``missing-floor``: a 2 cm floor plane over the walkable area where the storey has no slab under it
-  (``kind: floor_plane``; skipped, with the reason, when slabs cover it);
+- ``missing-floor``: 2 cm floor planes over the patches (0.25 m2 or more) of the walkable area that have
+  no slab under them (``kind: floor_plane``; skipped, with the reason, when slabs cover it all);
 - ``ceiling``: a suspended ceiling 2 cm thick over the storey's footprint box, 0.3 m under the slab
   above, at most 2.6 m above the floor (``kind: suspended_ceiling``).
 Doors the route passes through are always rendered open (leaf removed, ``kind: removed``).
@@ -180,26 +180,29 @@ def people(plan: FloorPlan, samples, rng, n: int) -> list[dict]:
     ]
 
 
-def floor_plane(plan: FloorPlan) -> tuple[dict | None, str | None]:
+def floor_planes(plan: FloorPlan, min_area_m2: float = 0.25) -> tuple[list[dict], str | None]:
+    """Floor planes (2 cm boxes, top 5 mm above the floor level) over each patch of the walkable area
+    (grown 0.4 m) that has no slab under it and covers at least ``min_area_m2``."""
     from scipy import ndimage
 
     walk = ndimage.binary_dilation(plan.free, iterations=int(0.4 / plan.cell_m))
     bare = walk & ~plan.slab
-    if bare.sum() < 0.05 * walk.sum():
-        return None, f"slabs cover {100 * (1 - bare.sum() / max(walk.sum(), 1)):.0f}% of the walkable area"
-    cells = np.argwhere(walk)
-    lo = plan.to_xy(*cells.min(0)[:, None])[0] - plan.cell_m / 2
-    hi = plan.to_xy(*cells.max(0)[:, None])[0] + plan.cell_m / 2
-    z = plan.floor_z
-    return {
-        "kind": "floor_plane",
-        "not_in_bim": True,
-        "switch": "missing-floor",
-        "name": "Floor plane",
-        "center_m": [*((lo + hi) / 2).tolist(), z - 0.01],
-        "size_m": [*(hi - lo).tolist(), 0.02],
-        "bare_share": round(float(bare.sum() / walk.sum()), 3),
-    }, None
+    lab, n = ndimage.label(bare)
+    out = []
+    for k, sl in enumerate(ndimage.find_objects(lab)):
+        area = float((lab[sl] == k + 1).sum()) * plan.cell_m**2
+        if area < min_area_m2:
+            continue
+        lo = plan.to_xy(sl[0].start, sl[1].start)[0] - plan.cell_m / 2
+        hi = plan.to_xy(sl[0].stop - 1, sl[1].stop - 1)[0] + plan.cell_m / 2
+        centre = [*((lo + hi) / 2).tolist(), plan.floor_z - 0.005]
+        out.append({"kind": "floor_plane", "not_in_bim": True, "switch": "missing-floor",
+                    "name": f"Floor plane {len(out)}", "center_m": centre,
+                    "size_m": [*(hi - lo).tolist(), 0.02], "bare_area_m2": round(area, 3)})  # fmt: skip
+    if not out:
+        share = 100 * (1 - bare.sum() / max(walk.sum(), 1))
+        return [], f"slabs cover {share:.0f}% of the walkable area (no bare patch of {min_area_m2} m2)"
+    return out, None
 
 
 def suspended_ceiling(plan: FloorPlan) -> tuple[dict | None, str | None]:
@@ -244,11 +247,15 @@ def as_built_deviations(model, plan: FloorPlan, poly: np.ndarray, switches, rng)
         out += p
         if not p:
             skipped["people"] = "no free spot near the route"
-    for name, fn in (("missing-floor", floor_plane), ("ceiling", suspended_ceiling)):
-        if name in switches:
-            d, why = fn(plan)
-            if d is None:
-                skipped[name] = why
-            else:
-                out.append(d)
+    if "missing-floor" in switches:
+        planes, why = floor_planes(plan)
+        out += planes
+        if why:
+            skipped["missing-floor"] = why
+    if "ceiling" in switches:
+        d, why = suspended_ceiling(plan)
+        if d is None:
+            skipped["ceiling"] = why
+        else:
+            out.append(d)
     return out, skipped
