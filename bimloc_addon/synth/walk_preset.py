@@ -220,10 +220,12 @@ def _write(model_path, out, *, seed, small, engine, samples, look, switches, n_k
     # keyframes: every labelled (degenerate) dwell's middle, the rest evenly over the walk
     if n_key is None:
         n_key = 6 if small else max(2, int(walk.duration))
-    held = sorted((t0 + t1) / 2 for t0, t1, a, b in walk.segments if a is b and a.label)
+    dwells = [(t0, t1) for t0, t1, a, b in walk.segments if a is b and a.label]
+    held = sorted((t0 + t1) / 2 for t0, t1 in dwells)
     n_even = max(int(n_key) - len(held), 1)
-    even = np.linspace(0.25, walk.duration - 0.25, n_even + len(held))
-    even = [t for t in even if all(abs(t - h) > 0.6 for h in held)][:n_even]
+    grid = np.linspace(0.25, walk.duration - 0.25, 400)
+    grid = grid[[all(not (t0 - 0.4 <= t <= t1 + 0.4) for t0, t1 in dwells) for t in grid]]
+    even = list(grid[np.round(np.linspace(0, len(grid) - 1, n_even)).astype(int)]) if len(grid) else []
     rel = np.array(sorted([*held, *even]))
     checker = ViewChecker(planned_scene, raycaster, mats, intr)
     gt, labels, views, dropped = [], [], [], 0
