@@ -1,5 +1,5 @@
 """``python -m bench synth``: wall and CPU time of ``synth`` for every preset, as the CLI runs it, and
-of ``synth --preset walk`` through each dev IFC (its own section, ``walk()``).
+of ``synth --preset walk`` through each dev IFC (``walk()``, its own section: ``python -m bench synth_walk``).
 
 Each run is a fresh process (``python -m bimloc_addon synth …``), so Blender start-up is included. The
 load average is recorded: on a shared machine wall time grows with it while CPU time does not.
@@ -88,7 +88,6 @@ def main():
         + "\n".join(rows)
     )
     write_section("synth", "Synthetic scenes (`synth`)", table, data)
-    walk()
 
 
 WALK_MODELS = ["SmallModelIfc2x3", "IfcOpenHouse_IFC4", "AC20-FZK-Haus", "duplex", "House"]
