@@ -45,6 +45,11 @@ CAMERA_HEIGHT_M = 1.5
 AMBIENT = 0.25
 EXPOSURE_S = 1.0 / 60.0
 JPEG_QUALITY = 88
+DEGENERATE_REASONS = {
+    "blank_wall": "one wall plane fills the view under 1.2 m away: no vanishing direction",
+    "corner": "two walls meeting close up fill the view: one vanishing direction (vertical)",
+    "clutter": "boxes that are not in the BIM fill much of the view",
+}
 SCAN_HEIGHT_M = 1.2
 PITCH_DEG = -4.0
 SCAN_INIT_OFFSET = {"translation_m": [0.15, -0.10, 0.02], "yaw_deg": 2.0}
@@ -293,7 +298,8 @@ def _write(model_path, out, *, seed, small, engine, samples, look, switches, n_k
         key_entries.append(entry)
         if labels[i]:
             degenerate.append(
-                {k: entry[k] for k in ("timestamp", "rgb", "median_depth_m")} | {"kind": labels[i]}
+                {k: entry[k] for k in ("timestamp", "rgb", "median_depth_m")}
+                | {"kind": labels[i], "reason": DEGENERATE_REASONS[labels[i]]}
             )
 
     progress(3, steps, "rendering keyframes with Blender")
