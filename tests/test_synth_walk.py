@@ -68,7 +68,7 @@ def test_walk_writes_a_complete_scene(walk_small):
 @pytest.mark.blender
 @pytest.mark.slow
 def test_path_stays_in_free_space(walk_small):
-    """No camera or LiDAR pose inside or against a wall: every one is >= 0.35 m from the as-planned
+    """No camera or LiDAR pose inside or against a wall: every one is >= 0.25 m from the as-planned
     surfaces and has the storey's floor under it."""
     from bimloc_addon.formats.trajectory import read_tum
 
@@ -78,11 +78,11 @@ def test_path_stays_in_free_space(walk_small):
     for name in ("poses_gt.txt", "scans_gt.txt"):
         p = read_tum(d / name).positions
         closest, _ = scene.closest_points(p)
-        assert np.linalg.norm(closest - p, axis=1).min() >= 0.35, name
+        assert np.linalg.norm(closest - p, axis=1).min() >= 0.25, name
         t, face = scene.cast(p, np.tile([0.0, 0.0, -1.0], (len(p), 1)))
         assert (face >= 0).all() and np.allclose(p[:, 2] - t, m["storey"]["floor_z_m"], atol=0.02), name
     poly = np.array(m["route"]["polyline_xy_m"])
-    assert m["route"]["min_clearance_m"] >= 0.35 and len(poly) >= 2
+    assert m["route"]["min_clearance_m"] >= 0.25 and len(poly) >= 2
 
 
 @pytest.mark.blender
@@ -189,7 +189,7 @@ def test_route_through_every_dev_model(shared_data, name):
     samples = route_samples(poly)
     assert np.linalg.norm(np.diff(poly, axis=0), axis=1).sum() > 3.0
     # free to within one grid cell (the legs run between cell centres)
-    assert plan.is_free(samples).mean() > 0.99 and plan.clearance_at(samples).min() >= 0.4 - plan.cell_m
+    assert plan.is_free(samples).mean() > 0.99 and plan.clearance_at(samples).min() >= 0.3 - plan.cell_m
     if name in ("AC20-FZK-Haus", "duplex", "House"):  # several rooms: the route goes through doorways
         assert len(stops) >= 3 and doors_passed(model, samples, plan)
 

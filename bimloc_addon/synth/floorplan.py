@@ -7,8 +7,8 @@ the body band ``floor_z + [0.15, 2.0]`` m, projected to the plan; doors are not 
 openings are cut in the walls, so doorways are passable). Where the walk may go: inside the footprint
 (the storey's IfcSpaces, grown by a wall's thickness so doorways connect them, and cut to the floor
 slabs when the storey has slabs; else the slabs; else what the walls enclose), at least
-``clearance_m`` from any obstacle. The floor height comes from the storey's largest horizontal
-up-facing slab/covering area near its elevation.
+``clearance_m`` (0.3 m: doorways of 0.7 m pass) from any obstacle. The floor height comes from the
+storey's largest horizontal up-facing slab/covering area near its elevation.
 """
 
 from __future__ import annotations
@@ -169,7 +169,7 @@ def floor_height(model, storey: str, elevation: float) -> tuple[float, float | N
 
 
 def floor_plan(
-    model, storey: str, elevation: float, cell_m: float = 0.05, clearance_m: float = 0.4, space_model=None
+    model, storey: str, elevation: float, cell_m: float = 0.05, clearance_m: float = 0.3, space_model=None
 ) -> FloorPlan:
     """The walkable plan of ``storey`` (see the module docstring). ``space_model``: a model loaded with
     IfcSpace included (defaults to ``model``); its spaces on this storey make the footprint."""

@@ -43,7 +43,7 @@ FISHEYE = Intrinsics(640, 480, 380.0, 380.0, 321.1, 238.4, "fisheye", (-0.012, 0
 LENSES = {"opencv": INTRINSICS, "fisheye": FISHEYE, "none": INTRINSICS.pinhole()}
 CAMERA_HEIGHT_M = 1.5
 AMBIENT = 0.25
-EXPOSURE_S = 1.0 / 60.0
+EXPOSURE_S = 1.0 / 150.0
 JPEG_QUALITY = 88
 DEGENERATE_REASONS = {
     "blank_wall": "one wall plane fills the view under 1.2 m away: no vanishing direction",
@@ -396,7 +396,7 @@ def _write(model_path, out, *, seed, small, engine, samples, look, switches, n_k
                 "length_m": round(float(np.linalg.norm(np.diff(poly, axis=0), axis=1).sum()), 3),
                 "duration_s": round(float(walk.duration), 3),
                 "min_clearance_m": round(float(plan.clearance_at(_samples(poly)).min()), 3),
-                "planner": "shortest clear grid path (bimloc_addon.synth.route), 0.4 m from obstacles",
+                "planner": "shortest clear grid path (bimloc_addon.synth.route), 0.3 m from obstacles",
             },
             "as_built": {"switches": switches, "skipped": skipped},
             "deviations": deviations,
