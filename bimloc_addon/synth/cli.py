@@ -30,7 +30,7 @@ def add_arguments(p):
         type=int,
         default=None,
         help="samples per pixel (Cycles) or anti-aliasing samples (Workbench: 1 = FXAA, 5, 8, 11, 16, 32); "
-        "default 5 (walk: 5 Workbench, 16 Cycles)",
+        "default 5 (walk: 5 Workbench, 24 Cycles)",
     )
     w = p.add_argument_group("--preset walk")
     w.add_argument("--model", help="IFC file to walk through (walk: required)")

@@ -303,7 +303,7 @@ def _write(model_path, out, *, seed, small, engine, samples, look, switches, n_k
             )
 
     progress(3, steps, "rendering keyframes with Blender")
-    samples = samples if samples is not None else (5 if engine == "workbench" else 16)
+    samples = samples if samples is not None else (5 if engine == "workbench" else 24)
     lights = _lights(plan, poly)
     render_world, materials = restyle(world, model, look, np.random.default_rng([seed, 41]))
     pin = intr.covering_pinhole()
@@ -488,7 +488,7 @@ def _lights(plan, poly) -> list[dict]:
     z = (plan.ceiling_z - 0.35) if plan.ceiling_z is not None else plan.floor_z + 2.3
     pts = _samples(poly)[::60]
     return [
-        {"type": "AREA", "position": [float(x), float(y), z], "power_w": 150.0, "size_m": (1.2, 0.6)}
+        {"type": "AREA", "position": [float(x), float(y), z], "power_w": 70.0, "size_m": (1.2, 0.6)}
         for x, y in pts
     ]
 
