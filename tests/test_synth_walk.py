@@ -263,3 +263,17 @@ def test_looks_restyle_the_render_materials_only(shared_data):
         and np.ptp(np.array(walls), axis=0).max() <= 0.07 + 1e-9
         and min(w.min() for w in walls) > 0.75
     )
+
+
+def test_motion_blur_spreads_an_edge_along_the_motion_only():
+    from bimloc_addon.synth.walk_preset import _exposures, _motion_blur
+
+    img = np.zeros((40, 60, 3), np.float32)
+    img[:, 30:] = 200.0
+    out = _motion_blur(img, np.array([6.0, 0.0]))
+    row = out[20, :, 0]
+    ramp = np.flatnonzero((row > 1) & (row < 199))
+    assert 4 <= len(ramp) <= 7 and np.all(np.diff(row) >= -1e-3)  # a monotonic ramp about 6 px wide
+    assert np.allclose(_motion_blur(img, np.array([0.0, 6.0])), img)  # motion along the edge: no change
+    ev = _exposures(np.arange(0.0, 30.0), seed=1)
+    assert np.abs(ev).max() <= 0.5 and np.ptp(ev) > 0.3
