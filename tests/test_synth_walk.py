@@ -192,6 +192,11 @@ def test_route_through_every_dev_model(shared_data, name):
     assert plan.is_free(samples).mean() > 0.99 and plan.clearance_at(samples).min() >= 0.3 - plan.cell_m
     if name in ("AC20-FZK-Haus", "duplex", "House"):  # several rooms: the route goes through doorways
         assert len(stops) >= 3 and doors_passed(model, samples, plan)
+    if name == "duplex":  # --storey picks another storey, with its own floor height
+        upper, _ = pick_storey(model, full, "level 2")
+        assert upper.storey == "Level 2" and upper.floor_z > plan.floor_z + 2.5
+        poly2, _ = route(upper, 4, np.random.default_rng(0))
+        assert upper.clearance_at(route_samples(poly2)).min() >= 0.3 - upper.cell_m
 
 
 def test_walk_needs_a_model():
