@@ -43,8 +43,13 @@ FISHEYE = Intrinsics(640, 480, 380.0, 380.0, 321.1, 238.4, "fisheye", (-0.012, 0
 LENSES = {"opencv": INTRINSICS, "fisheye": FISHEYE, "none": INTRINSICS.pinhole()}
 CAMERA_HEIGHT_M = 1.5
 AMBIENT = 0.25
-EXPOSURE_S = 1.0 / 60.0
+EXPOSURE_S = 1.0 / 150.0
 JPEG_QUALITY = 88
+DEGENERATE_REASONS = {
+    "blank_wall": "one wall plane fills the view under 1.2 m away: no vanishing direction",
+    "corner": "two walls meeting close up fill the view: one vanishing direction (vertical)",
+    "clutter": "boxes that are not in the BIM fill much of the view",
+}
 SCAN_HEIGHT_M = 1.2
 PITCH_DEG = -4.0
 SCAN_INIT_OFFSET = {"translation_m": [0.15, -0.10, 0.02], "yaw_deg": 2.0}
@@ -220,10 +225,12 @@ def _write(model_path, out, *, seed, small, engine, samples, look, switches, n_k
     # keyframes: every labelled (degenerate) dwell's middle, the rest evenly over the walk
     if n_key is None:
         n_key = 6 if small else max(2, int(walk.duration))
-    held = sorted((t0 + t1) / 2 for t0, t1, a, b in walk.segments if a is b and a.label)
+    dwells = [(t0, t1) for t0, t1, a, b in walk.segments if a is b and a.label]
+    held = sorted((t0 + t1) / 2 for t0, t1 in dwells)
     n_even = max(int(n_key) - len(held), 1)
-    even = np.linspace(0.25, walk.duration - 0.25, n_even + len(held))
-    even = [t for t in even if all(abs(t - h) > 0.6 for h in held)][:n_even]
+    grid = np.linspace(0.25, walk.duration - 0.25, 400)
+    grid = grid[[all(not (t0 - 0.4 <= t <= t1 + 0.4) for t0, t1 in dwells) for t in grid]]
+    even = list(grid[np.round(np.linspace(0, len(grid) - 1, n_even)).astype(int)]) if len(grid) else []
     rel = np.array(sorted([*held, *even]))
     checker = ViewChecker(planned_scene, raycaster, mats, intr)
     gt, labels, views, dropped = [], [], [], 0
@@ -291,11 +298,12 @@ def _write(model_path, out, *, seed, small, engine, samples, look, switches, n_k
         key_entries.append(entry)
         if labels[i]:
             degenerate.append(
-                {k: entry[k] for k in ("timestamp", "rgb", "median_depth_m")} | {"kind": labels[i]}
+                {k: entry[k] for k in ("timestamp", "rgb", "median_depth_m")}
+                | {"kind": labels[i], "reason": DEGENERATE_REASONS[labels[i]]}
             )
 
     progress(3, steps, "rendering keyframes with Blender")
-    samples = samples if samples is not None else (5 if engine == "workbench" else 16)
+    samples = samples if samples is not None else (5 if engine == "workbench" else 24)
     lights = _lights(plan, poly)
     render_world, materials = restyle(world, model, look, np.random.default_rng([seed, 41]))
     pin = intr.covering_pinhole()
@@ -388,7 +396,7 @@ def _write(model_path, out, *, seed, small, engine, samples, look, switches, n_k
                 "length_m": round(float(np.linalg.norm(np.diff(poly, axis=0), axis=1).sum()), 3),
                 "duration_s": round(float(walk.duration), 3),
                 "min_clearance_m": round(float(plan.clearance_at(_samples(poly)).min()), 3),
-                "planner": "shortest clear grid path (bimloc_addon.synth.route), 0.4 m from obstacles",
+                "planner": "shortest clear grid path (bimloc_addon.synth.route), 0.3 m from obstacles",
             },
             "as_built": {"switches": switches, "skipped": skipped},
             "deviations": deviations,
@@ -480,7 +488,7 @@ def _lights(plan, poly) -> list[dict]:
     z = (plan.ceiling_z - 0.35) if plan.ceiling_z is not None else plan.floor_z + 2.3
     pts = _samples(poly)[::60]
     return [
-        {"type": "AREA", "position": [float(x), float(y), z], "power_w": 150.0, "size_m": (1.2, 0.6)}
+        {"type": "AREA", "position": [float(x), float(y), z], "power_w": 70.0, "size_m": (1.2, 0.6)}
         for x, y in pts
     ]
 
