@@ -21,6 +21,7 @@ from bimloc_addon.transforms import make_pose, rotvec_to_matrix
 
 OPEN_CLASSES = ("IfcDoor", "IfcSpace", "IfcOpeningElement")  # not in the scanned scene (doors stand open)
 CELL_M = 0.2
+_WALKABLE: dict = {}  # id(Building) -> storey index -> walkable(...)
 
 
 @dataclass
@@ -169,10 +170,13 @@ def scan_walk(b: Building, rng, storey: int | None = None, step_m: float = 0.6, 
               max_len_m: float = 50.0, furniture: bool = True) -> Walk:
     """A walk on one storey (random among the walkable ones when ``storey`` is None) scanned by raycasting."""
     options = []
+    cache = _WALKABLE.setdefault(id(b), {})
     for k, (name, elev) in enumerate(b.storeys):
         if storey is not None and k != storey:
             continue
-        mask, origin, floor_z = walkable(b, elev)
+        if k not in cache:
+            cache[k] = walkable(b, elev)
+        mask, origin, floor_z = cache[k]
         if mask.sum() * CELL_M ** 2 >= 6.0:
             options.append((name, mask, origin, floor_z))
     if not options:

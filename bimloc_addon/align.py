@@ -95,8 +95,38 @@ def check_picks(points: np.ndarray, what: str) -> None:
                             f"{sv[1] / sv[0]:.1e} of its length); pick at least one point off the line")
 
 
+PICK_NOISE_M = 0.02  # typical picking error assumed by rotation_warnings
+MAX_PICK_ROTATION_DEG = 0.5
+
+
+def rotation_uncertainty_deg(points: np.ndarray, noise_m: float = PICK_NOISE_M) -> tuple[float, np.ndarray]:
+    """(standard deviation in degrees, axis) of the rotation a least-squares fit of these picks would
+    have about its worst-constrained axis, for ``noise_m`` of picking error per axis (linearised:
+    information matrix sum(|p|² I - p pᵀ) / noise² over the centred picks)."""
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    c = p - p.mean(axis=0)
+    H = (np.sum(c * c) * np.eye(3) - c.T @ c) / noise_m ** 2
+    w, V = np.linalg.eigh(H)
+    return float(np.degrees(1.0 / np.sqrt(max(w[0], 1e-300)))), V[:, 0]
+
+
+def rotation_warnings(points: np.ndarray, noise_m: float = PICK_NOISE_M,
+                      max_deg: float = MAX_PICK_ROTATION_DEG) -> list[str]:
+    """Why these picks constrain the rotation poorly (near-collinear, small spread), or []."""
+    sd, axis = rotation_uncertainty_deg(points, noise_m)
+    if sd <= max_deg:
+        return []
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    sv = np.linalg.svd(p - p.mean(axis=0), compute_uv=False)
+    shape = "nearly collinear" if sv[1] < 0.15 * sv[0] else f"spread over only {np.ptp(p, axis=0).max():.2f} m"
+    return [f"the {len(p)} picks are {shape}: with {noise_m * 100:.0f} cm picking error the rotation about "
+            f"axis {np.round(axis, 2).tolist()} is uncertain by ±{sd:.1f}°; add a pick far from the others "
+            "(off their line or plane) before refining"]
+
+
 def solve_pairs(source: np.ndarray, target: np.ndarray, with_scale: bool = False) -> AlignResult:
-    """Similarity (or rigid) transform from >= 3 picked pairs; residuals per pair in metres."""
+    """Similarity (or rigid) transform from >= 3 picked pairs; residuals per pair in metres; ``warnings``
+    when the target picks constrain the rotation poorly (rotation_warnings)."""
     src = np.asarray(source, dtype=np.float64).reshape(-1, 3)
     dst = np.asarray(target, dtype=np.float64).reshape(-1, 3)
     if len(src) != len(dst):
@@ -106,7 +136,8 @@ def solve_pairs(source: np.ndarray, target: np.ndarray, with_scale: bool = False
     R, t, s = umeyama(src, dst, with_scale)
     T = similarity_matrix(R, t, s)
     res = np.linalg.norm(transform_points(T, src) - dst, axis=1)
-    return AlignResult(T, "pairs", float(np.sqrt(np.mean(res ** 2))), residuals_m=res.tolist())
+    return AlignResult(T, "pairs", float(np.sqrt(np.mean(res ** 2))), residuals_m=res.tolist(),
+                       warnings=rotation_warnings(dst))
 
 
 # --- ICP and global registration (open3d) --------------------------------------------------------------
@@ -129,11 +160,16 @@ def _prepared(pc, voxel: float, need_normals: bool):
 
 
 class MapLevels:
-    """A map (points, normals) voxel-downsampled once per ICP level and kept, for repeated alignments
-    against the same BIM map (normals estimated where the map has none)."""
+    """A map (points, normals) downsampled once per ICP level and kept, for repeated alignments against
+    the same BIM map. With given normals (a BIM map), each level keeps one original point per voxel and
+    normal direction, so the two faces of a thin wall or slab stay apart with their exact normals
+    (averaging them would put a ghost surface mid-wall); without normals, voxel centroids with estimated
+    normals."""
 
     def __init__(self, points: np.ndarray, normals: np.ndarray | None = None):
         self.cloud = _cloud(points, normals)
+        self._normals = None if normals is None else np.asarray(normals, dtype=np.float64)
+        self._points = np.asarray(points, dtype=np.float64)
         self._levels = {}
 
     def __len__(self) -> int:
@@ -141,8 +177,22 @@ class MapLevels:
 
     def level(self, voxel: float):
         if voxel not in self._levels:
-            self._levels[voxel] = _prepared(self.cloud, voxel, True)
+            if self._normals is None:
+                self._levels[voxel] = _prepared(self.cloud, voxel, True)
+            else:
+                self._levels[voxel] = _cloud(*face_preserving_subsample(self._points, self._normals, voxel))
         return self._levels[voxel]
+
+
+def face_preserving_subsample(points: np.ndarray, normals: np.ndarray, voxel: float):
+    """One original (point, normal) per voxel and per normal direction (the 26 rounded unit directions),
+    in the order of first occurrence."""
+    key_v = np.floor(points / voxel).astype(np.int64)
+    key_n = np.rint(normals * 1.4).astype(np.int64)  # components in {-1, 0, 1}: direction buckets
+    keys = np.ascontiguousarray(np.hstack([key_v, key_n]))
+    _, first = np.unique(keys.view(np.dtype((np.void, keys.dtype.itemsize * 6))).ravel(), return_index=True)
+    first.sort()
+    return points[first], normals[first]
 
 
 def icp(source: np.ndarray, target, target_normals: np.ndarray | None = None,
@@ -256,7 +306,9 @@ def read_transform(path) -> AlignResult:
     if M.shape != (4, 4) or not np.isfinite(M).all():
         raise InputError(f"{path}: 'matrix' must be 4x4 finite numbers, got shape {M.shape}")
     return AlignResult(M, str(data.get("method", "file")), float(data.get("rmse_m") or 0.0),
-                       data.get("fitness"), list(data.get("residuals_m") or []))
+                       data.get("fitness"), list(data.get("residuals_m") or []),
+                       data.get("confidence"), data.get("ambiguous"), str(data.get("ambiguity", "")),
+                       list(data.get("hypotheses") or []), list(data.get("warnings") or []))
 
 
 def sample_mesh(vertices: np.ndarray, faces: np.ndarray, spacing_m: float = 0.05, seed: int = 0):

@@ -25,7 +25,15 @@ def add_arguments(p):
     p.add_argument("--scale", action="store_true", help="estimate a scale too (point pairs; SLAM clouds)")
     p.add_argument("--icp", action="store_true", help="refine with point-to-plane ICP against the map")
     p.add_argument("--global", dest="global_", action="store_true",
-                   help="propose the initial alignment by FPFH + RANSAC (no picks needed)")
+                   help="find the alignment without picks (gravity-aware search of heading, position and "
+                        "storey; the cloud must be Z-up, or give --level); writes rival alignments and "
+                        "'ambiguous' to TRANSFORM.json")
+    p.add_argument("--global-method", choices=("gravity", "fpfh"), default="gravity",
+                   help="gravity: 4-DOF plan-view search (default); fpfh: FPFH + RANSAC, 6-DOF")
+    p.add_argument("--level", action="store_true",
+                   help="level the cloud from its floors and ceilings first (no IMU gravity)")
+    p.add_argument("--scales", default="1",
+                   help="scales to search with --global, e.g. 0.8,0.9,1,1.1,1.25 (monocular SLAM)")
     p.add_argument("--init", help="a TRANSFORM.json to start ICP from")
     p.add_argument("--voxels", default=",".join(map(str, align.DEFAULT_VOXELS_M)),
                    help="ICP voxel sizes, coarse to fine, metres (default %(default)s)")
@@ -36,6 +44,22 @@ def add_arguments(p):
     p.add_argument("--cloud-out", help="where to write the moved cloud")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", required=True, help="TRANSFORM.json")
+
+
+def load_global_map(path, spacing_m: float = 0.1):
+    """align_global.GlobalMap of an IFC model (with solids for the free-space test) or of a map cloud
+    with normals (no free-space test)."""
+    from .align_global import GlobalMap
+
+    path = Path(path)
+    if path.suffix.lower() == ".ifc":
+        from .bim.model import load_model
+
+        return GlobalMap.from_model(load_model(path), spacing_m)
+    cloud = read_cloud(path)
+    if cloud.normals is None:
+        raise InputError(f"{path}: --global needs a map with normals (a BIM map PLY, or the IFC itself)")
+    return GlobalMap(cloud.points, cloud.normals)
 
 
 def load_map(path, spacing_m: float = 0.05):
@@ -60,17 +84,33 @@ def run(args) -> int:
         result = align.solve_pairs(*align.read_pairs(args.pairs), with_scale=args.scale)
     elif args.init:
         result = align.read_transform(args.init)
-    need_map = args.icp or args.global_
+    if result is not None and result.warnings:
+        for w in result.warnings:
+            print(f"warning: {w}")
+    gravity = args.global_ and not args.pairs and args.global_method == "gravity"
+    need_map = args.icp or (args.global_ and not gravity)
     target_pts, target_nrm = load_map(args.target, args.map_spacing) if need_map else (None, None)
-    if args.global_ and not args.pairs:
+    if gravity:
+        from .align_global import global_align
+
+        try:
+            scales = tuple(float(s) for s in args.scales.split(","))
+        except ValueError:
+            raise InputError(f"--scales: numbers separated by commas, not {args.scales!r}") from None
+        sensor = read_trajectory(args.trajectory).positions if args.trajectory else None
+        result = global_align(source.points, load_global_map(args.target), sensor=sensor, scales=scales,
+                              level=args.level, seed=args.seed, progress=ProgressLine()).result
+    elif args.global_ and not args.pairs:
         result = align.global_registration(source.points, target_pts, voxel_m=args.global_voxel,
                                            seed=args.seed, target_normals=target_nrm)
     if args.icp:
         init = None if result is None else result.matrix
         refined = align.icp(source.points, target_pts, target_nrm, init=init, voxels_m=voxels,
                             progress=ProgressLine())
-        refined.method = f"{result.method}+icp" if result is not None else "icp"
-        refined.residuals_m = list(result.residuals_m) if result is not None else []
+        if result is not None:  # keep what the proposal knew (residuals, rivals, confidence, warnings)
+            refined.method = f"{result.method}+icp"
+            for key in ("residuals_m", "confidence", "ambiguous", "ambiguity", "hypotheses", "warnings"):
+                setattr(refined, key, getattr(result, key))
         result = refined
     align.write_transform(args.out, result)
     if args.cloud_out:
@@ -80,7 +120,14 @@ def run(args) -> int:
             raise InputError("--trajectory needs --trajectory-out")
         write_tum(args.trajectory_out, read_trajectory(args.trajectory).transformed(world=result.matrix),
                   header=f"aligned with {args.out} ({result.method})")
-    print(json.dumps({"method": result.method, "scale": result.scale, "rmse_m": result.rmse_m,
-                      "fitness": result.fitness,
-                      "translation_m": np.round(result.matrix[:3, 3], 6).tolist()}))
+    summary = {"method": result.method, "scale": result.scale, "rmse_m": result.rmse_m,
+               "fitness": result.fitness, "translation_m": np.round(result.matrix[:3, 3], 6).tolist()}
+    if result.confidence is not None:
+        summary.update(confidence=round(result.confidence, 4), ambiguous=result.ambiguous,
+                       hypotheses=len(result.hypotheses))
+    print(json.dumps(summary))
+    if result.ambiguous:
+        print(f"AMBIGUOUS: {result.ambiguity}. {args.out} lists {len(result.hypotheses)} rival alignments "
+              "under 'hypotheses' (best first); check the result, choose another (Align panel), or add a "
+              "point pair (--pairs) to decide.")
     return 0

@@ -287,14 +287,30 @@ def _raster(xy: np.ndarray, origin: np.ndarray, shape) -> np.ndarray:
     return img
 
 
+def _greedy_peaks(resp: np.ndarray, k: int, min_sep_cells: int, pool: int = 2000):
+    """Rows, cols of up to ``k`` highest cells at least ``min_sep_cells`` apart (plateaus give one)."""
+    flat = resp.ravel()
+    top = np.argpartition(flat, -min(pool, flat.size))[-min(pool, flat.size):]
+    top = top[np.argsort(flat[top])[::-1]]
+    kept: list[tuple[int, int]] = []
+    for i in top:
+        r, c = divmod(int(i), resp.shape[1])
+        if flat[i] <= 0:
+            break
+        if all((r - a) ** 2 + (c - b) ** 2 >= min_sep_cells ** 2 for a, b in kept):
+            kept.append((r, c))
+            if len(kept) >= k:
+                break
+    return [r for r, _ in kept], [c for _, c in kept]
+
+
 def plan_hypotheses(cf: _CloudFeatures, gm: GlobalMap, dz_list, heading_list, scales=(1.0,),
-                    per_search: int = 4, cancelled: CancelFn | None = None) -> list[tuple[float, np.ndarray]]:
+                    per_search: int = 6, cancelled: CancelFn | None = None) -> list[tuple[float, np.ndarray]]:
     """(plan score, initial similarity) for the best positions at each height, heading and scale."""
     import cv2
 
     out = []
     zlo, zhi = cf.wall_z.min(), cf.wall_z.max()
-    nms = np.ones((int(2.0 / CELL_M) | 1,) * 2, np.uint8)
     for dz in dz_list:
         band = (gm.wall_xyz[:, 2] > zlo + dz) & (gm.wall_xyz[:, 2] < zhi + dz)
         bxy = gm.wall_xyz[band, :2]
@@ -315,10 +331,8 @@ def plan_hypotheses(cf: _CloudFeatures, gm: GlobalMap, dz_list, heading_list, sc
                                 np.array(tshape[::-1]))[::-1])
                 img = cv2.dilate(_raster(bxy, b_lo, bshape), np.ones((3, 3), np.uint8))
                 resp = cv2.matchTemplate(img, templ, cv2.TM_CCORR) / n_cells
-                peaks = (resp == cv2.dilate(resp, nms)) & (resp > 0.5 * resp.max())
-                rows, cols = np.nonzero(peaks)
-                best = np.argsort(resp[rows, cols])[::-1][:per_search]
-                for r, q in zip(rows[best], cols[best], strict=True):
+                rows, cols = _greedy_peaks(resp, per_search, min_sep_cells=int(1.5 / CELL_M))
+                for r, q in zip(rows, cols, strict=True):
                     # template cell (0, 0) (cloud point c_lo) lands on BIM cell (r, q)
                     t_xy = b_lo + np.array([q, r]) * CELL_M - c_lo
                     T = np.eye(4)
@@ -337,11 +351,18 @@ def _same(A: np.ndarray, B: np.ndarray, at: np.ndarray, tol_m: float = 0.3, tol_
     return d < tol_m and ang < tol_deg
 
 
-def score(gm: GlobalMap, T: np.ndarray, probe: np.ndarray, sensor: np.ndarray | None) -> tuple:
+def score(gm: GlobalMap, T: np.ndarray, probe: np.ndarray, sensor: np.ndarray | None,
+          probe_normals: np.ndarray | None = None) -> tuple:
     """(score, fitness, inside share, blocked share or None) of the similarity T for cloud points
-    ``probe`` and the sensor path (source frame)."""
+    ``probe`` (with normals towards the sensor: a point fits only a map face turned the same way) and the
+    sensor path (source frame)."""
     q = align.transform_points(T, probe)
-    fitness = float(np.mean(gm.distance(q) < 0.1))
+    d, n = gm.nearest(q)
+    if probe_normals is None:
+        fitness = float(np.mean(d < 0.1))
+    else:  # the map face must face the sensor as the cloud's surface does (not the far face of a slab)
+        R = T[:3, :3] / np.cbrt(np.linalg.det(T[:3, :3]))
+        fitness = float(np.mean((d < 0.1) & (np.einsum("ij,ij->i", n, probe_normals @ R.T) > 0.7)))
     inside = float(np.mean(gm.depth_inside(q) < -INSIDE_DEPTH_M)) if gm.has_solids else 0.0
     blocked = None
     if sensor is not None and len(sensor) > 1 and gm.has_solids:
@@ -402,11 +423,17 @@ def global_align(source: np.ndarray, gm: GlobalMap, sensor: np.ndarray | None = 
     probe, probe_n = cf.points[pick], cf.normals[pick]
     at = np.array([probe.min(axis=0), probe.max(axis=0), probe.mean(axis=0)])
     kept: list[tuple[float, np.ndarray]] = []
-    for sc, T in cands:
-        if not any(_same(T, K, at, 0.5, 3.0) for _, K in kept):
-            kept.append((sc, T))
-        if len(kept) >= max_hypotheses:
-            break
+    per_height: dict[float, int] = {}
+    # the best two of every height offset first (a storey must not be crowded out by another's repeats),
+    # then the best of all
+    for quota, limit in ((2, max_hypotheses), (max_hypotheses, max_hypotheses)):
+        for sc, T in cands:
+            h = round(float(T[2, 3]), 3)
+            if per_height.get(h, 0) >= quota or len(kept) >= limit:
+                continue
+            if not any(_same(T, K, at, 0.5, 3.0) for _, K in kept):
+                kept.append((sc, T))
+                per_height[h] = per_height.get(h, 0) + 1
     progress(2, 5, f"ICP of {len(kept)} hypotheses")
     hyps: list[Hypothesis] = []
     for sc, T in kept:
@@ -417,7 +444,7 @@ def global_align(source: np.ndarray, gm: GlobalMap, sensor: np.ndarray | None = 
         except Exception:  # noqa: BLE001 - a hypothesis that does not converge is dropped
             continue
         M = r.matrix
-        s, fit, ins, blk = score(gm, M, probe, sen)
+        s, fit, ins, blk = score(gm, M, probe, sen, probe_n)
         hyps.append(Hypothesis(M, s, fit, ins, blk, sc, r.rmse_m))
     times["icp_hypotheses"] = time.perf_counter() - t0 - sum(times.values())
     if not hyps:
@@ -431,7 +458,7 @@ def global_align(source: np.ndarray, gm: GlobalMap, sensor: np.ndarray | None = 
     best = distinct[0]
     fine = align.icp(cf.points, gm.levels, init=best.matrix, voxels_m=(0.1,), max_iterations=30,
                      tolerance=1e-6)
-    s, fit, ins, blk = score(gm, fine.matrix, probe, sen)
+    s, fit, ins, blk = score(gm, fine.matrix, probe, sen, probe_n)
     distinct[0] = Hypothesis(fine.matrix, s, fit, ins, blk, best.plan_score, fine.rmse_m)
     times["refine"] = time.perf_counter() - t0 - sum(times.values())
     margin = distinct[0].score - (distinct[1].score if len(distinct) > 1 else 0.0)
@@ -455,3 +482,14 @@ def global_align(source: np.ndarray, gm: GlobalMap, sensor: np.ndarray | None = 
     progress(5, 5, "aligned")
     times["total"] = time.perf_counter() - t0
     return GlobalResult(res, distinct, times)
+
+
+def choose_by_pair(hypotheses: list[dict], source_point, target_point) -> int:
+    """Index of the hypothesis (dicts with "matrix") that maps ``source_point`` nearest ``target_point``:
+    one picked pair decides between rival alignments."""
+    if not hypotheses:
+        raise GeometryError("no rival alignments to choose from (run the global alignment first)")
+    src = np.asarray(source_point, dtype=np.float64).reshape(1, 3)
+    d = [np.linalg.norm(align.transform_points(np.asarray(h["matrix"]), src)[0] - target_point)
+         for h in hypotheses]
+    return int(np.argmin(d))

@@ -127,10 +127,14 @@ class BIMLOC_OT_align_pairs(bpy.types.Operator):
     def execute(self, context):
         try:
             aligned_objects(context)
+            if 0 < n_complete_pairs(context.scene) < 3 and stored_hypotheses(context.scene):
+                return self.decide(context)
             result = solve_picks(context.scene, self.with_scale)
         except BimlocError as exc:
             self.report({"ERROR"}, str(exc))
             return {"CANCELLED"}
+        for w in result.warnings:
+            self.report({"WARNING"}, w)
         apply_alignment(context, result)
         if self.move_source_picks:
             fo = convert.false_origin(context.scene)
@@ -138,14 +142,149 @@ class BIMLOC_OT_align_pairs(bpy.types.Operator):
                 p = engine.transform_points(result.matrix, np.array(obj.matrix_world.translation) + fo)
                 obj.location = p - fo
         res = ", ".join(f"{r * 100:.1f}" for r in result.residuals_m)
+        if result.warnings:
+            context.scene["bimloc_alignment"] = json.dumps(result.to_dict())
         self.report({"INFO"}, f"pairs: rmse {result.rmse_m * 100:.2f} cm, scale {result.scale:.5f}; "
                               f"residuals (cm): {res}")
         return {"FINISHED"}
 
 
-def bim_map(context, spacing_m: float):
-    """Points and normals sampled on the selected BIM meshes (not clouds, not picks)."""
+    def decide(self, context):
+        """Fewer than 3 pairs after a global alignment: the pair chooses among its rival alignments."""
+        from ..bimloc_addon.align_global import choose_by_pair
+
+        scene = context.scene
+        src, dst = picks(scene, "source"), picks(scene, "target")
+        k = max(set(src) & set(dst))
+        fo = convert.false_origin(scene)
+        cloud_obj = aligned_objects(context)[0]
+        # the cloud pick is in the BIM frame as currently placed: back to the cloud's own frame
+        p = engine.transform_points(np.linalg.inv(get_transform(cloud_obj)),
+                                    np.array(src[k].matrix_world.translation) + fo)
+        hyps = stored_hypotheses(scene)
+        choice = choose_by_pair(hyps, p, np.array(dst[k].matrix_world.translation) + fo)
+        apply_hypothesis(context, choice)
+        self.report({"INFO"}, f"pair {k} chose alignment #{choice + 1} of {len(hyps)}")
+        return {"FINISHED"}
+
+
+def n_complete_pairs(scene) -> int:
+    return len(set(picks(scene, "source")) & set(picks(scene, "target")))
+
+
+def stored_hypotheses(scene) -> list[dict]:
+    """The rival alignments of the last global alignment (scene["bimloc_alignment"]), best first."""
+    raw = scene.get("bimloc_alignment")
+    return list(json.loads(raw).get("hypotheses") or []) if raw else []
+
+
+def apply_hypothesis(context, index: int) -> engine.AlignResult:
+    """Place the active cloud (and its trajectory) with rival alignment ``index`` (source -> BIM); the
+    list stays, with ``chosen`` set, so the user can switch again."""
+    scene = context.scene
+    data = json.loads(scene["bimloc_alignment"])
+    hyps = data.get("hypotheses") or []
+    if not 0 <= index < len(hyps):
+        raise InputError(f"no alignment #{index + 1}: the last global alignment kept {len(hyps)}")
+    h = hyps[index]
+    result = engine.AlignResult(np.array(h["matrix"], dtype=np.float64), data["method"], h["rmse_m"],
+                                h["fitness"])
+    for obj in aligned_objects(context):
+        set_transform(obj, result.matrix, scene)
+        obj["bimloc_align_method"] = f"{data['method']} #{index + 1}"
+        obj["bimloc_align_fitness"] = h["fitness"]
+    data["chosen"] = index
+    data["matrix"], data["fitness"], data["rmse_m"] = h["matrix"], h["fitness"], h["rmse_m"]
+    scene["bimloc_alignment"] = json.dumps(data)
+    return result
+
+
+class BIMLOC_OT_align_hypothesis(bpy.types.Operator):
+    """Use one of the rival alignments the global alignment kept (shown in the Align panel)"""
+
+    bl_idname = "bimloc.align_hypothesis"
+    bl_label = "Use Alignment"
+    bl_options = {"REGISTER", "UNDO"}
+
+    index: IntProperty(name="Alignment", default=0, min=0, description="0 = the best")
+
+    def execute(self, context):
+        try:
+            if not stored_hypotheses(context.scene):
+                raise InputError("no rival alignments: run Align without Picks first")
+            apply_hypothesis(context, self.index)
+        except BimlocError as exc:
+            self.report({"ERROR"}, str(exc))
+            return {"CANCELLED"}
+        self.report({"INFO"}, f"alignment #{self.index + 1} applied")
+        return {"FINISHED"}
+
+
+def bim_solids(context):
+    """(vertices, faces) of the selected BIM objects whose IFC class is a solid of the free-space test."""
+    from ..bimloc_addon.align_global import SOLID_CLASSES
+
     verts, faces, n = [], [], 0
+    for obj in context.selected_objects:
+        if obj.type != "MESH" or obj.get("ifc_class") not in SOLID_CLASSES:
+            continue
+        v, f = convert.mesh_world_triangles(obj, context.scene)
+        if len(f):
+            verts.append(v)
+            faces.append(f + n)
+            n += len(v)
+    return (np.vstack(verts), np.vstack(faces)) if verts else (None, None)
+
+
+class BIMLOC_OT_align_global(bpy.types.Operator):
+    """Align the active cloud (and its trajectory) to the selected BIM objects without picks: a search of
+    heading, position and storey for a gravity-aligned cloud; rival alignments are kept in the panel"""
+
+    bl_idname = "bimloc.align_global"
+    bl_label = "Align without Picks"
+    bl_options = {"REGISTER", "UNDO"}
+
+    map_spacing: FloatProperty(name="Map spacing (m)", default=0.1, min=0.02)
+    level: BoolProperty(name="Level from floors/ceilings", default=False,
+                        description="for clouds without IMU gravity")
+    max_points: IntProperty(name="Cloud points used", default=1_000_000, min=1000)
+
+    def execute(self, context):
+        from ..bimloc_addon.align_global import GlobalMap, global_align
+
+        try:
+            objs = aligned_objects(context)
+            cloud_obj = objs[0]
+            path = cloud_obj.get("bimloc_cloud_path")
+            if not path:
+                raise InputError(f"{cloud_obj.name} is not a BIMLoc cloud (no bimloc_cloud_path)")
+            pts, nrm = bim_map(context, self.map_spacing)
+            sv, sf = bim_solids(context)
+            gm = GlobalMap(pts, nrm, sv, sf)
+            source = read_cloud(path).decimated(self.max_points).points
+            sensor = None
+            root = objs[1] if len(objs) > 1 else None
+            if root is not None and root.get("bimloc_trajectory_path"):
+                fmt = root.get("bimloc_trajectory_format", "AUTO")
+                sensor = read_trajectory(root["bimloc_trajectory_path"], None if fmt == "AUTO" else fmt).positions
+            result = global_align(source, gm, sensor=sensor, level=self.level).result
+        except BimlocError as exc:
+            self.report({"ERROR"}, str(exc))
+            return {"CANCELLED"}
+        apply_alignment(context, result, compose=False)
+        if result.ambiguous:
+            self.report({"WARNING"}, f"ambiguous: {result.ambiguity}; choose among the "
+                                     f"{len(result.hypotheses)} alignments in the Align panel or add a pair")
+        else:
+            self.report({"INFO"}, f"aligned: fitness {result.fitness:.3f}, confidence {result.confidence:.3f}")
+        return {"FINISHED"}
+
+
+def bim_map(context, spacing_m: float):
+    """Points and outward normals sampled on the selected BIM meshes (not clouds, not picks)."""
+    from ..bimloc_addon.bim.sampling import orient_outward
+
+    verts, faces, owner, n = [], [], [], 0
     for obj in context.selected_objects:
         if obj.type != "MESH" or obj.get("bimloc_cloud_path") or obj is context.active_object:
             continue
@@ -153,10 +292,12 @@ def bim_map(context, spacing_m: float):
         if len(f):
             verts.append(v)
             faces.append(f + n)
+            owner.append(np.full(len(f), len(owner), dtype=np.int32))
             n += len(v)
     if not verts:
         raise InputError("select the BIM objects to align to (and make the cloud active)")
-    return engine.sample_mesh(np.vstack(verts), np.vstack(faces), spacing_m)
+    v = np.vstack(verts)
+    return engine.sample_mesh(v, orient_outward(v, np.vstack(faces), np.concatenate(owner)), spacing_m)
 
 
 class BIMLOC_OT_align_icp(bpy.types.Operator):
@@ -235,4 +376,5 @@ class BIMLOC_OT_evaluate_trajectory(bpy.types.Operator):
         return {"FINISHED"}
 
 
-classes = (BIMLOC_OT_add_pick, BIMLOC_OT_align_pairs, BIMLOC_OT_align_icp, BIMLOC_OT_evaluate_trajectory)
+classes = (BIMLOC_OT_add_pick, BIMLOC_OT_align_pairs, BIMLOC_OT_align_icp, BIMLOC_OT_align_global,
+           BIMLOC_OT_align_hypothesis, BIMLOC_OT_evaluate_trajectory)

@@ -41,6 +41,10 @@ def draw_alignment_readout(col, scene):
         for k, r in enumerate(a.get("residuals_m") or []):
             box.label(text=f"pair {k + 1}: {r * 100:.1f} cm",
                       icon="ERROR" if r > 3 * a["rmse_m"] else "BLANK1")
+        for w in a.get("warnings") or []:
+            for i in range(0, min(len(w), 240), 60):
+                box.label(text=w[i:i + 60], icon="ERROR" if i == 0 else "BLANK1")
+        draw_hypotheses(box, a)
     if scene.get("bimloc_evaluation"):
         e = json.loads(scene["bimloc_evaluation"])
         box = col.box().column(align=True)
@@ -50,6 +54,27 @@ def draw_alignment_readout(col, scene):
             s = e[key]
             box.label(text=f"{key[:3].upper()} {unit}: rmse {s['rmse']:.4f} mean {s['mean']:.4f} "
                            f"max {s['max']:.4f}")
+
+
+def draw_hypotheses(box, a: dict):
+    """Confidence of a global alignment and its rival alignments, each with a button to use it."""
+    if a.get("confidence") is None:
+        return
+    if a.get("ambiguous"):
+        box.alert = True
+        why = f"AMBIGUOUS: {a.get('ambiguity', '')}"
+        for i in range(0, min(len(why), 240), 60):
+            box.label(text=why[i:i + 60], icon="ERROR" if i == 0 else "BLANK1")
+        box.label(text="choose an alignment below, or add one pair and Align by Pairs")
+    else:
+        box.label(text=f"confidence {a['confidence']:.3f} (margin over the next alignment)", icon="CHECKMARK")
+    chosen = a.get("chosen", 0)
+    for k, h in enumerate(a.get("hypotheses") or []):
+        row = box.row(align=True)
+        row.label(text=f"#{k + 1}: score {h['score']:.3f}, fit {h['fitness']:.2f}, "
+                       f"{h['heading_deg']:.0f}°", icon="RADIOBUT_ON" if k == chosen else "RADIOBUT_OFF")
+        if op_available("bimloc.align_hypothesis"):
+            row.operator("bimloc.align_hypothesis", text="Use").index = k
 
 
 class BIMLOC_PT_main(bpy.types.Panel):
@@ -126,6 +151,7 @@ class BIMLOC_PT_align(_StepPanel, bpy.types.Panel):
     step = "align"
 
     def draw_step(self, col, context, settings):
+        op_button(col, "bimloc.align_global", text="Align without Picks", icon="VIEWZOOM")
         op_button(col, "bimloc.add_pick", text="Add Point Pair Pick", icon="EMPTY_SINGLE_ARROW")
         row = col.row(align=True)
         op_button(row, "bimloc.align_pairs", text="Align by Pairs", icon="SNAP_ON")
