@@ -107,3 +107,58 @@ def test_degenerate_picks_refused_scene_unchanged(scene_with_cloud):
     with pytest.raises(RuntimeError, match="collinear"):
         bpy.ops.bimloc.align_pairs()
     assert list(cloud["bimloc_transform"]) == before
+
+
+@pytest.mark.slow
+def test_align_without_picks_shows_rivals_and_one_click_chooses(bpy_scene, addon, tmp_path):
+    """Two identical rooms: the operator aligns, says it is ambiguous, the panel lists the rival
+    alignments with a Use button each, and Use puts the cloud and trajectory where that one says."""
+    import bpy
+    from tests.test_align_global import two_rooms, walk_and_frame
+    from tests.test_panels import _draw
+
+    convert = addon.operators.convert
+    b = two_rooms(6.0)
+    for cls in ("IfcWall", "IfcSlab", "IfcColumn"):
+        sel = b.face_class == cls
+        used = np.unique(b.faces[sel])
+        remap = np.full(len(b.vertices), -1)
+        remap[used] = np.arange(len(used))
+        obj = bpy.data.objects.new(cls, convert.mesh_from_arrays(cls, b.vertices[used], remap[b.faces[sel]]))
+        obj["ifc_class"] = cls
+        bpy_scene.collection.objects.link(obj)
+        obj.select_set(True)
+    walk, T, src, sensor = walk_and_frame(b, 4)
+    write_cloud(tmp_path / "walk.ply", PointCloud(src))
+    write_tum(tmp_path / "walk.txt", Trajectory(np.arange(len(sensor), dtype=float),
+                                                np.array([make_pose(np.eye(3), p) for p in sensor])))
+    bpy.ops.bimloc.import_cloud(filepath=str(tmp_path / "walk.ply"))
+    bpy.ops.bimloc.import_trajectory(filepath=str(tmp_path / "walk.txt"), cloud="walk")
+    cloud, root = bpy.data.objects["walk"], bpy.data.objects["walk root"]
+    for obj in bpy_scene.objects:
+        obj.select_set(obj.get("ifc_class") is not None or obj is cloud)
+    bpy.context.view_layer.objects.active = cloud
+    assert bpy.ops.bimloc.align_global() == {"FINISHED"}
+    a = json.loads(bpy_scene["bimloc_alignment"])
+    assert a["ambiguous"] and len(a["hypotheses"]) >= 2
+    log = _draw(addon.panels.sidebar.BIMLOC_PT_align, bpy.context)
+    assert sum(1 for kind, name in log if kind == "operator" and name == "bimloc.align_hypothesis") == \
+        len(a["hypotheses"])
+    assert any(kind == "label" and text.startswith("AMBIGUOUS") for kind, text in log)
+    centre = walk.points.mean(axis=0)
+
+    def err():
+        M = np.array(cloud["bimloc_transform"]).reshape(4, 4)
+        return np.linalg.norm(align.transform_points(M @ T, centre[None])[0] - centre)
+
+    errs = []
+    for k in range(len(a["hypotheses"])):
+        assert bpy.ops.bimloc.align_hypothesis(index=k) == {"FINISHED"}
+        assert np.allclose(np.array(root["bimloc_transform"]), np.array(cloud["bimloc_transform"]))
+        errs.append(err())
+    good = int(np.argmin(errs))
+    assert errs[good] < 0.05 and max(errs) > 4.0  # one is right, a rival is the other room
+    assert bpy.ops.bimloc.align_hypothesis(index=good) == {"FINISHED"} and err() < 0.05
+    assert json.loads(bpy_scene["bimloc_alignment"])["chosen"] == good
+    with pytest.raises(RuntimeError, match="no alignment #99"):
+        bpy.ops.bimloc.align_hypothesis(index=98)

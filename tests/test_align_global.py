@@ -57,6 +57,7 @@ def error(M, T, at):
     return np.linalg.norm(align.transform_points(E, at[None])[0] - at), np.degrees(rotation_angle(E[:3, :3]))
 
 
+@pytest.mark.slow
 def test_unique_world_is_found_and_confident():
     b = two_rooms(7.5)  # the second room is longer: only one placement fits
     walk, T, src, sensor = walk_and_frame(b, 3)
@@ -70,6 +71,7 @@ def test_unique_world_is_found_and_confident():
     assert data["hypotheses"][0]["score"] > data["hypotheses"][1]["score"]
 
 
+@pytest.mark.slow
 def test_identical_rooms_are_reported_ambiguous_and_one_pair_decides():
     b = two_rooms(6.0)  # two identical rooms: the cloud of one fits the other as well
     walk, T, src, sensor = walk_and_frame(b, 4)
