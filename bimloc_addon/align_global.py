@@ -260,8 +260,16 @@ def floor_levels(gm: GlobalMap, k: int = 6, min_sep_m: float = 1.5) -> list[floa
 def height_offsets(cf: _CloudFeatures, gm: GlobalMap, k: int = 6) -> list[float]:
     """Candidate height offsets dz (cloud z + dz = BIM z): the cloud's floor (the foot of its walls; the
     floor itself may be missing) on each of the BIM's floor levels."""
-    foot = float(np.percentile(cf.wall_z, 1.0))
-    return [f - foot for f in floor_levels(gm, k)]
+    return [f - wall_foot(cf.wall_z) for f in floor_levels(gm, k)]
+
+
+def wall_foot(wall_z: np.ndarray, bin_m: float = 0.1) -> float:
+    """Height of the cloud's floor from its walls: the lowest 10 cm band holding at least a third of
+    the median band's wall points (a glimpse down a stair opening does not count)."""
+    lo = float(wall_z.min())
+    h = np.histogram(wall_z - lo, bins=max(1, int(np.ceil((wall_z.max() - lo) / bin_m))))[0]
+    dense = np.nonzero(h >= max(1.0, np.median(h[h > 0]) / 3.0))[0]
+    return lo + bin_m * float(dense[0] if len(dense) else 0)
 
 
 def headings(cf: _CloudFeatures, gm: GlobalMap, k: int = 4) -> list[float]:
@@ -446,6 +454,23 @@ def global_align(source: np.ndarray, gm: GlobalMap, sensor: np.ndarray | None = 
         M = r.matrix
         s, fit, ins, blk = score(gm, M, probe, sen, probe_n)
         hyps.append(Hypothesis(M, s, fit, ins, blk, sc, r.rmse_m))
+    # The same placement one or more storeys up or down (identical storeys; the floor may be missing).
+    levels = np.array(floor_levels(gm, 4))
+    foot = wall_foot(cf.wall_z)
+    for h in sorted(hyps, key=lambda h: -h.score)[:2]:
+        at_floor = foot + h.matrix[2, 3]
+        for f in levels[np.abs(levels - at_floor) > 1.0]:
+            T = h.matrix.copy()
+            T[2, 3] += f - levels[np.argmin(np.abs(levels - at_floor))]
+            if any(_same(T, o.matrix, at) for o in hyps):
+                continue
+            try:
+                r = align.icp(probe[:4000], gm.levels, init=T, voxels_m=(0.3, 0.15), max_iterations=20,
+                              tolerance=1e-5)
+            except Exception:  # noqa: BLE001
+                continue
+            s_, fit, ins, blk = score(gm, r.matrix, probe, sen, probe_n)
+            hyps.append(Hypothesis(r.matrix, s_, fit, ins, blk, h.plan_score, r.rmse_m))
     times["icp_hypotheses"] = time.perf_counter() - t0 - sum(times.values())
     if not hyps:
         raise GeometryError("global alignment: ICP converged for no hypothesis")
