@@ -5,7 +5,8 @@
 - ICP from 0.5 m / 5 degrees: a partial scan (map points within 8 m of a corridor point, resampled with
   another seed, 1 cm noise) offset by exactly 0.5 m along a random direction and 5 degrees about a random
   axis; goal < 1 cm and < 0.1 degrees.
-- Global registration (FPFH + RANSAC, then ICP) from a random heading and up to 5 m: success rate, time.
+- Global alignment without picks: bench_align_global.py (the FPFH + RANSAC trials, 0 of 4 at 82-151 s each,
+  are no longer run).
 - ICP wall time for a 1 M-point cloud against the map (voxel levels included).
 """
 
@@ -73,7 +74,7 @@ def main():
     verts = np.unique(np.round(v, 3), axis=0)
     pair_rows = {}
     for n in (3, 4, 5, 6):
-        tr, rot, tr_icp, rot_icp = [], [], [], []
+        tr, rot, tr_icp, rot_icp, warned = [], [], [], [], []
         for trial in range(8):
             centre = corridor_centres[trial % len(corridor_centres)]
             cand = verts[np.linalg.norm(verts - centre, axis=1) < 7.0]
@@ -86,18 +87,23 @@ def main():
                 continue
             scan = align.transform_points(np.linalg.inv(T_true), partial_scan(pool, centre))
             e = errors(T_true, res.matrix, src.mean(axis=0))
+            warned.append(bool(res.warnings))
             tr.append(e[0])
             rot.append(e[1])
             refined = align.icp(scan, bim_map, init=res.matrix)
             e = errors(T_true, refined.matrix, align.transform_points(np.linalg.inv(T_true), centre[None])[0])
             tr_icp.append(e[0])
             rot_icp.append(e[1])
+        quiet = [r for r, w in zip(rot, warned, strict=True) if not w]
         pair_rows[n] = {"trials": len(tr), "pairs_trans_m": stats(tr), "pairs_rot_deg": stats(rot),
-                        "icp_trans_m": stats(tr_icp), "icp_rot_deg": stats(rot_icp)}
+                        "icp_trans_m": stats(tr_icp), "icp_rot_deg": stats(rot_icp), "warned": int(sum(warned)),
+                        "max_rot_deg_unwarned": float(max(quiet)) if quiet else None,
+                        "warned_rot_deg": [float(r) for r, w in zip(rot, warned, strict=True) if w]}
         rows.append(f"| {n} pairs, 2 cm noise ({len(tr)} trials) | {np.median(tr) * 100:.2f} / "
                     f"{np.max(tr) * 100:.2f} cm | {np.median(rot):.3f} / {np.max(rot):.3f}° | "
                     f"{np.median(tr_icp) * 100:.2f} / {np.max(tr_icp) * 100:.2f} cm | "
-                    f"{np.median(rot_icp):.3f} / {np.max(rot_icp):.3f}° |")
+                    f"{np.median(rot_icp):.3f} / {np.max(rot_icp):.3f}° | {sum(warned)} "
+                    f"({'max ' + format(max(quiet), '.2f') + '° unwarned' if quiet else 'all'}) |")
     data["pairs"] = pair_rows
 
     # ICP from 0.5 m / 5 degrees
@@ -122,28 +128,8 @@ def main():
                             "success_rate": float(np.mean(ok))}
     rows.append(f"| ICP from 0.5 m / 5° ({len(tr)} trials, ~60 k-point scans) | — | — | "
                 f"{np.median(tr) * 100:.2f} / {np.max(tr) * 100:.2f} cm | "
-                f"{np.median(rot):.3f} / {np.max(rot):.3f}° |")
-
-    # Global registration
-    succ, gtimes, g_tr = [], [], []
-    for trial in range(4):
-        centre = corridor_centres[trial % len(corridor_centres)]
-        scan = partial_scan(pool, centre)
-        yaw = rotvec_to_matrix([0, 0, RNG.uniform(-np.pi, np.pi)])
-        offset = make_pose(yaw, RNG.uniform(-5, 5, 3) * [1, 1, 0.2])
-        moved = align.transform_points(offset, scan)
-        t1 = time.perf_counter()
-        try:
-            glob = align.global_registration(moved, pts, voxel_m=0.15, seed=trial, target_normals=nrm)
-            res = align.icp(moved, bim_map, init=glob.matrix)
-            e = errors(np.linalg.inv(offset), res.matrix, align.transform_points(offset, centre[None])[0])
-        except Exception:
-            e = (np.inf, np.inf)
-        gtimes.append(time.perf_counter() - t1)
-        g_tr.append(e[0])
-        succ.append(e[0] < 0.05 and e[1] < 1.0)
-    data["global"] = {"trials": len(succ), "success_rate": float(np.mean(succ)), "time_s": stats(gtimes),
-                      "trans_m_after_icp": [float(x) for x in g_tr]}
+                f"{np.median(rot):.3f} / {np.max(rot):.3f}° | — |")
+    data["icp_05m_5deg"]["successes"] = int(sum(ok))
 
     # ICP time for a 1 M-point cloud
     big, _ = align.sample_mesh(v, f, spacing_m=0.05 * np.sqrt(len(pts) / 1_000_000), seed=9)
@@ -164,22 +150,23 @@ def main():
                       "rot_deg": e[1], "map_points": len(pts)}
     data["total_s"] = time.perf_counter() - t0
 
-    g = data["global"]
     icp = data["icp_05m_5deg"]
     table = "\n".join([
         f"Map: corridor building IFC sampled every 5 cm ({len(pts):,} points with normals). ICP voxels "
         f"{align.DEFAULT_VOXELS_M} m, Tukey kernel. Figures are median / max.",
         "",
-        "| case | pairs: translation | pairs: rotation | after ICP: translation | after ICP: rotation |",
-        "|---|---|---|---|---|",
+        "| case | pairs: translation | pairs: rotation | after ICP: translation | after ICP: rotation "
+        "| warned: poor rotation constraint |",
+        "|---|---|---|---|---|---|",
         *rows,
         "",
-        f"- ICP from 0.5 m / 5°: {icp['success_rate'] * 100:.0f}% of trials under 1 cm and 0.1°; "
+        f"- Pair warnings (`align.rotation_warnings`, before any ICP): the picks' linearised rotation "
+        f"uncertainty for 2 cm picking error over 0.5°.",
+        f"- ICP from 0.5 m / 5°: {icp['successes']} of {icp['trials']} trials under 1 cm and 0.1°; "
         f"median {icp['time_s']['median']:.2f} s per alignment; "
         f"fitness median {icp['fitness']['median']:.3f}.",
-        f"- Global registration (FPFH + RANSAC at 0.15 m, then ICP), random heading and up to 5 m offset: "
-        f"{g['success_rate'] * 100:.0f}% success (< 5 cm, < 1°) over {g['trials']} trials; median "
-        f"{g['time_s']['median']:.1f} s, max {g['time_s']['max']:.1f} s.",
+        "- Map levels keep one original point per voxel and normal direction (both faces of a wall stay "
+        "apart); global alignment without picks: see the next section.",
         f"- ICP of a 1,000,000-point cloud against the map (0.5 m / 5° start): {t_big:.2f} s (voxel levels "
         f"of the cloud included; the map's levels, built once per map, took {t_prep:.2f} s); "
         f"error {e[0] * 100:.2f} cm, {e[1]:.3f}°.",

@@ -54,7 +54,7 @@ def run_model(name, model, rng) -> dict:
     t_map = time.perf_counter() - t0
     rows = []
     for k in range(TRIALS):
-        walk = scan_walk(b, rng)
+        walk = scan_walk(b, rng, az_step_deg=3.0, el_step_deg=4.0, max_len_m=40.0)
         T = random_slam_frame(rng)
         src, sensor = moved(walk, T)
         w0, c0, load = time.perf_counter(), cpu_s(), os.getloadavg()[0]
@@ -93,7 +93,7 @@ def run_model(name, model, rng) -> dict:
 def one_million(model, rng) -> dict:
     b = building_from_model(model, "corridor")
     gm = align_global.GlobalMap.from_model(model)
-    walk = scan_walk(b, rng, az_step_deg=1.0, el_step_deg=1.5, max_len_m=60.0)
+    walk = scan_walk(b, rng, az_step_deg=1.5, el_step_deg=2.0, max_len_m=50.0)
     pts = walk.points[rng.choice(len(walk.points), 1_000_000, replace=len(walk.points) < 1_000_000)]
     pts = pts + rng.normal(scale=0.003, size=pts.shape)
     T = random_slam_frame(rng)
@@ -109,13 +109,17 @@ def one_million(model, rng) -> dict:
 
 def main():
     rng = np.random.default_rng(2027)
+    results = []
+    big = None
     only = os.environ.get("BIMLOC_BENCH_MODELS", "").split(",") if os.environ.get("BIMLOC_BENCH_MODELS") \
         else None
-    results = []
     with tempfile.TemporaryDirectory() as tmp:
         corridor = corridor_model(Path(tmp))
+        big = one_million(corridor, rng)
+        report(results, big)
         if not only or "corridor" in only:
             results.append(run_model("corridor building (synth, 6 rooms per side)", corridor, rng))
+            report(results, big)
         for name in MODELS:
             if only and name not in only:
                 continue
@@ -124,7 +128,11 @@ def main():
                 print(f"skip {name}: {path} not found")
                 continue
             results.append(run_model(name, load_model(path), rng))
-        big = one_million(corridor, rng)
+            report(results, big)
+
+
+def report(results, big):
+    """Write the section with the models done so far (the run is long on a shared machine)."""
     rows = [f"| {r['model']} | {r['n']} | {r['success']} ({r['success'] / r['n'] * 100:.0f}%) | "
             f"{r['success_unflagged']} | {r['ambiguous']} ({r['ambiguous_correct_in_top']}) | "
             f"**{r['wrong_unambiguous']}** | {r['median_err_cm']:.1f} | {r['median_points']:,.0f} | "
@@ -135,7 +143,7 @@ def main():
         "`align_global.global_align` (`align --global`): gravity-aware 4-DOF search (storey height, wall "
         "directions, plan-view wall correlation), ICP of up to 8 hypotheses, scored by fitness and the "
         "free-space test, best refined. Walks from `bench/align_world.py`: raycast omnidirectional scans "
-        "(2° × 3° rays, 10 m range, 1 cm noise) every 0.6 m along a random path (≤ 50 m) on a random "
+        "(3° × 4° rays, 10 m range, 1 cm noise) every 0.6 m along a random path (≤ 40 m) on a random "
         "walkable storey, furniture boxes not in the BIM, floor points removed; moved by a random heading, "
         "≤ 20 m horizontal offset, ≤ 1 m height, ≤ 0.3° tilt. Success: < 5 cm at the walk's centroid and "
         "< 1°. Times per alignment (map prepared once per model, not included); the machine was shared "

@@ -319,12 +319,14 @@ def plan_hypotheses(cf: _CloudFeatures, gm: GlobalMap, dz_list, heading_list, sc
 
     out = []
     zlo, zhi = cf.wall_z.min(), cf.wall_z.max()
-    for dz in dz_list:
-        band = (gm.wall_xyz[:, 2] > zlo + dz) & (gm.wall_xyz[:, 2] < zhi + dz)
-        bxy = gm.wall_xyz[band, :2]
-        if len(bxy) < 20:
-            continue
+    foot = wall_foot(cf.wall_z)
+    for dz1 in dz_list:  # for scale 1; at scale s the foot s * foot + dz stays on the same floor
         for s in scales:
+            dz = dz1 + foot * (1.0 - s)
+            band = (gm.wall_xyz[:, 2] > s * zlo + dz) & (gm.wall_xyz[:, 2] < s * zhi + dz)
+            bxy = gm.wall_xyz[band, :2]
+            if len(bxy) < 20:
+                continue
             for a in heading_list:
                 check_cancel(cancelled)
                 c, sn = np.cos(a), np.sin(a)
@@ -403,7 +405,9 @@ def global_align(source: np.ndarray, gm: GlobalMap, sensor: np.ndarray | None = 
                  level: bool = False, max_hypotheses: int = 8, probe_points: int = 8_000, seed: int = 0,
                  progress: ProgressFn = no_progress, cancelled: CancelFn | None = None) -> GlobalResult:
     """Align ``source`` (N, 3; SLAM frame, gravity-aligned unless ``level``) to the BIM ``gm``; ``sensor``
-    (M, 3) is the trajectory's positions in the source frame (free-space test), optional."""
+    (M, 3) is the trajectory's positions in the source frame (free-space test), optional. ``scales``:
+    the scales searched (monocular SLAM); ICP keeps the scale of its hypothesis, so the result's scale is
+    one of these values."""
     import time
 
     times = {}
@@ -458,7 +462,7 @@ def global_align(source: np.ndarray, gm: GlobalMap, sensor: np.ndarray | None = 
     levels = np.array(floor_levels(gm, 4))
     foot = wall_foot(cf.wall_z)
     for h in sorted(hyps, key=lambda h: -h.score)[:2]:
-        at_floor = foot + h.matrix[2, 3]
+        at_floor = np.cbrt(np.linalg.det(h.matrix[:3, :3])) * foot + h.matrix[2, 3]
         for f in levels[np.abs(levels - at_floor) > 1.0]:
             T = h.matrix.copy()
             T[2, 3] += f - levels[np.argmin(np.abs(levels - at_floor))]

@@ -135,3 +135,15 @@ def test_cli_global_on_a_real_ifc_walk(tmp_path, capsys):
     assert d < 0.05 and a < 1.0
     assert len(data["hypotheses"]) >= 2 and np.allclose(data["hypotheses"][0]["matrix"], data["matrix"])
     assert "AMBIGUOUS" not in capsys.readouterr().out
+
+
+@pytest.mark.slow
+def test_scale_searched_for_monocular_slam():
+    b = two_rooms(7.5)
+    walk, T, src, sensor = walk_and_frame(b, 3)
+    S = np.diag([1.25, 1.25, 1.25, 1.0])  # the SLAM map is 25% too large
+    g = align_global.global_align(src @ S[:3, :3].T, global_map(b), sensor=sensor @ S[:3, :3].T,
+                                  scales=(0.8, 1.0, 1.25))
+    assert g.result.scale == pytest.approx(0.8, abs=1e-3)
+    d, a = error(g.result.matrix @ S, T, walk.points.mean(axis=0))
+    assert d < 0.05 and a < 1.0
