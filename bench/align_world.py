@@ -66,7 +66,8 @@ def _cast(scene, origins, dirs):
 
 
 def walkable(b: Building, elevation: float, clearance_m: float = 0.4):
-    """(mask (H, W) bool, origin xy, floor z) of cells on the storey at ``elevation`` a person can stand in."""
+    """(mask (H, W) bool, origin xy, floor z) of the cells on the storey at ``elevation`` a person can
+    stand in."""
     keep = ~np.isin(b.face_class, OPEN_CLASSES)
     v, f = b.vertices, b.faces[keep]
     lo, hi = v.min(axis=0), v.max(axis=0)
@@ -223,7 +224,8 @@ def random_slam_frame(rng, max_offset_m: float = 20.0, max_tilt_deg: float = 0.3
     r = max_offset_m * np.sqrt(rng.uniform())
     a = rng.uniform(-np.pi, np.pi)
     axis = rng.normal(size=2)
-    tilt = rotvec_to_matrix(np.append(axis / np.linalg.norm(axis), 0) * np.radians(rng.uniform(0, max_tilt_deg)))
+    tilt_rad = np.radians(rng.uniform(0, max_tilt_deg))
+    tilt = rotvec_to_matrix(np.append(axis / np.linalg.norm(axis), 0) * tilt_rad)
     return make_pose(tilt @ rotvec_to_matrix([0, 0, heading]), [r * np.cos(a), r * np.sin(a),
                                                                 rng.uniform(-1, 1)])
 

@@ -96,7 +96,8 @@ def main():
             rot_icp.append(e[1])
         quiet = [r for r, w in zip(rot, warned, strict=True) if not w]
         pair_rows[n] = {"trials": len(tr), "pairs_trans_m": stats(tr), "pairs_rot_deg": stats(rot),
-                        "icp_trans_m": stats(tr_icp), "icp_rot_deg": stats(rot_icp), "warned": int(sum(warned)),
+                        "icp_trans_m": stats(tr_icp), "icp_rot_deg": stats(rot_icp),
+                        "warned": int(sum(warned)),
                         "max_rot_deg_unwarned": float(max(quiet)) if quiet else None,
                         "warned_rot_deg": [float(r) for r, w in zip(rot, warned, strict=True) if w]}
         rows.append(f"| {n} pairs, 2 cm noise ({len(tr)} trials) | {np.median(tr) * 100:.2f} / "
@@ -160,8 +161,8 @@ def main():
         "|---|---|---|---|---|---|",
         *rows,
         "",
-        f"- Pair warnings (`align.rotation_warnings`, before any ICP): the picks' linearised rotation "
-        f"uncertainty for 2 cm picking error over 0.5°.",
+        "- Pair warnings (`align.rotation_warnings`, before any ICP): the picks' linearised rotation "
+        "uncertainty for 2 cm picking error over 0.5°.",
         f"- ICP from 0.5 m / 5°: {icp['successes']} of {icp['trials']} trials under 1 cm and 0.1°; "
         f"median {icp['time_s']['median']:.2f} s per alignment; "
         f"fitness median {icp['fitness']['median']:.3f}.",

@@ -1,4 +1,4 @@
-"""Global alignment without picks (align_global) on walks through the dev IFC models and the corridor building.
+"""Global alignment without picks (align_global) on walks through the dev IFC models and the corridor.
 
 Per model, ``TRIALS`` walks (bench/align_world.py: raycast scans along a random path on a random walkable
 storey, furniture boxes the BIM does not have, floor missing) are moved to a random SLAM frame (heading
@@ -136,7 +136,8 @@ def report(results, big):
     rows = [f"| {r['model']} | {r['n']} | {r['success']} ({r['success'] / r['n'] * 100:.0f}%) | "
             f"{r['success_unflagged']} | {r['ambiguous']} ({r['ambiguous_correct_in_top']}) | "
             f"**{r['wrong_unambiguous']}** | {r['median_err_cm']:.1f} | {r['median_points']:,.0f} | "
-            f"{r['median_cpu_s']:.1f} / {r['max_cpu_s']:.1f} | {r['median_wall_s']:.1f} | {r['median_load']:.1f} |"
+            f"{r['median_cpu_s']:.1f} / {r['max_cpu_s']:.1f} | {r['median_wall_s']:.1f} | "
+            f"{r['median_load']:.1f} |"
             for r in results]
     t = big["timings_s"]
     table = "\n".join([
@@ -155,7 +156,8 @@ def report(results, big):
         "|---|---|---|---|---|---|---|---|---|---|---|",
         *rows,
         "",
-        f"- 1,000,000-point cloud (corridor building walk, {big['scan_points_unique']:,} distinct scan points "
+        f"- 1,000,000-point cloud (corridor building walk, {big['scan_points_unique']:,} distinct scan "
+        "points "
         f"resampled): **{big['cpu_s']:.1f} s CPU**, {big['wall_s']:.1f} s wall at load "
         f"{big['load'][0]:.1f} (features {t['features']:.1f} s, plan search {t['plan_search']:.1f} s, "
         f"hypothesis ICP {t['icp_hypotheses']:.1f} s, refinement {t['refine']:.1f} s, wall times); error "

@@ -118,7 +118,8 @@ def rotation_warnings(points: np.ndarray, noise_m: float = PICK_NOISE_M,
         return []
     p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     sv = np.linalg.svd(p - p.mean(axis=0), compute_uv=False)
-    shape = "nearly collinear" if sv[1] < 0.15 * sv[0] else f"spread over only {np.ptp(p, axis=0).max():.2f} m"
+    shape = ("nearly collinear" if sv[1] < 0.15 * sv[0]
+             else f"spread over only {np.ptp(p, axis=0).max():.2f} m")
     return [f"the {len(p)} picks are {shape}: with {noise_m * 100:.0f} cm picking error the rotation about "
             f"axis {np.round(axis, 2).tolist()} is uncertain by ±{sd:.1f}°; add a pick far from the others "
             "(off their line or plane) before refining"]
@@ -197,7 +198,8 @@ def face_preserving_subsample(points: np.ndarray, normals: np.ndarray, voxel: fl
 
 def icp(source: np.ndarray, target, target_normals: np.ndarray | None = None,
         init: np.ndarray | None = None, voxels_m=DEFAULT_VOXELS_M, max_iterations: int = 40,
-        tolerance: float = 1e-7, progress: ProgressFn = no_progress, cancelled: CancelFn | None = None) -> AlignResult:
+        tolerance: float = 1e-7, progress: ProgressFn = no_progress,
+        cancelled: CancelFn | None = None) -> AlignResult:
     """Point-to-plane ICP of ``source`` onto ``target`` (the BIM map: points, or MapLevels to reuse its
     downsampled levels), coarse to fine over ``voxels_m`` with a Tukey robust kernel; ``init`` (a
     similarity) is applied first and kept in the result.

@@ -98,7 +98,8 @@ class GlobalMap:
             import open3d as o3d
 
             scene = o3d.t.geometry.RaycastingScene()
-            scene.add_triangles(o3d.core.Tensor((np.asarray(solid_vertices) - self._centre).astype(np.float32)),
+            local = (np.asarray(solid_vertices) - self._centre).astype(np.float32)
+            scene.add_triangles(o3d.core.Tensor(local),
                                 o3d.core.Tensor(np.asarray(solid_faces, dtype=np.uint32)))
             self._solids = scene
         self._fine = None
@@ -132,7 +133,8 @@ class GlobalMap:
         r = self._solids.compute_closest_points(o3d.core.Tensor(q))
         off = q - r["points"].numpy()
         d = np.linalg.norm(off, axis=1)
-        return np.where(np.einsum("ij,ij->i", off, r["primitive_normals"].numpy()) < 0, -d, d).astype(np.float64)
+        outward = np.einsum("ij,ij->i", off, r["primitive_normals"].numpy())
+        return np.where(outward < 0, -d, d).astype(np.float64)
 
     def blocked_steps(self, sensor: np.ndarray) -> np.ndarray:
         """For consecutive sensor positions, True where the straight step passes through a solid."""

@@ -266,7 +266,8 @@ class BIMLOC_OT_align_global(bpy.types.Operator):
             root = objs[1] if len(objs) > 1 else None
             if root is not None and root.get("bimloc_trajectory_path"):
                 fmt = root.get("bimloc_trajectory_format", "AUTO")
-                sensor = read_trajectory(root["bimloc_trajectory_path"], None if fmt == "AUTO" else fmt).positions
+                sensor = read_trajectory(root["bimloc_trajectory_path"],
+                                         None if fmt == "AUTO" else fmt).positions
             result = global_align(source, gm, sensor=sensor, level=self.level).result
         except BimlocError as exc:
             self.report({"ERROR"}, str(exc))
@@ -276,7 +277,8 @@ class BIMLOC_OT_align_global(bpy.types.Operator):
             self.report({"WARNING"}, f"ambiguous: {result.ambiguity}; choose among the "
                                      f"{len(result.hypotheses)} alignments in the Align panel or add a pair")
         else:
-            self.report({"INFO"}, f"aligned: fitness {result.fitness:.3f}, confidence {result.confidence:.3f}")
+            self.report({"INFO"}, f"aligned: fitness {result.fitness:.3f}, "
+                                  f"confidence {result.confidence:.3f}")
         return {"FINISHED"}
 
 

@@ -114,6 +114,7 @@ def test_align_without_picks_shows_rivals_and_one_click_chooses(bpy_scene, addon
     """Two identical rooms: the operator aligns, says it is ambiguous, the panel lists the rival
     alignments with a Use button each, and Use puts the cloud and trajectory where that one says."""
     import bpy
+
     from tests.test_align_global import two_rooms, walk_and_frame
     from tests.test_panels import _draw
 

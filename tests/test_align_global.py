@@ -23,7 +23,8 @@ def two_rooms(second_length: float) -> Building:
     parts = []
     for x0, L in ((0.0, 6.0), (8.2, second_length)):
         x1 = x0 + L
-        parts += [("IfcWall", (x0 - 0.2, -0.2, 0), (x0, 4.2, 3.0)), ("IfcWall", (x1, -0.2, 0), (x1 + 0.2, 4.2, 3.0)),
+        parts += [("IfcWall", (x0 - 0.2, -0.2, 0), (x0, 4.2, 3.0)),
+                  ("IfcWall", (x1, -0.2, 0), (x1 + 0.2, 4.2, 3.0)),
                   ("IfcWall", (x0, -0.2, 0), (x1, 0, 3.0)), ("IfcWall", (x0, 4.0, 0), (x1, 4.2, 3.0)),
                   ("IfcSlab", (x0 - 0.2, -0.2, -0.3), (x1 + 0.2, 4.2, 0)),
                   ("IfcSlab", (x0 - 0.2, -0.2, 3.0), (x1 + 0.2, 4.2, 3.3)),
@@ -83,7 +84,8 @@ def test_identical_rooms_are_reported_ambiguous_and_one_pair_decides():
     good = [k for k, (d, a) in enumerate(errs) if d < 0.05 and a < 1.0]
     assert good, f"the right alignment is among the rivals: {errs}"
     # The two best are the two rooms, 8.2 m apart.
-    shift = np.linalg.norm(np.array(res.hypotheses[0]["matrix"])[:2, 3] - np.array(res.hypotheses[1]["matrix"])[:2, 3])
+    first, second = (np.array(h["matrix"]) for h in res.hypotheses[:2])
+    shift = np.linalg.norm(first[:2, 3] - second[:2, 3])
     assert shift > 4.0
     # One picked pair (a cloud point and where it is in the BIM) picks the right one.
     p_bim = walk.points[0]
