@@ -366,15 +366,16 @@ def _same(A: np.ndarray, B: np.ndarray, at: np.ndarray, tol_m: float = 0.3, tol_
 def score(gm: GlobalMap, T: np.ndarray, probe: np.ndarray, sensor: np.ndarray | None,
           probe_normals: np.ndarray | None = None) -> tuple:
     """(score, fitness, inside share, blocked share or None) of the similarity T for cloud points
-    ``probe`` (with normals towards the sensor: a point fits only a map face turned the same way) and the
-    sensor path (source frame)."""
+    ``probe`` (with normals: a point fits only a map surface running the same way) and the sensor path
+    (source frame)."""
     q = align.transform_points(T, probe)
     d, n = gm.nearest(q)
     if probe_normals is None:
         fitness = float(np.mean(d < 0.1))
-    else:  # the map face must face the sensor as the cloud's surface does (not the far face of a slab)
+    else:  # the map surface must run the same way as the cloud's (within 45°); not signed: IFC meshes
+        # with mixed winding inside one element (duplex.ifc) leave outward normals untrustworthy
         R = T[:3, :3] / np.cbrt(np.linalg.det(T[:3, :3]))
-        fitness = float(np.mean((d < 0.1) & (np.einsum("ij,ij->i", n, probe_normals @ R.T) > 0.7)))
+        fitness = float(np.mean((d < 0.1) & (np.abs(np.einsum("ij,ij->i", n, probe_normals @ R.T)) > 0.7)))
     inside = float(np.mean(gm.depth_inside(q) < -INSIDE_DEPTH_M)) if gm.has_solids else 0.0
     blocked = None
     if sensor is not None and len(sensor) > 1 and gm.has_solids:
