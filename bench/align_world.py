@@ -21,6 +21,7 @@ from bimloc_addon.transforms import make_pose, rotvec_to_matrix
 
 OPEN_CLASSES = ("IfcDoor", "IfcSpace", "IfcOpeningElement")  # not in the scanned scene (doors stand open)
 CELL_M = 0.2
+_WALKABLE: dict = {}  # id(Building) -> storey index -> walkable(...)
 
 
 @dataclass
@@ -65,7 +66,8 @@ def _cast(scene, origins, dirs):
 
 
 def walkable(b: Building, elevation: float, clearance_m: float = 0.4):
-    """(mask (H, W) bool, origin xy, floor z) of cells on the storey at ``elevation`` a person can stand in."""
+    """(mask (H, W) bool, origin xy, floor z) of the cells on the storey at ``elevation`` a person can
+    stand in."""
     keep = ~np.isin(b.face_class, OPEN_CLASSES)
     v, f = b.vertices, b.faces[keep]
     lo, hi = v.min(axis=0), v.max(axis=0)
@@ -169,10 +171,13 @@ def scan_walk(b: Building, rng, storey: int | None = None, step_m: float = 0.6, 
               max_len_m: float = 50.0, furniture: bool = True) -> Walk:
     """A walk on one storey (random among the walkable ones when ``storey`` is None) scanned by raycasting."""
     options = []
+    cache = _WALKABLE.setdefault(id(b), {})
     for k, (name, elev) in enumerate(b.storeys):
         if storey is not None and k != storey:
             continue
-        mask, origin, floor_z = walkable(b, elev)
+        if k not in cache:
+            cache[k] = walkable(b, elev)
+        mask, origin, floor_z = cache[k]
         if mask.sum() * CELL_M ** 2 >= 6.0:
             options.append((name, mask, origin, floor_z))
     if not options:
@@ -219,7 +224,8 @@ def random_slam_frame(rng, max_offset_m: float = 20.0, max_tilt_deg: float = 0.3
     r = max_offset_m * np.sqrt(rng.uniform())
     a = rng.uniform(-np.pi, np.pi)
     axis = rng.normal(size=2)
-    tilt = rotvec_to_matrix(np.append(axis / np.linalg.norm(axis), 0) * np.radians(rng.uniform(0, max_tilt_deg)))
+    tilt_rad = np.radians(rng.uniform(0, max_tilt_deg))
+    tilt = rotvec_to_matrix(np.append(axis / np.linalg.norm(axis), 0) * tilt_rad)
     return make_pose(tilt @ rotvec_to_matrix([0, 0, heading]), [r * np.cos(a), r * np.sin(a),
                                                                 rng.uniform(-1, 1)])
 

@@ -98,7 +98,8 @@ class GlobalMap:
             import open3d as o3d
 
             scene = o3d.t.geometry.RaycastingScene()
-            scene.add_triangles(o3d.core.Tensor((np.asarray(solid_vertices) - self._centre).astype(np.float32)),
+            local = (np.asarray(solid_vertices) - self._centre).astype(np.float32)
+            scene.add_triangles(o3d.core.Tensor(local),
                                 o3d.core.Tensor(np.asarray(solid_faces, dtype=np.uint32)))
             self._solids = scene
         self._fine = None
@@ -132,7 +133,8 @@ class GlobalMap:
         r = self._solids.compute_closest_points(o3d.core.Tensor(q))
         off = q - r["points"].numpy()
         d = np.linalg.norm(off, axis=1)
-        return np.where(np.einsum("ij,ij->i", off, r["primitive_normals"].numpy()) < 0, -d, d).astype(np.float64)
+        outward = np.einsum("ij,ij->i", off, r["primitive_normals"].numpy())
+        return np.where(outward < 0, -d, d).astype(np.float64)
 
     def blocked_steps(self, sensor: np.ndarray) -> np.ndarray:
         """For consecutive sensor positions, True where the straight step passes through a solid."""
@@ -260,8 +262,16 @@ def floor_levels(gm: GlobalMap, k: int = 6, min_sep_m: float = 1.5) -> list[floa
 def height_offsets(cf: _CloudFeatures, gm: GlobalMap, k: int = 6) -> list[float]:
     """Candidate height offsets dz (cloud z + dz = BIM z): the cloud's floor (the foot of its walls; the
     floor itself may be missing) on each of the BIM's floor levels."""
-    foot = float(np.percentile(cf.wall_z, 1.0))
-    return [f - foot for f in floor_levels(gm, k)]
+    return [f - wall_foot(cf.wall_z) for f in floor_levels(gm, k)]
+
+
+def wall_foot(wall_z: np.ndarray, bin_m: float = 0.1) -> float:
+    """Height of the cloud's floor from its walls: the lowest 10 cm band holding at least a third of
+    the median band's wall points (a glimpse down a stair opening does not count)."""
+    lo = float(wall_z.min())
+    h = np.histogram(wall_z - lo, bins=max(1, int(np.ceil((wall_z.max() - lo) / bin_m))))[0]
+    dense = np.nonzero(h >= max(1.0, np.median(h[h > 0]) / 3.0))[0]
+    return lo + bin_m * float(dense[0] if len(dense) else 0)
 
 
 def headings(cf: _CloudFeatures, gm: GlobalMap, k: int = 4) -> list[float]:
@@ -287,20 +297,38 @@ def _raster(xy: np.ndarray, origin: np.ndarray, shape) -> np.ndarray:
     return img
 
 
+def _greedy_peaks(resp: np.ndarray, k: int, min_sep_cells: int, pool: int = 2000):
+    """Rows, cols of up to ``k`` highest cells at least ``min_sep_cells`` apart (plateaus give one)."""
+    flat = resp.ravel()
+    top = np.argpartition(flat, -min(pool, flat.size))[-min(pool, flat.size):]
+    top = top[np.argsort(flat[top])[::-1]]
+    kept: list[tuple[int, int]] = []
+    for i in top:
+        r, c = divmod(int(i), resp.shape[1])
+        if flat[i] <= 0:
+            break
+        if all((r - a) ** 2 + (c - b) ** 2 >= min_sep_cells ** 2 for a, b in kept):
+            kept.append((r, c))
+            if len(kept) >= k:
+                break
+    return [r for r, _ in kept], [c for _, c in kept]
+
+
 def plan_hypotheses(cf: _CloudFeatures, gm: GlobalMap, dz_list, heading_list, scales=(1.0,),
-                    per_search: int = 4, cancelled: CancelFn | None = None) -> list[tuple[float, np.ndarray]]:
+                    per_search: int = 6, cancelled: CancelFn | None = None) -> list[tuple[float, np.ndarray]]:
     """(plan score, initial similarity) for the best positions at each height, heading and scale."""
     import cv2
 
     out = []
     zlo, zhi = cf.wall_z.min(), cf.wall_z.max()
-    nms = np.ones((int(2.0 / CELL_M) | 1,) * 2, np.uint8)
-    for dz in dz_list:
-        band = (gm.wall_xyz[:, 2] > zlo + dz) & (gm.wall_xyz[:, 2] < zhi + dz)
-        bxy = gm.wall_xyz[band, :2]
-        if len(bxy) < 20:
-            continue
+    foot = wall_foot(cf.wall_z)
+    for dz1 in dz_list:  # for scale 1; at scale s the foot s * foot + dz stays on the same floor
         for s in scales:
+            dz = dz1 + foot * (1.0 - s)
+            band = (gm.wall_xyz[:, 2] > s * zlo + dz) & (gm.wall_xyz[:, 2] < s * zhi + dz)
+            bxy = gm.wall_xyz[band, :2]
+            if len(bxy) < 20:
+                continue
             for a in heading_list:
                 check_cancel(cancelled)
                 c, sn = np.cos(a), np.sin(a)
@@ -315,10 +343,8 @@ def plan_hypotheses(cf: _CloudFeatures, gm: GlobalMap, dz_list, heading_list, sc
                                 np.array(tshape[::-1]))[::-1])
                 img = cv2.dilate(_raster(bxy, b_lo, bshape), np.ones((3, 3), np.uint8))
                 resp = cv2.matchTemplate(img, templ, cv2.TM_CCORR) / n_cells
-                peaks = (resp == cv2.dilate(resp, nms)) & (resp > 0.5 * resp.max())
-                rows, cols = np.nonzero(peaks)
-                best = np.argsort(resp[rows, cols])[::-1][:per_search]
-                for r, q in zip(rows[best], cols[best], strict=True):
+                rows, cols = _greedy_peaks(resp, per_search, min_sep_cells=int(1.5 / CELL_M))
+                for r, q in zip(rows, cols, strict=True):
                     # template cell (0, 0) (cloud point c_lo) lands on BIM cell (r, q)
                     t_xy = b_lo + np.array([q, r]) * CELL_M - c_lo
                     T = np.eye(4)
@@ -337,11 +363,19 @@ def _same(A: np.ndarray, B: np.ndarray, at: np.ndarray, tol_m: float = 0.3, tol_
     return d < tol_m and ang < tol_deg
 
 
-def score(gm: GlobalMap, T: np.ndarray, probe: np.ndarray, sensor: np.ndarray | None) -> tuple:
+def score(gm: GlobalMap, T: np.ndarray, probe: np.ndarray, sensor: np.ndarray | None,
+          probe_normals: np.ndarray | None = None) -> tuple:
     """(score, fitness, inside share, blocked share or None) of the similarity T for cloud points
-    ``probe`` and the sensor path (source frame)."""
+    ``probe`` (with normals: a point fits only a map surface running the same way) and the sensor path
+    (source frame)."""
     q = align.transform_points(T, probe)
-    fitness = float(np.mean(gm.distance(q) < 0.1))
+    d, n = gm.nearest(q)
+    if probe_normals is None:
+        fitness = float(np.mean(d < 0.1))
+    else:  # the map surface must run the same way as the cloud's (within 45°); not signed: IFC meshes
+        # with mixed winding inside one element (duplex.ifc) leave outward normals untrustworthy
+        R = T[:3, :3] / np.cbrt(np.linalg.det(T[:3, :3]))
+        fitness = float(np.mean((d < 0.1) & (np.abs(np.einsum("ij,ij->i", n, probe_normals @ R.T)) > 0.7)))
     inside = float(np.mean(gm.depth_inside(q) < -INSIDE_DEPTH_M)) if gm.has_solids else 0.0
     blocked = None
     if sensor is not None and len(sensor) > 1 and gm.has_solids:
@@ -374,7 +408,9 @@ def global_align(source: np.ndarray, gm: GlobalMap, sensor: np.ndarray | None = 
                  level: bool = False, max_hypotheses: int = 8, probe_points: int = 8_000, seed: int = 0,
                  progress: ProgressFn = no_progress, cancelled: CancelFn | None = None) -> GlobalResult:
     """Align ``source`` (N, 3; SLAM frame, gravity-aligned unless ``level``) to the BIM ``gm``; ``sensor``
-    (M, 3) is the trajectory's positions in the source frame (free-space test), optional."""
+    (M, 3) is the trajectory's positions in the source frame (free-space test), optional. ``scales``:
+    the scales searched (monocular SLAM); ICP keeps the scale of its hypothesis, so the result's scale is
+    one of these values."""
     import time
 
     times = {}
@@ -402,11 +438,17 @@ def global_align(source: np.ndarray, gm: GlobalMap, sensor: np.ndarray | None = 
     probe, probe_n = cf.points[pick], cf.normals[pick]
     at = np.array([probe.min(axis=0), probe.max(axis=0), probe.mean(axis=0)])
     kept: list[tuple[float, np.ndarray]] = []
-    for sc, T in cands:
-        if not any(_same(T, K, at, 0.5, 3.0) for _, K in kept):
-            kept.append((sc, T))
-        if len(kept) >= max_hypotheses:
-            break
+    per_height: dict[float, int] = {}
+    # the best two of every height offset first (a storey must not be crowded out by another's repeats),
+    # then the best of all
+    for quota, limit in ((2, max_hypotheses), (max_hypotheses, max_hypotheses)):
+        for sc, T in cands:
+            h = round(float(T[2, 3]), 3)
+            if per_height.get(h, 0) >= quota or len(kept) >= limit:
+                continue
+            if not any(_same(T, K, at, 0.5, 3.0) for _, K in kept):
+                kept.append((sc, T))
+                per_height[h] = per_height.get(h, 0) + 1
     progress(2, 5, f"ICP of {len(kept)} hypotheses")
     hyps: list[Hypothesis] = []
     for sc, T in kept:
@@ -417,8 +459,25 @@ def global_align(source: np.ndarray, gm: GlobalMap, sensor: np.ndarray | None = 
         except Exception:  # noqa: BLE001 - a hypothesis that does not converge is dropped
             continue
         M = r.matrix
-        s, fit, ins, blk = score(gm, M, probe, sen)
+        s, fit, ins, blk = score(gm, M, probe, sen, probe_n)
         hyps.append(Hypothesis(M, s, fit, ins, blk, sc, r.rmse_m))
+    # The same placement one or more storeys up or down (identical storeys; the floor may be missing).
+    levels = np.array(floor_levels(gm, 4))
+    foot = wall_foot(cf.wall_z)
+    for h in sorted(hyps, key=lambda h: -h.score)[:2]:
+        at_floor = np.cbrt(np.linalg.det(h.matrix[:3, :3])) * foot + h.matrix[2, 3]
+        for f in levels[np.abs(levels - at_floor) > 1.0]:
+            T = h.matrix.copy()
+            T[2, 3] += f - levels[np.argmin(np.abs(levels - at_floor))]
+            if any(_same(T, o.matrix, at) for o in hyps):
+                continue
+            try:
+                r = align.icp(probe[:4000], gm.levels, init=T, voxels_m=(0.3, 0.15), max_iterations=20,
+                              tolerance=1e-5)
+            except Exception:  # noqa: BLE001
+                continue
+            s_, fit, ins, blk = score(gm, r.matrix, probe, sen, probe_n)
+            hyps.append(Hypothesis(r.matrix, s_, fit, ins, blk, h.plan_score, r.rmse_m))
     times["icp_hypotheses"] = time.perf_counter() - t0 - sum(times.values())
     if not hyps:
         raise GeometryError("global alignment: ICP converged for no hypothesis")
@@ -431,7 +490,7 @@ def global_align(source: np.ndarray, gm: GlobalMap, sensor: np.ndarray | None = 
     best = distinct[0]
     fine = align.icp(cf.points, gm.levels, init=best.matrix, voxels_m=(0.1,), max_iterations=30,
                      tolerance=1e-6)
-    s, fit, ins, blk = score(gm, fine.matrix, probe, sen)
+    s, fit, ins, blk = score(gm, fine.matrix, probe, sen, probe_n)
     distinct[0] = Hypothesis(fine.matrix, s, fit, ins, blk, best.plan_score, fine.rmse_m)
     times["refine"] = time.perf_counter() - t0 - sum(times.values())
     margin = distinct[0].score - (distinct[1].score if len(distinct) > 1 else 0.0)
@@ -455,3 +514,14 @@ def global_align(source: np.ndarray, gm: GlobalMap, sensor: np.ndarray | None = 
     progress(5, 5, "aligned")
     times["total"] = time.perf_counter() - t0
     return GlobalResult(res, distinct, times)
+
+
+def choose_by_pair(hypotheses: list[dict], source_point, target_point) -> int:
+    """Index of the hypothesis (dicts with "matrix") that maps ``source_point`` nearest ``target_point``:
+    one picked pair decides between rival alignments."""
+    if not hypotheses:
+        raise GeometryError("no rival alignments to choose from (run the global alignment first)")
+    src = np.asarray(source_point, dtype=np.float64).reshape(1, 3)
+    d = [np.linalg.norm(align.transform_points(np.asarray(h["matrix"]), src)[0] - target_point)
+         for h in hypotheses]
+    return int(np.argmin(d))
