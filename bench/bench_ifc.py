@@ -1,9 +1,11 @@
 """IFC import into Blender vs ifcopenshell's geometry iterator alone, and map sampling throughput.
 
 Each measurement runs in its own process (``python -m bench.bench_ifc --worker MODE FILE``) so that its
-peak memory (ru_maxrss above the process's level once its libraries are imported) is its own.
-The large model: the synth helper's ``--preset large`` when it exists, otherwise a grid of rooms written
-here with ifcopenshell (walls, slabs, columns sharing one mapped representation; >= 20,000 elements).
+peak memory is its own: the kernel's peak-RSS mark (VmHWM) is reset through /proc/self/clear_refs just
+before the work and read after it; peak MB = that mark minus the resident size before the work.
+Times are CPU seconds of the whole process (``time.process_time``: all threads, so the iterator's worker
+threads count) because the machine is shared; wall seconds and the 1-minute load average are recorded
+beside them. Large models: ``synth --preset large --storeys N`` (620 products per storey).
 """
 
 from __future__ import annotations
@@ -11,6 +13,7 @@ from __future__ import annotations
 import json
 import multiprocessing
 import os
+import re
 import resource
 import subprocess
 import sys
@@ -18,18 +21,52 @@ import tempfile
 import time
 from pathlib import Path
 
-from bench.common import ROOT, write_section
+from bench.common import ROOT, RESULTS, write_section
 
 SHARED_IFC = ROOT.parent / "shared" / "data" / "ifc"
-LARGE_MIN_ELEMENTS = 20_000
+LARGE_STOREYS = 34  # synth --preset large: 21,080 products
+SCALING_STOREYS = (2, 8, 34, 81, 162)  # 1,240 ... 100,440 products
+IMPORT_MODES = ("import", "import_merged", "reimport", "reimport_merged")
 
 
-def _rss_mb() -> float:
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+def _status_kb(field: str) -> int | None:
+    try:
+        m = re.search(rf"^{field}:\s+(\d+) kB", Path("/proc/self/status").read_text(), re.M)
+    except OSError:
+        return None
+    return int(m.group(1)) if m else None
+
+
+class Meter:
+    """CPU and wall seconds, load average and peak memory of one block of work in this process."""
+
+    def __enter__(self):
+        try:
+            Path("/proc/self/clear_refs").write_text("5")  # reset the peak-RSS mark (Linux >= 4.0)
+            self.hwm = True
+        except OSError:
+            self.hwm = False
+        self.rss0 = _status_kb("VmRSS") or 0
+        self.maxrss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+        self.load0 = os.getloadavg()[0]
+        self.cpu0, self.wall0 = time.process_time(), time.perf_counter()
+        return self
+
+    def __exit__(self, *exc):
+        self.cpu_s = time.process_time() - self.cpu0
+        self.wall_s = time.perf_counter() - self.wall0
+        self.load = (self.load0 + os.getloadavg()[0]) / 2
+        if self.hwm:
+            self.peak_mb = ((_status_kb("VmHWM") or 0) - self.rss0) / 1024.0
+        else:  # ru_maxrss is a process high-water mark: only growth above the earlier peak shows
+            self.peak_mb = (resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - self.maxrss0) / 1024.0
+
+    def result(self) -> dict:
+        return {"cpu_s": self.cpu_s, "wall_s": self.wall_s, "load": self.load, "peak_mb": max(0.0, self.peak_mb)}
 
 
 def worker(mode: str, path: str) -> dict:
-    """One measurement in this process: {"seconds", "peak_mb", ...}."""
+    """One measurement in this process: {"cpu_s", "wall_s", "load", "peak_mb", ...}."""
     import ifcopenshell
     import ifcopenshell.geom
     import numpy as np  # noqa: F401
@@ -37,69 +74,70 @@ def worker(mode: str, path: str) -> dict:
     from bimloc_addon.bim import model as bim_model
 
     extra = {}
-    if mode in ("import", "import_merged"):
+    if mode in IMPORT_MODES:
         import bpy
 
         from bimloc_addon.blender_bridge import blender_layer
 
         session_cls = blender_layer().operators.import_ifc.ImportSession
         scene = bpy.data.scenes.new("bench")
-        base = _rss_mb()
-        t0 = time.perf_counter()
-        report = session_cls(scene, path, merge_per_storey=mode == "import_merged").run()
-        seconds = time.perf_counter() - t0
+        merged = mode.endswith("_merged")
+        if mode.startswith("reimport"):
+            session_cls(scene, path, merge_per_storey=merged).run()  # the first import, not measured
+        with Meter() as meter:
+            report = session_cls(scene, path, merge_per_storey=merged).run()
         extra = {
-            "objects": report["objects_created"],
+            "objects": report["objects_created"] + report["objects_updated"],
+            "updated": report["objects_updated"],
             "meshes": report["meshes"],
             "failures": len(report["failures"]),
             "products_with_body": report["products_with_body"],
-            "stages_s": report["timings_s"],
+            "stages_wall_s": report["timings_s"],
+            "stages_cpu_s": report.get("cpu_s", {}),
         }
     elif mode == "iterator":
-        base = _rss_mb()
-        t0 = time.perf_counter()
-        f = ifcopenshell.open(path)  # opening counts: no importer can skip it
-        t_open = time.perf_counter() - t0
+        f = ifcopenshell.open(path)
         bim_model.repair_derived_placeholders(f, path)  # so House.ifc's iterator does the same work
-        products = [
-            p
-            for p in f.by_type("IfcProduct")
-            if bim_model.has_body(p) and not any(p.is_a(c) for c in bim_model.DEFAULT_EXCLUDE)
-        ]
-        t0 = time.perf_counter()  # the repair and the product list are not the iterator's time
-        settings = ifcopenshell.geom.settings()
-        settings.set("use-world-coords", False)
-        settings.set("weld-vertices", True)
-        it = ifcopenshell.geom.iterator(settings, f, multiprocessing.cpu_count(), include=products)
-        n = 0
-        if it.initialize():
-            while True:
-                it.get()
-                n += 1
-                if not it.next():
-                    break
-        seconds = t_open + time.perf_counter() - t0
-        extra = {"shapes": n, "open_s": t_open}
+        products, _ = bim_model.select_body_products(f, bim_model.DEFAULT_EXCLUDE)
+        del f
+        with Meter() as meter:  # opening counts (no importer can skip it); repair and product list do not
+            f = ifcopenshell.open(path)
+            t_open = time.process_time() - meter.cpu0
+            bim_model.repair_derived_placeholders(f, path)
+            products, _ = bim_model.select_body_products(f, bim_model.DEFAULT_EXCLUDE)
+            t_skip = time.process_time()
+            settings = ifcopenshell.geom.settings()
+            settings.set("use-world-coords", False)
+            settings.set("weld-vertices", True)
+            it = ifcopenshell.geom.iterator(settings, f, multiprocessing.cpu_count(), include=products)
+            n = 0
+            if it.initialize():
+                while True:
+                    it.get()
+                    n += 1
+                    if not it.next():
+                        break
+            t_skip = t_skip - meter.cpu0 - t_open
+        meter.cpu_s -= t_skip
+        extra = {"shapes": n, "open_cpu_s": t_open, "not_counted_cpu_s": t_skip}
     elif mode == "map":
         from bimloc_addon.bim.sampling import DEFAULT_DENSITY_PTS_PER_M2, build_map
 
         model = bim_model.load_model(path)
         build_map(model, density_pts_per_m2=1.0)  # warm-up: open3d import, BVH code paths
-        base = _rss_mb()
-        t0 = time.perf_counter()
-        m = build_map(model, density_pts_per_m2=DEFAULT_DENSITY_PTS_PER_M2)
-        seconds = time.perf_counter() - t0
+        with Meter() as meter:
+            m = build_map(model, density_pts_per_m2=DEFAULT_DENSITY_PTS_PER_M2)
         t1 = time.perf_counter()
         m_all = build_map(model, density_pts_per_m2=DEFAULT_DENSITY_PTS_PER_M2, drop_hidden=False)
         extra = {
             "points": len(m.points),
-            "points_per_s": len(m.points) / seconds,
+            "points_per_s": len(m.points) / meter.wall_s,
             "points_no_hidden_removal": len(m_all.points),
             "points_per_s_no_hidden_removal": len(m_all.points) / (time.perf_counter() - t1),
         }
     else:
         raise SystemExit(f"unknown mode {mode}")
-    return {"seconds": seconds, "peak_mb": max(0.0, _rss_mb() - base), **extra}
+    return {**meter.result(), **extra}
 
 
 def _run_worker(mode: str, path: Path, timeout_s: float = 1800) -> dict:
@@ -117,141 +155,22 @@ def _run_worker(mode: str, path: Path, timeout_s: float = 1800) -> dict:
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
-def write_grid_ifc(path: Path, rooms_x: int, rooms_y: int, storeys: int) -> int:
-    """A grid of 4 m × 4 m rooms per storey: two walls and a slab per room, each with its own body, and a
-    column per room corner (all columns map ONE representation, as typed products do). Returns the
-    number of elements. Written with ifcopenshell entity constructors (the api is slow for 20k products)."""
-    import ifcopenshell
-    import ifcopenshell.api
-    import ifcopenshell.guid
-
-    f = ifcopenshell.api.run("project.create_file", version="IFC4")
-    project = ifcopenshell.api.run("root.create_entity", f, ifc_class="IfcProject", name="Grid")
-    ifcopenshell.api.run(
-        "unit.assign_unit", f, units=[ifcopenshell.api.run("unit.add_si_unit", f, unit_type="LENGTHUNIT")]
-    )
-    model = ifcopenshell.api.run("context.add_context", f, context_type="Model")
-    body = ifcopenshell.api.run(
-        "context.add_context",
-        f,
-        context_type="Model",
-        context_identifier="Body",
-        target_view="MODEL_VIEW",
-        parent=model,
-    )
-    z_axis, x_axis = f.createIfcDirection([0.0, 0.0, 1.0]), f.createIfcDirection([1.0, 0.0, 0.0])
-
-    def placement(x, y, z, rel=None):
-        return f.createIfcLocalPlacement(
-            rel, f.createIfcAxis2Placement3D(f.createIfcCartesianPoint([x, y, z]), z_axis, x_axis)
-        )
-
-    def box(dx, dy, dz):
-        profile = f.createIfcRectangleProfileDef(
-            "AREA",
-            None,
-            f.createIfcAxis2Placement2D(f.createIfcCartesianPoint([dx / 2, dy / 2]), None),
-            dx,
-            dy,
-        )
-        solid = f.createIfcExtrudedAreaSolid(
-            profile,
-            f.createIfcAxis2Placement3D(f.createIfcCartesianPoint([0.0, 0.0, 0.0]), None, None),
-            z_axis,
-            dz,
-        )
-        return f.createIfcShapeRepresentation(body, "Body", "SweptSolid", [solid])
-
-    site = f.createIfcSite(ifcopenshell.guid.new(), None, "Site", None, None, placement(0, 0, 0))
-    building = f.createIfcBuilding(
-        ifcopenshell.guid.new(), None, "Building", None, None, placement(0, 0, 0, site.ObjectPlacement)
-    )
-    f.createIfcRelAggregates(ifcopenshell.guid.new(), None, None, None, project, [site])
-    f.createIfcRelAggregates(ifcopenshell.guid.new(), None, None, None, site, [building])
-    column_map = f.createIfcRepresentationMap(
-        f.createIfcAxis2Placement3D(f.createIfcCartesianPoint([0.0, 0.0, 0.0]), None, None),
-        box(0.3, 0.3, 3.0),
-    )
-    n, storey_list = 0, []
-    for s in range(storeys):
-        storey = f.createIfcBuildingStorey(
-            ifcopenshell.guid.new(),
-            None,
-            f"Level {s}",
-            None,
-            None,
-            placement(0, 0, 3.2 * s, building.ObjectPlacement),
-            None,
-            None,
-            "ELEMENT",
-            3.2 * s,
-        )
-        storey_list.append(storey)
-        contained = []
-        for i in range(rooms_x):
-            for j in range(rooms_y):
-                x, y = 4.0 * i, 4.0 * j
-                items = [  # each with its own representation, as exporters write walls and slabs
-                    ("IfcWall", box(4.0, 0.2, 3.0), (x, y, 0.2)),
-                    ("IfcWall", box(0.2, 4.0, 3.0), (x, y, 0.2)),
-                    ("IfcSlab", box(4.0, 4.0, 0.2), (x, y, 0.0)),
-                ]
-                for cls, rep, (px, py, pz) in items:
-                    shape = f.createIfcProductDefinitionShape(None, None, [rep])
-                    contained.append(
-                        f.create_entity(
-                            cls,
-                            GlobalId=ifcopenshell.guid.new(),
-                            Name=f"{cls[3:]} {n}",
-                            ObjectPlacement=placement(px, py, pz, storey.ObjectPlacement),
-                            Representation=shape,
-                        )
-                    )
-                    n += 1
-                mapped = f.createIfcMappedItem(
-                    column_map,
-                    f.createIfcCartesianTransformationOperator3D(
-                        None, None, f.createIfcCartesianPoint([0.0, 0.0, 0.0]), None, None
-                    ),
-                )
-                shape = f.createIfcProductDefinitionShape(
-                    None,
-                    None,
-                    [f.createIfcShapeRepresentation(body, "Body", "MappedRepresentation", [mapped])],
-                )
-                contained.append(
-                    f.createIfcColumn(
-                        ifcopenshell.guid.new(),
-                        None,
-                        f"Column {n}",
-                        None,
-                        None,
-                        placement(x, y, 0.2, storey.ObjectPlacement),
-                        shape,
-                    )
-                )
-                n += 1
-        f.createIfcRelContainedInSpatialStructure(
-            ifcopenshell.guid.new(), None, None, None, contained, storey
-        )
-    f.createIfcRelAggregates(ifcopenshell.guid.new(), None, None, None, building, storey_list)
-    f.write(str(path))
-    return n
+def _best(mode: str, path: Path, repeat: int) -> dict:
+    """The run with the least CPU time of ``repeat`` fresh processes (others' load only adds time)."""
+    runs = [_run_worker(mode, path) for _ in range(repeat)]
+    best = min(runs, key=lambda r: r["cpu_s"])
+    best["cpu_s_runs"] = [r["cpu_s"] for r in runs]
+    return best
 
 
-def large_model(tmp: Path) -> tuple[Path, str]:
-    """(path, how it was made) of a model with at least LARGE_MIN_ELEMENTS elements."""
-    try:
-        from bimloc_addon.synth.cli import generate
+def large_model(storeys: int) -> Path:
+    """``synth --preset large --storeys N`` written once into the temp folder (reused by later runs)."""
+    from bimloc_addon.synth.cli import generate
 
-        generate("large", tmp / "large")
-        path = next((tmp / "large").glob("*.ifc"))
-        return path, "synth --preset large"
-    except Exception as exc:  # the preset is not there (yet): write our own grid
-        note = f"synth --preset large unavailable ({type(exc).__name__}); grid written by bench_ifc"
-    path = tmp / "grid.ifc"
-    n = write_grid_ifc(path, rooms_x=50, rooms_y=25, storeys=4)  # 4 elements per room -> 20,000
-    return path, f"{note}: {n} elements (walls, slabs, mapped columns), 4 storeys"
+    out = Path(tempfile.gettempdir()) / f"bimloc-bench-large-{storeys}"
+    if not (out / "manifest.json").exists():
+        generate("large", out, storeys=storeys)
+    return out / "model.ifc"
 
 
 def main():

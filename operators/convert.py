@@ -13,6 +13,7 @@ import numpy as np
 from mathutils import Matrix
 
 from ..bimloc_addon.camera import Intrinsics
+from ..bimloc_addon.errors import GeometryError
 
 CV_TO_BLENDER_CAMERA = np.diag([1.0, -1.0, -1.0, 1.0])
 SENSOR_WIDTH_MM = 36.0
@@ -126,32 +127,50 @@ def ensure_collection(name: str, parent=None):
 
 
 # --- meshes -----------------------------------------------------------------------------------------
-def mesh_from_arrays(name: str, vertices: np.ndarray, faces: np.ndarray, offset=None, face_data=None):
-    """A mesh datablock from Nx3 float64 vertices (minus ``offset``) and Mx3 int triangles.
+def mesh_from_arrays(name: str, vertices: np.ndarray, faces: np.ndarray, offset=None, face_data=None,
+                     checked: bool = False):
+    """A mesh datablock from Nx3 float64 vertices (minus ``offset``) and Mx3 int triangles, built with
+    ``foreach_set`` from one buffer per attribute.
 
     ``face_data``: per-triangle integer arrays, set before validation so they stay with their faces:
     ``"material_index"`` (material slot) or the name of an INT face attribute to create.
+    ``checked``: the caller guarantees triangles of three distinct vertices; the indices are range-checked
+    here with numpy and Blender's ``validate()`` (the slowest step on large meshes) is skipped.
     """
     v = np.asarray(vertices, dtype=np.float64)
     if offset is not None:
         v = v - np.asarray(offset, dtype=np.float64)
     f = np.asarray(faces, dtype=np.int32).reshape(-1, 3)
+    if checked and len(f) and (f.min() < 0 or f.max() >= len(v)):
+        raise GeometryError(f"mesh {name!r}: triangle vertex index out of range 0..{len(v) - 1}")
     mesh = bpy.data.meshes.new(name)
     mesh.vertices.add(len(v))
-    mesh.vertices.foreach_set("co", v.astype(np.float32).ravel())
+    _set_attribute(mesh, "position", "vector", v.astype(np.float32).ravel(), mesh.vertices, "co")
     mesh.loops.add(3 * len(f))
-    mesh.loops.foreach_set("vertex_index", f.ravel())
+    _set_attribute(mesh, ".corner_vert", "value", f.ravel(), mesh.loops, "vertex_index")
     mesh.polygons.add(len(f))
     mesh.polygons.foreach_set("loop_start", np.arange(0, 3 * len(f), 3, dtype=np.int32))
     for key, values in (face_data or {}).items():
         values = np.ascontiguousarray(values, dtype=np.int32)
-        if key == "material_index":
-            mesh.polygons.foreach_set("material_index", values)
-        else:
-            mesh.attributes.new(key, "INT", "FACE").data.foreach_set("value", values)
+        attr = mesh.attributes.get(key)
+        if attr is None:
+            attr = mesh.attributes.new(key, "INT", "FACE")
+        attr.data.foreach_set("value", values)
     mesh.update(calc_edges=True)
-    mesh.validate(clean_customdata=False)
+    if not checked:
+        mesh.validate(clean_customdata=False)
     return mesh
+
+
+def _set_attribute(mesh, name: str, field: str, values: np.ndarray, fallback, fallback_field: str) -> None:
+    """Write a built-in attribute from one buffer through ``mesh.attributes`` (one memcpy: 20-150x faster
+    than ``vertices``/``loops.foreach_set`` in Blender 4-5, which go element by element), or through the
+    element collection where the attribute is missing."""
+    attr = mesh.attributes.get(name)
+    if attr is not None:
+        attr.data.foreach_set(field, values)
+    else:
+        fallback.foreach_set(fallback_field, values)
 
 
 def mesh_world_vertices(obj, scene=None) -> np.ndarray:

@@ -18,10 +18,11 @@ from pathlib import Path
 
 import bpy
 import numpy as np
+from mathutils import Matrix
 from bpy.props import BoolProperty, StringProperty
 from bpy_extras.io_utils import ImportHelper
 
-from ..bimloc_addon.bim.model import DEFAULT_EXCLUDE, ModelLoader, require_ifcopenshell
+from ..bimloc_addon.bim.model import DEFAULT_EXCLUDE, ModelLoader, merged_arrays, require_ifcopenshell
 from ..bimloc_addon.bim.report import import_report
 from ..bimloc_addon.errors import BimlocError, Cancelled
 from ..bimloc_addon.progress import ProgressFn, no_progress
@@ -29,7 +30,9 @@ from ..panels.state import set_step_state
 from . import convert
 
 FAR_M = 1000.0  # coordinates beyond this get a false origin (float32 keeps ~0.06 mm at 1 km)
-BUILD_BATCH = 500  # objects built per step
+BUILD_BATCH = 250  # objects built between two looks at the clock
+STEP_BUDGET_S = 0.1  # seconds of work per step (modal operator: the UI stays responsive)
+ELEMENT_ATTRIBUTE = "ifc_element"  # merged meshes: INT face attribute, index into the object's ifc_guids
 
 
 def _split(text: str) -> list[str]:
@@ -52,7 +55,15 @@ def bonsai_ifc_file(path: Path):
 
 
 class ImportSession:
-    """One IFC import into ``scene``, done in steps."""
+    """One IFC import into ``scene``, done in steps.
+
+    Blender's per-object cost is the floor for one object per product (``bpy.data.objects.new`` keeps
+    IDs sorted by name: ~20-60 us per object, growing with the names' common prefixes), so everything
+    else is batched: placements for all objects in one numpy operation before the build, one mesh per
+    geometry built with ``foreach_set`` from one buffer, objects created in a tight loop in name order,
+    linked per collection at the end, and no per-object lookups in Blender (``users_collection`` scans
+    every collection): re-import matches objects by GlobalId from one pass over the collections.
+    """
 
     def __init__(self, scene, filepath, skip_classes=DEFAULT_EXCLUDE, storeys=(), merge_per_storey=False,
                  threads: int | None = None, progress: ProgressFn = no_progress):
@@ -65,20 +76,26 @@ class ImportSession:
         self.loader: ModelLoader | None = None
         self.model = None
         self._stage = "open"
-        self._new: list = []  # (collection of bpy.data, datablock) created by this session
-        self._todo: list = []  # element meshes (or storey groups) still to build
-        self._built: list = []  # results of _build()
+        self._new: list = []  # datablocks created by this session
+        self._todo: list = []  # element mesh indices (or storey groups) still to build, in build order
+        self._built: list = []  # (guid, object or None when an existing one is updated, mesh, item)
         self._t0 = time.perf_counter()
-        self.timings_s: dict[str, float] = {}
+        self.timings_s: dict[str, float] = {}  # wall seconds from the start to the end of each stage
+        self.cpu_s: dict[str, float] = {}  # CPU seconds (all threads) spent in each stage
 
     # --- stepping -----------------------------------------------------------------------------------
     def step(self) -> bool:
         """Do the next slice of work; False when finished. Raises BimlocError (after cleaning up)."""
+        stage, c0 = self._stage, time.process_time()
         try:
-            return getattr(self, f"_step_{self._stage}")()
+            return getattr(self, f"_step_{stage}")()
         except BaseException:
             self.cancel()
             raise
+        finally:
+            self.cpu_s[stage] = self.cpu_s.get(stage, 0.0) + time.process_time() - c0
+            if self.report is not None and stage == "link":
+                self.report["cpu_s"] = dict(self.cpu_s)
 
     def run(self, cancelled=None) -> dict:
         while self.step():
@@ -91,16 +108,20 @@ class ImportSession:
         """Remove every datablock this session created (the scene was not touched yet)."""
         if self._stage == "done":
             return
-        for coll, block in reversed(self._new):
+        alive = []
+        for block in self._new:
             try:
-                coll.remove(block)
-            except ReferenceError:  # already removed with its owner
+                block.name  # noqa: B018 - raises ReferenceError when already removed with its owner
+                alive.append(block)
+            except ReferenceError:
                 pass
+        if alive:
+            bpy.data.batch_remove(alive)
         self._new.clear()
         self._stage = "cancelled"
 
-    def _track(self, coll, block):
-        self._new.append((coll, block))
+    def _track(self, block):
+        self._new.append(block)
         return block
 
     def _step_open(self) -> bool:
@@ -115,7 +136,7 @@ class ImportSession:
         return True
 
     def _step_triangulate(self) -> bool:
-        if self.loader.step(budget_s=0.1):
+        if self.loader.step(budget_s=STEP_BUDGET_S):
             self.progress(self.loader.done, self.loader.total, "triangulating")
             return True
         self.model = self.loader.finish()
@@ -125,12 +146,16 @@ class ImportSession:
         return True
 
     def _step_build(self) -> bool:
-        batch, self._todo = self._todo[:BUILD_BATCH], self._todo[BUILD_BATCH:]
-        for item in batch:
-            self._built.append(self._build(item))
+        t0 = time.perf_counter()
+        build = self._build_merged if self.merge_per_storey else self._build_object
+        while self._todo and time.perf_counter() - t0 < STEP_BUDGET_S:
+            batch, self._todo = self._todo[:BUILD_BATCH], self._todo[BUILD_BATCH:]
+            for item in batch:
+                self._built.append(build(item))
         self.progress(len(self._built), len(self._built) + len(self._todo), "building objects")
         if not self._todo:
             self._stage = "link"
+            self.timings_s["build"] = time.perf_counter() - self._t0
         return True
 
     def _step_link(self) -> bool:
@@ -141,111 +166,162 @@ class ImportSession:
 
     # --- building -----------------------------------------------------------------------------------
     def _prepare(self) -> None:
-        """False origin, materials, and the list of objects to build (per product or per storey)."""
+        """False origin, materials, every object's Blender matrix (or the merged triangle soup), and the
+        build order."""
         model = self.model
+        M = model.matrices()
+        styles = {m.get("ifc_style"): m for m in bpy.data.materials if m.get("ifc_style")}
+        self.materials = [self._material(m, styles) for m in model.materials]
+        self._existing = {}
+        for o in bpy.data.objects:
+            guid = o.get("ifc_guid")
+            if guid:
+                self._existing[guid] = o
+        self._meshes: dict[str, object] = {}
+        if self.merge_per_storey:
+            self._prepare_merged(M)
+            return
+        self.origin = self._false_origin(*model.world_bounds(M))
+        # Far-off local coordinates are re-centred per geometry (the offset goes into the placement).
+        self._offsets: dict[str, np.ndarray] = {}
+        for em in model.meshes:
+            if em.geometry_id not in self._offsets:
+                v = em.vertices
+                far = len(v) and np.abs(v).max() > FAR_M
+                self._offsets[em.geometry_id] = np.round((v.min(0) + v.max(0)) / 2.0) if far else np.zeros(3)
+        T = M.copy()
+        offsets = np.stack([self._offsets[em.geometry_id] for em in model.meshes])
+        T[:, :3, 3] += np.einsum("nij,nj->ni", T[:, :3, :3], offsets) - self.origin
+        self._rows = T.tolist()
+        self._names = [_object_name(em) for em in model.meshes]
+        # Blender keeps IDs sorted by name (case-insensitive, bytes) and searches from the end: creating
+        # objects in that order keeps each insertion near the end (in file order, 20,000 objects took
+        # ~15 s instead of ~2 s).
+        names = self._names
+        self._todo = sorted(range(len(names)), key=lambda i: names[i].encode().lower())
+
+    def _false_origin(self, lo, hi) -> np.ndarray:
+        """The scene's false origin, else one for these world bounds (metres): whole metres near the
+        centre on each axis whose coordinates exceed FAR_M, zero on the others."""
         scene_origin = self.scene.get("bimloc_false_origin")
         if scene_origin is not None:
-            self.origin = np.asarray(scene_origin, dtype=np.float64)
-        else:
-            lo, hi = model.world_bounds()
-            far = np.maximum(np.abs(lo), np.abs(hi)) > FAR_M
-            self.origin = np.where(far, np.round((lo + hi) / 2.0), 0.0)
-        self.materials = [self._material(m) for m in model.materials]
-        self._existing = {o.get("ifc_guid"): o for o in bpy.data.objects if o.get("ifc_guid")}
-        self._meshes: dict[str, tuple] = {}
-        if self.merge_per_storey:
-            groups: dict[str | None, list] = {}
-            for em in model.meshes:
-                groups.setdefault(self._storey_or_container(em.element.container), []).append(em)
-            self._todo = list(groups.items())
-        else:
-            # Blender keeps IDs sorted by name and inserts from the end: creating objects in name order
-            # keeps each insertion O(1) (in file order, 20,000 objects took ~15 s instead of ~2 s).
-            self._todo = sorted(model.meshes, key=_object_name)
+            return np.asarray(scene_origin, dtype=np.float64)
+        far = np.maximum(np.abs(lo), np.abs(hi)) > FAR_M
+        return np.where(far, np.round((lo + hi) / 2.0), 0.0)
 
-    def _build(self, item) -> tuple:
-        """(guid, object, mesh, Blender matrix (float64, false origin removed), container guid); the
-        object is new and unlinked, or None when an existing object with this GlobalId will be updated."""
-        if self.merge_per_storey:
-            guid, mesh, props, container = self._merged_mesh(*item)
-            T = np.eye(4)
-            name = props["ifc_name"] + " (merged)"
-        else:
-            em = item
-            if em.geometry_id not in self._meshes:
-                self._meshes[em.geometry_id] = self._mesh(em)
-            mesh, local_offset = self._meshes[em.geometry_id]
-            T = em.matrix.copy()
-            T[:3, 3] += T[:3, :3] @ local_offset
-            T[:3, 3] -= self.origin
-            el = em.element
-            guid, container, name = el.guid, el.container, _object_name(em)
-            props = {"ifc_guid": el.guid, "ifc_class": el.ifc_class, "ifc_name": el.name,
-                     "ifc_storey": el.storey or "", "ifc_file": str(self.path)}
+    def _prepare_merged(self, M) -> None:
+        """One triangle soup for the whole model in world coordinates, in group order (one numpy
+        operation per geometry); each storey's mesh is then a slice of it."""
+        groups: dict[str | None, list] = {}
+        group_of: dict[str | None, str | None] = {}
+        order: list[int] = []
+        for i, em in enumerate(self.model.meshes):
+            c = em.element.container
+            key = group_of.get(c, "?")
+            if key == "?":
+                key = group_of[c] = self._storey_or_container(c)
+            groups.setdefault(key, []).append(i)
+        for idx in groups.values():
+            order.extend(idx)
+        meshes = self.model.meshes
+        ordered = [meshes[i] for i in order]
+        V, F, O, Mt = merged_arrays(ordered, None, M[np.asarray(order, dtype=np.int64)])
+        self.origin = self._false_origin(V.min(0), V.max(0)) if len(V) else self._false_origin(0, 0)
+        self._soup = V, F, O, Mt
+        nv = np.fromiter((len(em.vertices) for em in ordered), dtype=np.int64, count=len(ordered))
+        nf = np.fromiter((len(em.faces) for em in ordered), dtype=np.int64, count=len(ordered))
+        v_end, f_end = np.concatenate([[0], np.cumsum(nv)]), np.concatenate([[0], np.cumsum(nf)])
+        self._todo, e = [], 0
+        for key, idx in groups.items():
+            n = len(idx)
+            ems = ordered[e:e + n]
+            self._todo.append((key, ems, (int(v_end[e]), int(v_end[e + n]), int(f_end[e]), int(f_end[e + n]),
+                                          e)))
+            e += n
+
+    def _build_object(self, i: int) -> tuple:
+        """(guid, new unlinked object or None when an existing object with this GlobalId will be
+        updated, mesh, element mesh index)."""
+        em = self.model.meshes[i]
+        mesh = self._meshes.get(em.geometry_id)
+        if mesh is None:
+            mesh = self._meshes[em.geometry_id] = self._mesh(em, self._names[i])
+        el = em.element
+        guid = el.guid
+        if guid in self._existing:
+            return guid, None, mesh, i
+        obj = bpy.data.objects.new(self._names[i], mesh)
+        self._new.append(obj)
+        obj.matrix_world = Matrix(self._rows[i])
+        obj["ifc_guid"] = guid
+        obj["ifc_class"] = el.ifc_class
+        obj["ifc_name"] = el.name
+        obj["ifc_storey"] = el.storey or ""
+        obj["ifc_file"] = str(self.path)
+        return guid, obj, mesh, i
+
+    def _object_props(self, i: int) -> dict:
+        el = self.model.meshes[i].element
+        return {"ifc_guid": el.guid, "ifc_class": el.ifc_class, "ifc_name": el.name,
+                "ifc_storey": el.storey or "", "ifc_file": str(self.path)}
+
+    def _build_merged(self, item) -> tuple:
+        guid, mesh, props = self._merged_mesh(*item)
+        item = item[:2]
         obj = None
         if guid not in self._existing:
-            obj = self._track(bpy.data.objects, bpy.data.objects.new(name, mesh))
-            obj.matrix_world = convert.blender_matrix_from_pose(T, camera=False)
+            obj = self._track(bpy.data.objects.new(props["ifc_name"] + " (merged)", mesh))
             for k, v in props.items():
                 obj[k] = v
-        return guid, obj, mesh, T, props, container
+        return guid, obj, mesh, item
 
-    def _material(self, m: dict):
+    def _material(self, m: dict, styles: dict):
         key = f"{m['name']}|{','.join(f'{c:.4f}' for c in m['rgba'])}"
-        for mat in bpy.data.materials:
-            if mat.get("ifc_style") == key:
-                return mat
-        mat = self._track(bpy.data.materials, convert.new_material(m["name"], m["rgba"]))
-        mat["ifc_style"] = key
+        mat = styles.get(key)
+        if mat is None:
+            mat = styles[key] = self._track(convert.new_material(m["name"], m["rgba"]))
+            mat["ifc_style"] = key
         return mat
 
-    def _mesh(self, em):
-        """One mesh per geometry; far-off local coordinates are re-centred (returned as the offset)."""
-        v, faces, mat_ids = em.vertices, em.faces, em.material_ids
-        offset = np.zeros(3)
-        if len(v) and np.abs(v).max() > FAR_M:
-            offset = np.round((v.min(0) + v.max(0)) / 2.0)
+    def _mesh(self, em, name: str):
+        """One mesh per geometry, minus its far-off offset (see _prepare), named after its first user
+        (created in name order too)."""
+        faces, mat_ids = em.faces, em.material_ids
         keep = _proper_triangles(faces)
         slots, slot_of = self._slots(mat_ids)
         face_data = {"material_index": slot_of[mat_ids[keep]]} if slots else None
-        name = _object_name(em)  # named after its first user: created in name order too (see _prepare)
-        mesh = self._track(bpy.data.meshes, convert.mesh_from_arrays(name, v, faces[keep], offset=offset,
-                                                                     face_data=face_data))
+        mesh = self._track(convert.mesh_from_arrays(name, em.vertices, faces[keep],
+                                                    offset=self._offsets[em.geometry_id],
+                                                    face_data=face_data, checked=True))
         mesh["ifc_representation"] = em.representation_id
         for s in slots:
             mesh.materials.append(self.materials[s])
-        return mesh, offset
+        return mesh
 
-    def _merged_mesh(self, key, ems) -> tuple:
+    def _merged_mesh(self, key, ems, span) -> tuple:
         """One mesh for a storey (or a container above storeys) in world coordinates minus the false
-        origin, with an INT face attribute ``ifc_element`` indexing the object's ``ifc_guids`` list."""
-        verts, faces, mats, owner, n = [], [], [], [], 0
-        for i, em in enumerate(ems):
-            verts.append(em.world_vertices() - self.origin)
-            faces.append(em.faces + n)
-            mats.append(em.material_ids)
-            owner.append(np.full(len(em.faces), i, dtype=np.int32))
-            n += len(em.vertices)
-        faces, mats, owner = np.vstack(faces), np.concatenate(mats), np.concatenate(owner)
+        origin, with an INT face attribute ``ifc_element`` indexing the object's ``ifc_guids``,
+        ``ifc_classes`` and ``ifc_names`` lists. ``span``: (vertex start, end, face start, end, first
+        element) of the group in the model's triangle soup (see _prepare)."""
+        v0, v1, f0, f1, e0 = span
+        V, F, O, Mt = self._soup
+        verts, faces, owner, mats = V[v0:v1] - self.origin, F[f0:f1] - v0, O[f0:f1] - e0, Mt[f0:f1]
         keep = _proper_triangles(faces)
+        faces, owner, mats = faces[keep], owner[keep], mats[keep]
         slots, slot_of = self._slots(mats)
         node = self.model.spatial.get(key) if key else None
         label = node.name if node else "unplaced"
-        mesh = self._track(bpy.data.meshes, convert.mesh_from_arrays(
-            f"{label} (merged)", np.vstack(verts), faces[keep],
-            face_data={"material_index": slot_of[mats[keep]], "ifc_element": owner[keep]}))
+        mesh = self._track(convert.mesh_from_arrays(
+            f"{label} (merged)", verts, faces,
+            face_data={"material_index": slot_of[mats], ELEMENT_ATTRIBUTE: owner}, checked=True))
         for s in slots:
             mesh.materials.append(self.materials[s])
-        guid = (node.guid if node else "unplaced") + ":merged"
-        props = {"ifc_guid": guid, "ifc_class": node.ifc_class if node else "", "ifc_name": label,
-                 "ifc_storey": label if node and node.ifc_class == "IfcBuildingStorey" else "",
-                 "ifc_file": str(self.path), "ifc_guids": [em.element.guid for em in ems],
-                 "ifc_classes": [em.element.ifc_class for em in ems]}
-        return guid, mesh, props, key
+        props = self._merged_mesh_props((key, ems))
+        return props["ifc_guid"], mesh, props
 
     def _slots(self, mat_ids):
         """Material slots used by per-face material ids: (sorted model material indices, slot per id)."""
-        slots = sorted({int(i) for i in np.unique(mat_ids) if i >= 0})
+        slots = [int(i) for i in np.unique(mat_ids) if i >= 0]
         slot_of = np.zeros(len(self.materials) + 1, dtype=np.int32)  # id -1 -> slot 0
         slot_of[slots] = np.arange(len(slots), dtype=np.int32)
         return slots, slot_of
@@ -270,8 +346,7 @@ class ImportSession:
             node = self.model.spatial[guid]
             coll = existing.get(guid)
             if coll is None:
-                coll = self._track(bpy.data.collections,
-                                   bpy.data.collections.new(f"{node.ifc_class}/{node.name}"))
+                coll = self._track(bpy.data.collections.new(f"{node.ifc_class}/{node.name}"))
                 coll["ifc_guid"], coll["ifc_class"], coll["ifc_name"] = node.guid, node.ifc_class, node.name
             parent = get(node.parent) if node.parent else self.scene.collection
             if coll.name not in parent.children:
@@ -289,33 +364,73 @@ class ImportSession:
         root = collections.get(next(iter(self.model.spatial), None)) or self.scene.collection
         convert.set_false_origin(self.scene, self.origin)
         self.scene["bimloc_georef"] = json.dumps(self.model.georef)
-        old_meshes, created, updated = set(), 0, 0
-        for guid, obj, mesh, T, props, container in self._built:
-            if obj is None:
+        merged = self.merge_per_storey
+        links: dict[int, tuple] = {}  # id(collection) -> (collection, [objects])
+        updates = [b for b in self._built if b[1] is None]
+        membership = _collection_membership() if updates else {}
+        old_meshes = []
+        for guid, obj, mesh, item in self._built:
+            container = item[0] if merged else self.model.meshes[item].element.container
+            coll = collections.get(container, root)
+            if obj is None:  # re-import: update the existing object in place
                 obj = self._existing[guid]
-                if obj.data is not mesh:
-                    old_meshes.add(obj.data)
-                    obj.data = mesh
-                obj.matrix_world = convert.blender_matrix_from_pose(T, camera=False)
-                for k, v in props.items():
-                    obj[k] = v
-                for coll in list(obj.users_collection):
-                    coll.objects.unlink(obj)
-                updated += 1
-            else:
-                created += 1
-            collections.get(container, root).objects.link(obj)
-        for me in old_meshes:
-            if me is not None and me.users == 0:
-                bpy.data.meshes.remove(me)
+                old = obj.data
+                if old is not None and old != mesh:
+                    old_meshes.append(old)
+                obj.data = mesh
+                if merged:
+                    obj.matrix_world = Matrix.Identity(4)
+                    for k, v in self._merged_mesh_props(item).items():
+                        obj[k] = v
+                else:
+                    obj.matrix_world = Matrix(self._rows[item])
+                    for k, v in self._object_props(item).items():
+                        obj[k] = v
+                now = membership.get(obj.as_pointer(), [])
+                if len(now) == 1 and now[0] == coll:
+                    continue
+                for c in now:
+                    c.objects.unlink(obj)
+            links.setdefault(id(coll), (coll, []))[1].append(obj)
+        for coll, objs in links.values():
+            objects = coll.objects
+            for obj in objs:
+                objects.link(obj)
+        unused = [me for me in {me.as_pointer(): me for me in old_meshes}.values() if me.users == 0]
+        if unused:
+            bpy.data.batch_remove(unused)
         built = {b[0] for b in self._built}
-        stale = sorted(g for g, o in self._existing.items()
-                       if o.get("ifc_file") == str(self.path) and g not in built)
-        self.report = import_report(self.model, objects_created=created, objects_updated=updated,
-                                    meshes=len(self._built) if self.merge_per_storey else len(self._meshes),
+        path = str(self.path)
+        stale = sorted(g for g, o in self._existing.items() if g not in built and o.get("ifc_file") == path)
+        created = sum(1 for b in self._built if b[1] is not None)
+        self.report = import_report(self.model, objects_created=created, objects_updated=len(updates),
+                                    meshes=len(self._built) if merged else len(self._meshes),
                                     false_origin=self.origin, stale_objects=stale, notes=self.notes,
                                     timings_s=self.timings_s)
         self._new.clear()
+
+    def _merged_mesh_props(self, item) -> dict:
+        key, ems = item
+        node = self.model.spatial.get(key) if key else None
+        label = node.name if node else "unplaced"
+        return {"ifc_guid": (node.guid if node else "unplaced") + ":merged",
+                "ifc_class": node.ifc_class if node else "", "ifc_name": label,
+                "ifc_storey": label if node and node.ifc_class == "IfcBuildingStorey" else "",
+                "ifc_file": str(self.path), "ifc_container": key or "",
+                "ifc_guids": [em.element.guid for em in ems],
+                "ifc_classes": [em.element.ifc_class for em in ems],
+                "ifc_names": [em.element.name for em in ems]}
+
+
+def _collection_membership() -> dict[int, list]:
+    """{object pointer: collections holding it} over every collection and scene collection, in one pass
+    (``Object.users_collection`` scans all collections for each object)."""
+    out: dict[int, list] = {}
+    colls = list(bpy.data.collections) + [s.collection for s in bpy.data.scenes]
+    for coll in colls:
+        for o in coll.objects:
+            out.setdefault(o.as_pointer(), []).append(coll)
+    return out
 
 
 def _object_name(em) -> str:

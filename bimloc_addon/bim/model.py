@@ -104,23 +104,27 @@ class BimModel:
             raise GeometryError(f"{self.path}: no triangles" + (f" on storey {storey!r}" if storey else ""))
         return np.vstack(verts), np.vstack(faces).astype(np.int32), np.concatenate(owner)
 
-    def world_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+    def world_bounds(self, matrices: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """(min, max) corners of all triangles in world coordinates, metres (each geometry's local box
-        corners placed by every matrix that uses it)."""
+        corners placed by every matrix that uses it). ``matrices``: ``self.matrices()`` if known."""
         if not self.meshes:
             return np.zeros(3), np.zeros(3)
-        boxes: dict[str, np.ndarray] = {}
-        corners = []
-        for m in self.meshes:
-            box = boxes.get(m.geometry_id)
-            if box is None:
-                lo, hi = m.vertices.min(0), m.vertices.max(0)
-                pick = np.array([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)])
-                box = boxes[m.geometry_id] = np.where(pick == 0, lo, hi)
-            corners.append(box)
-        M = np.stack([m.matrix for m in self.meshes])
-        world = np.einsum("nij,nkj->nki", M[:, :3, :3], np.stack(corners)) + M[:, None, :3, 3]
+        pick = np.array([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)])
+        boxes: dict[str, int] = {}
+        corners, which = [], np.empty(len(self.meshes), dtype=np.int64)
+        for n, m in enumerate(self.meshes):
+            b = boxes.get(m.geometry_id)
+            if b is None:
+                b = boxes[m.geometry_id] = len(corners)
+                corners.append(np.where(pick == 0, m.vertices.min(0), m.vertices.max(0)))
+            which[n] = b
+        M = self.matrices() if matrices is None else matrices
+        world = np.einsum("nij,nkj->nki", M[:, :3, :3], np.stack(corners)[which]) + M[:, None, :3, 3]
         return world.reshape(-1, 3).min(0), world.reshape(-1, 3).max(0)
+
+    def matrices(self) -> np.ndarray:
+        """(N, 4, 4) placements of ``meshes`` (world = matrix @ local)."""
+        return np.stack([m.matrix for m in self.meshes]) if self.meshes else np.zeros((0, 4, 4))
 
 
 MIN_IFCOPENSHELL = (0, 8)
@@ -207,10 +211,11 @@ def storey_of(product) -> str | None:
     return (c.Name or f"#{c.id()}") if c is not None else None
 
 
-def list_storeys(f) -> list[tuple[str, float]]:
+def list_storeys(f, scale: float | None = None) -> list[tuple[str, float]]:
+    """(name, elevation m) of every storey, lowest first; ``scale``: the file's length unit in metres."""
     import ifcopenshell.util.unit as uu
 
-    scale = uu.calculate_unit_scale(f)
+    scale = uu.calculate_unit_scale(f) if scale is None else scale
     out = [(s.Name or f"#{s.id()}", float(s.Elevation or 0.0) * scale)
            for s in f.by_type("IfcBuildingStorey")]
     return sorted(out, key=lambda s: s[1])
@@ -232,19 +237,23 @@ class SpatialIndex:
         self._container: dict[int, object] = {}  # element id -> spatial structure element
         self._aggregate: dict[int, object] = {}  # part id -> whole
         for rel in f.by_type("IfcRelContainedInSpatialStructure"):
+            structure = rel.RelatingStructure
             for e in rel.RelatedElements or ():
-                self._container.setdefault(e.id(), rel.RelatingStructure)
+                self._container.setdefault(e.id(), structure)
         for rel in f.by_type("IfcRelAggregates"):
+            whole = rel.RelatingObject
             for e in rel.RelatedObjects or ():
-                self._aggregate.setdefault(e.id(), rel.RelatingObject)
+                self._aggregate.setdefault(e.id(), whole)
 
     def node_for(self, spatial) -> str | None:
         """GlobalId of the collection-level node for a spatial element (IfcSpace -> its storey)."""
         if spatial is None:
             return None
         key = spatial.id()
-        if key in self._node_of:
+        try:
             return self._node_of[key]
+        except KeyError:
+            pass
         self._node_of[key] = None  # guards against cycles in broken files
         parent = self._aggregate.get(key) or self._container.get(key)
         parent_guid = self.node_for(parent) if parent is not None and parent.id() != key else None
@@ -261,6 +270,9 @@ class SpatialIndex:
 
     def container_of(self, product) -> str | None:
         """The product's nearest collection-level node (through containment and aggregation)."""
+        c = self._container.get(product.id())
+        if c is not None:  # the common case: contained directly
+            return self.node_for(c)
         x, seen = product, set()
         while x is not None and x.id() not in seen:
             seen.add(x.id())
@@ -292,13 +304,13 @@ class SpatialIndex:
         return node.guid if node else None
 
 
-def georeference(f) -> dict:
+def georeference(f, scale: float | None = None) -> dict:
     """Georeferencing as the file states it: IfcMapConversion (IFC4+) and the site's reference
     latitude/longitude/elevation. Lengths in metres; empty when the file says nothing."""
     import ifcopenshell.util.unit as uu
 
     out: dict = {}
-    scale = uu.calculate_unit_scale(f)
+    scale = uu.calculate_unit_scale(f) if scale is None else scale
     for mc in _by_type(f, "IfcMapConversion")[:1]:
         out["map_conversion"] = {
             "eastings": float(mc.Eastings) * scale, "northings": float(mc.Northings) * scale,
@@ -328,7 +340,27 @@ def _by_type(f, ifc_class: str, include_subtypes: bool = True) -> list:
         return []
 
 
-_PLACEHOLDER_TYPES = re.compile(rb"=\s*(IFC[A-Z0-9_]+)\s*\((?:[^;']|'[^']*')*?[(,]\s*\*\s*[,)]")
+_ENTITY_HEAD = re.compile(rb"=\s*(IFC[A-Z0-9_]+)\s*\(")
+
+
+def _placeholder_types(data: bytes) -> set[str]:
+    """Entity types (upper case) of the STEP instances in ``data`` with a ``*`` argument: each ``*``
+    between '(' or ',' and ',' or ')' (whitespace allowed), typed by the nearest ``=IFCTYPE(`` before it.
+    A ``*`` inside a string only adds a candidate type (the caller checks each instance exactly)."""
+    types, pos = set(), data.find(b"*")
+    while pos >= 0:
+        before, after = data[max(0, pos - 8):pos].rstrip(), data[pos + 1:pos + 9].lstrip()
+        if before[-1:] in (b"(", b",") and after[:1] in (b",", b")"):
+            eq = data.rfind(b"=", 0, pos)
+            while eq >= 0:
+                m = _ENTITY_HEAD.match(data, eq)
+                if m:
+                    types.add(m.group(1).decode())
+                    break
+                eq = data.rfind(b"=", 0, eq)
+        pos = data.find(b"*", pos + 1)
+    return types
+
 
 
 def repair_derived_placeholders(f, path=None) -> dict[str, int]:
@@ -344,7 +376,7 @@ def repair_derived_placeholders(f, path=None) -> dict[str, int]:
     not touched.
     """
     if path is not None:
-        types = {t.decode() for t in _PLACEHOLDER_TYPES.findall(Path(path).read_bytes())}
+        types = _placeholder_types(Path(path).read_bytes())
         candidates = [e for t in sorted(types) for e in _by_type(f, t, include_subtypes=False)]
     else:
         candidates = f
@@ -385,6 +417,11 @@ class ModelLoader:
 
     ``step(budget_s)`` consumes shapes from ifcopenshell's iterator for about ``budget_s`` seconds and
     returns False when every product was handled; ``finish()`` returns the BimModel.
+
+    Per product the Python work is kept to a few attribute reads (by index, not by name): which products
+    have a body is decided once per IfcProductDefinitionShape (types share one), each shape from the
+    iterator is recorded as (STEP id, GlobalId, geometry id, placement) and the ElementMesh list is built
+    once in ``finish()``, with one (N, 4, 4) placement array.
     """
 
     def __init__(self, path, exclude_classes=DEFAULT_EXCLUDE, storeys=None, threads: int | None = None,
@@ -396,18 +433,7 @@ class ModelLoader:
         self.threads = threads or multiprocessing.cpu_count()
         exclude = tuple(exclude_classes or ())
         index = SpatialIndex(self.f)
-        self._info: dict[int, tuple[str, str]] = {}  # product id -> (IFC class, name)
-        products, without_body, body_cache = [], [], {}
-        for p in self.f.by_type("IfcProduct"):
-            if getattr(p, "Representation", None) is None or any(p.is_a(c) for c in exclude):
-                continue
-            if has_body(p, body_cache):
-                products.append(p)
-                self._info[p.id()] = (p.is_a(), p.Name or "")
-            else:
-                without_body.append({"guid": p.GlobalId, "ifc_class": p.is_a(), "name": p.Name or "",
-                                     "representations": [r.RepresentationIdentifier for r in
-                                                         p.Representation.Representations or ()]})
+        products, without_body = select_body_products(self.f, exclude)
         self.container = {p.id(): index.container_of(p) for p in products}
         self.storey = {pid: index.storey_name(c) for pid, c in self.container.items()}
         if storeys:
@@ -422,9 +448,9 @@ class ModelLoader:
         self.products = products
         for p in self.f.by_type("IfcProject"):
             index.node_for(p)
-        self.model = BimModel(self.path, self.f.schema_identifier, [], list_storeys(self.f),
+        self.model = BimModel(self.path, self.f.schema_identifier, [], list_storeys(self.f, index.scale),
                               n_with_representation=len(products), without_body=without_body,
-                              spatial=index.nodes, georef=georeference(self.f))
+                              spatial=index.nodes, georef=georeference(self.f, index.scale))
         if not products:
             what = f" on storeys {list(storeys)}" if storeys else ""
             raise GeometryError(f"{self.path}: no products with a body representation{what} "
@@ -433,8 +459,10 @@ class ModelLoader:
             self.model.repaired_attributes = repair_derived_placeholders(self.f, self.path)
         self.model.timings_s["open"] = time.perf_counter() - t0
         self._materials: dict[str, int] = {}
-        self._geometry: dict[str, tuple] = {}
-        self._done: set[int] = set()
+        self._geometry: dict[str, tuple] = {}  # geometry id -> (verts, faces, material ids, representation)
+        self._shapes: list[tuple] = []  # see _add
+        self._empty: set[str] = set()  # geometry ids without triangles
+        self._n_empty = 0  # shapes of those (handled, not triangulated)
         self._pending = list(products)
         self._iterator = None
         self._t_geom = 0.0
@@ -445,7 +473,7 @@ class ModelLoader:
 
     @property
     def done(self) -> int:
-        return len(self._done)
+        return len(self._shapes) + self._n_empty
 
     def _start(self, products) -> bool:
         import ifcopenshell.geom
@@ -464,12 +492,14 @@ class ModelLoader:
             if not self._pending or not self._start(self._pending):
                 return self._next_round()
             self._add(self._iterator.get())
-        while time.perf_counter() - t0 < budget_s:
-            if not self._iterator.next():
-                self._t_geom += time.perf_counter() - t0
-                return self._next_round()
-            self._add(self._iterator.get())
-        self._t_geom += time.perf_counter() - t0
+        it, add, clock = self._iterator, self._add, time.perf_counter
+        while clock() - t0 < budget_s:
+            for _ in range(64):  # check the clock every 64 shapes
+                if not it.next():
+                    self._t_geom += clock() - t0
+                    return self._next_round()
+                add(it.get())
+        self._t_geom += clock() - t0
         return True
 
     def _next_round(self) -> bool:
@@ -492,46 +522,89 @@ class ModelLoader:
             self.model.materials.append({"name": name, "rgba": [*rgb, alpha], "style_id": style_id})
         return self._materials[key]
 
+    def _geometry_arrays(self, g) -> tuple:
+        verts = np.frombuffer(g.verts_buffer, dtype=np.float64).reshape(-1, 3)
+        faces = np.frombuffer(g.faces_buffer, dtype=np.int32).reshape(-1, 3)
+        mat_map = np.asarray([self._material_index(m) for m in g.materials] + [-1], dtype=np.int32)
+        mids = np.frombuffer(g.material_ids_buffer, dtype=np.int32)
+        if len(mids) == len(faces):
+            mat_ids = mat_map[np.where((mids >= 0) & (mids < len(mat_map) - 1), mids, -1)]
+        else:
+            mat_ids = np.full(len(faces), -1, dtype=np.int32)
+        return verts, faces, mat_ids, _representation_key(g.id)
+
     def _add(self, shape) -> None:
+        """Record one shape: (STEP id, GlobalId, geometry id, placement, class, name); a geometry's arrays
+        are read the first time its id comes (products mapping one representation share it)."""
         g = shape.geometry
-        gid = str(g.id)
-        cached = self._geometry.get(gid)
-        if cached is None:
-            verts = np.frombuffer(g.verts_buffer, dtype=np.float64).reshape(-1, 3)
-            faces = np.frombuffer(g.faces_buffer, dtype=np.int32).reshape(-1, 3)
-            mat_map = np.asarray([self._material_index(m) for m in g.materials] + [-1], dtype=np.int32)
-            mids = np.frombuffer(g.material_ids_buffer, dtype=np.int32)
-            if len(mids) == len(faces):
-                mat_ids = mat_map[np.where((mids >= 0) & (mids < len(mat_map) - 1), mids, -1)]
-            else:
-                mat_ids = np.full(len(faces), -1, dtype=np.int32)
-            cached = self._geometry[gid] = (verts, faces, mat_ids)
-        verts, faces, mat_ids = cached
-        if not len(faces):
+        gid = g.id
+        if gid not in self._geometry:
+            self._geometry[gid] = self._geometry_arrays(g)
+            if not len(self._geometry[gid][1]):
+                self._empty.add(gid)
+        if gid in self._empty:
+            self._n_empty += 1
             return
-        ifc_class, name = self._info[shape.id]
-        M = np.asarray(shape.transformation.matrix, dtype=np.float64).reshape(4, 4).T
-        el = Element(len(self.model.meshes), shape.guid, ifc_class, name, self.storey.get(shape.id), shape.id,
-                     self.container.get(shape.id))
-        self.model.meshes.append(ElementMesh(el, verts, faces, M, _representation_key(gid), mat_ids, gid))
-        self._done.add(shape.id)
+        try:
+            placement = shape.transformation_buffer  # 16 float64, column-major (ifcopenshell >= 0.8)
+        except AttributeError:
+            placement = np.asarray(shape.transformation.matrix, dtype=np.float64).tobytes()
+        self._shapes.append((shape.id, shape.guid, gid, placement, shape.type, shape.name))
 
     def finish(self) -> BimModel:
+        done = {s[0] for s in self._shapes}
         for p in self.products:
-            if p.id() not in self._done:
-                self.model.failures.append({"guid": p.GlobalId, "ifc_class": p.is_a(), "name": p.Name or "",
+            if p.id() not in done:
+                self.model.failures.append({"guid": p.GlobalId, "ifc_class": p.is_a(), "name": p[2] or "",
                                             "reason": _failure_reason(p)})
         self.model.timings_s["triangulate"] = self._t_geom
         # The multithreaded iterator yields shapes in a varying order: order by STEP id so element indices
         # (maps, element ids in views) are the same on every run.
-        self.model.meshes.sort(key=lambda m: m.element.step_id)
-        for i, m in enumerate(self.model.meshes):
-            m.element.index = i
-        if not self.model.meshes:
+        shapes = sorted(self._shapes, key=lambda s: s[0])
+        # Placements: 16 float64 per shape, column-major, so M[i] is the transpose of the 4x4 reshape.
+        M = np.frombuffer(b"".join(s[3] for s in shapes), dtype=np.float64).reshape(-1, 4, 4)
+        M = np.ascontiguousarray(M.transpose(0, 2, 1))
+        storey, container, geometry = self.storey, self.container, self._geometry
+        meshes = self.model.meshes
+        for i, (sid, guid, gid, _, ifc_class, name) in enumerate(shapes):
+            verts, faces, mat_ids, rep = geometry[gid]
+            meshes.append(ElementMesh(Element(i, guid, ifc_class, name or "", storey.get(sid), sid,
+                                              container.get(sid)), verts, faces, M[i], rep, mat_ids, gid))
+        if not meshes:
             raise GeometryError(f"{self.path}: none of the {self.total} products with a body representation "
                                 "could be triangulated (first reason: "
                                 f"{self.model.failures[0]['reason'] if self.model.failures else 'none'})")
         return self.model
+
+
+def select_body_products(f, exclude=DEFAULT_EXCLUDE) -> tuple[list, list[dict]]:
+    """(products with a body representation, not of an ``exclude`` class; the products with a
+    representation but no body, as dicts). Decided once per IfcProductDefinitionShape (types share
+    one); the representation is read by attribute index."""
+    excluded = {e.id() for c in exclude for e in _by_type(f, c)}
+    rep_at = _attribute_index(f, "IfcProduct", "Representation")
+    products, without_body, body_of_shape, rep_cache = [], [], {}, {}
+    for p in f.by_type("IfcProduct"):
+        shape = p.get_argument(rep_at)
+        if shape is None or (excluded and p.id() in excluded):
+            continue
+        sid = shape.id()
+        body = body_of_shape.get(sid)
+        if body is None:
+            body = body_of_shape[sid] = has_body(p, rep_cache)
+        if body:
+            products.append(p)
+        else:
+            without_body.append({"guid": p.GlobalId, "ifc_class": p.is_a(), "name": p.Name or "",
+                                 "representations": [r.RepresentationIdentifier for r in
+                                                     shape.Representations or ()]})
+    return products, without_body
+
+
+def _attribute_index(f, entity: str, attribute: str) -> int:
+    import ifcopenshell.ifcopenshell_wrapper as w
+
+    return w.schema_by_name(f.schema).declaration_by_name(entity).attribute_index(attribute)
 
 
 def load_model(path, exclude_classes=DEFAULT_EXCLUDE, storeys=None, world_coords: bool = False,
@@ -572,3 +645,39 @@ def _failure_reason(product) -> str:
     if shape is None or not len(shape.geometry.faces):
         return "representation produced no triangles"
     return "skipped by the geometry iterator"
+
+
+def merged_arrays(meshes: list[ElementMesh], origin=None, matrices: np.ndarray | None = None
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``meshes`` as one triangle soup in world coordinates minus ``origin`` (metres): vertices (V, 3)
+    float64, faces (F, 3) int32, owner (F,) int32 (position in ``meshes`` of each face's mesh) and
+    material ids (F,). Vertices and faces keep the order of ``meshes``; the placements are applied with
+    one numpy operation per distinct geometry (meshes sharing their vertex, face and material arrays, as
+    products mapping one representation do). ``matrices``: the meshes' placements stacked, if known."""
+    n = len(meshes)
+    nv = np.fromiter((len(m.vertices) for m in meshes), dtype=np.int64, count=n)
+    nf = np.fromiter((len(m.faces) for m in meshes), dtype=np.int64, count=n)
+    voff = np.concatenate([[0], np.cumsum(nv)[:-1]]).astype(np.int64)
+    foff = np.concatenate([[0], np.cumsum(nf)[:-1]]).astype(np.int64)
+    V = np.empty((int(nv.sum()), 3), dtype=np.float64)
+    F = np.empty((int(nf.sum()), 3), dtype=np.int32)
+    owner = np.empty(len(F), dtype=np.int32)
+    mats = np.empty(len(F), dtype=np.int32)
+    if matrices is None:
+        matrices = np.stack([m.matrix for m in meshes]) if n else np.zeros((0, 4, 4))
+    M = matrices
+    shift = np.zeros(3) if origin is None else np.asarray(origin, dtype=np.float64)
+    groups: dict[tuple, list[int]] = {}  # meshes of one geometry share their arrays (ModelLoader)
+    for i, m in enumerate(meshes):
+        groups.setdefault((id(m.vertices), id(m.faces), id(m.material_ids)), []).append(i)
+    for idx in groups.values():
+        idx = np.asarray(idx, dtype=np.int64)
+        first = meshes[idx[0]]
+        v, f = first.vertices, first.faces
+        w = np.einsum("nij,kj->nki", M[idx, :3, :3], v) + (M[idx, None, :3, 3] - shift)
+        V[(voff[idx][:, None] + np.arange(len(v))).ravel()] = w.reshape(-1, 3)
+        rows = (foff[idx][:, None] + np.arange(len(f))).ravel()
+        F[rows] = (f[None].astype(np.int64) + voff[idx][:, None, None]).reshape(-1, 3)
+        owner[rows] = np.repeat(idx, len(f))
+        mats[rows] = np.tile(first.material_ids, len(idx))
+    return V, F, owner, mats

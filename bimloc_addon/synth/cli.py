@@ -16,6 +16,16 @@ def add_arguments(p):
     p.add_argument("--out", required=True, help="output folder (created; existing files are replaced)")
     p.add_argument("--small", action="store_true", help="a reduced scene that unit tests generate in seconds")
     p.add_argument(
+        "--storeys",
+        type=int,
+        help="large preset: number of storeys, 620 products each (default 34: 21,080 products; 162: 100,440)",
+    )
+    p.add_argument(
+        "--products",
+        type=int,
+        help="large preset: at least this many products (sets --storeys; e.g. 100000 -> 162 storeys)",
+    )
+    p.add_argument(
         "--engine",
         choices=("workbench", "cycles"),
         default="workbench",
@@ -38,6 +48,7 @@ def generate(
     samples: int = 5,
     progress=None,
     cancelled=None,
+    storeys: int | None = None,
 ) -> dict:
     """Write the scene of ``preset`` into ``out`` and return its manifest."""
     from ..progress import no_progress
@@ -52,7 +63,10 @@ def generate(
         from .large import write
     else:
         raise InputError(f"unknown preset {preset!r}; expected one of {PRESETS}")
-    kw = {} if preset == "large" else {"engine": engine, "samples": samples, "cancelled": cancelled}
+    if storeys is not None and preset != "large":
+        raise InputError(f"--storeys/--products apply to the large preset only (not {preset!r})")
+    kw = {"storeys": storeys} if preset == "large" else {"engine": engine, "samples": samples,
+                                                          "cancelled": cancelled}
     return write(out, seed, small=small, progress=progress, **kw)
 
 
@@ -60,6 +74,12 @@ def run(args) -> int:
     from ..progress import ProgressLine
 
     t0 = time.perf_counter()
-    m = generate(args.preset, args.out, args.seed, args.small, args.engine, args.samples, ProgressLine())
+    storeys = args.storeys
+    if args.products is not None:
+        from .large import storeys_for
+
+        storeys = storeys_for(args.products)
+    m = generate(args.preset, args.out, args.seed, args.small, args.engine, args.samples, ProgressLine(),
+                 storeys=storeys)
     print(f"synth {args.preset}: {len(m['files'])} files in {args.out} ({time.perf_counter() - t0:.1f} s)")
     return 0

@@ -12,6 +12,7 @@ from __future__ import annotations
 from collections import Counter
 from pathlib import Path
 
+from ..errors import InputError
 from ..fileio import atomic_path
 from ..progress import no_progress
 from .ifc_write import HEADER_TIMESTAMP, MAP_CONVERSION, PROJECTED_CRS, guid_for
@@ -67,8 +68,23 @@ def layout(storeys: int):
                     yield s, "chair", f"H{i:02d}{j:02d}{k}", (x + 0.55, y + 0.85, 0.0), False
 
 
-def write(out: Path, seed: int, small: bool = False, progress=no_progress) -> dict:
-    """Write the large model (``small``: 2 storeys) into ``out``; returns the manifest."""
+DEFAULT_STOREYS = 34
+
+
+def products_per_storey() -> int:
+    """Products on one storey: the layout's elements plus the floor slab (620)."""
+    return sum(1 for _ in layout(1)) + 1
+
+
+def storeys_for(n_products: int) -> int:
+    """Storeys giving at least ``n_products`` products."""
+    per = products_per_storey()
+    return max(1, -(-int(n_products) // per))
+
+
+def write(out: Path, seed: int, small: bool = False, progress=no_progress, storeys: int | None = None) -> dict:
+    """Write the large model into ``out``; returns the manifest. ``storeys``: how many (620 products
+    each; default 34, ``small``: 2), for models of any size (162 storeys: 100,440 products)."""
     import ifcopenshell
     import ifcopenshell.api.context
     import ifcopenshell.api.georeference
@@ -76,7 +92,9 @@ def write(out: Path, seed: int, small: bool = False, progress=no_progress) -> di
 
     api = ifcopenshell.api
     out = prepare_out(out)
-    n_storeys = 2 if small else 34
+    n_storeys = int(storeys) if storeys else (2 if small else DEFAULT_STOREYS)
+    if n_storeys < 1:
+        raise InputError(f"--storeys must be at least 1 (got {n_storeys})")
     key = f"large/{n_storeys}"
     f = ifcopenshell.file(schema="IFC4")
     project = f.createIfcProject(guid_for(f"{key}/project"), None, "BIMLoc office block")
