@@ -13,6 +13,7 @@ _MODULES = (
     "panels.preferences",
     "operators.camera",
     "operators.import_ifc",
+    "operators.identify_element",
     "operators.bim_map",
     "operators.look_through",
     "operators.render_keyframes",

@@ -52,6 +52,21 @@ def draw_alignment_readout(col, scene):
                            f"max {s['max']:.4f}")
 
 
+def draw_picked_element(col, scene):
+    """The element the last Identify Element found: GlobalId, class, name (and its merged object)."""
+    import json
+
+    text = scene.get("bimloc_picked")
+    if not text:
+        return
+    p = json.loads(text)
+    box = col.box().column(align=True)
+    box.label(text=f"{p['ifc_class']}: {p['name'] or '(no name)'}", icon="OBJECT_DATA")
+    box.label(text=p["guid"], icon="BLANK1")
+    if p.get("element", -1) >= 0:
+        box.label(text=f"in {p['object']}, face {p['face']}", icon="BLANK1")
+
+
 class BIMLOC_PT_main(bpy.types.Panel):
     bl_label = "BIMLoc"
     bl_idname = "BIMLOC_PT_main"
@@ -104,6 +119,8 @@ class BIMLOC_PT_model(_StepPanel, bpy.types.Panel):
 
     def draw_step(self, col, context, settings):
         op_button(col, "bimloc.import_ifc", text="Import IFC", icon="IMPORT")
+        op_button(col, "bimloc.identify_element", text="Identify Element", icon="EYEDROPPER")
+        draw_picked_element(col, context.scene)
         op_button(col, "bimloc.bim_map", text="Build Localization Map", icon="OUTLINER_OB_POINTCLOUD")
 
 

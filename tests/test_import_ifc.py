@@ -284,3 +284,82 @@ def test_bim_map_operator(bpy_scene, addon, sample, tmp_path):
     from bimloc_addon.bim.mapfile import read_map
 
     assert np.abs(w - read_map(out).points).max() < 1e-3
+
+
+def _face_centroids_world(addon, obj, scene):
+    """(triangles' centroids in the BIM frame, their normals in Blender) of a mesh object."""
+    v, tris = addon.operators.convert.mesh_world_triangles(obj, scene)
+    c = v[tris].mean(axis=1)
+    n = np.cross(v[tris[:, 1]] - v[tris[:, 0]], v[tris[:, 2]] - v[tris[:, 0]])
+    return c, n / np.linalg.norm(n, axis=1, keepdims=True)
+
+
+def _inside(point, bounds, tol=1e-3):
+    lo, hi = (np.asarray(b, dtype=np.float64) for b in bounds)
+    return bool(np.all(point >= lo - tol) and np.all(point <= hi + tol))
+
+
+def test_identify_element_in_merged_and_per_product_imports(bpy_scene, addon, sample):
+    """Identify Element by face index, by point and by ray reports the GlobalId, class and name of the
+    element that the face belongs to (its centre lies in that element's true box), merged or not."""
+    import bpy
+
+    path, truth = sample
+    assert bpy.ops.bimloc.import_ifc(filepath=str(path), merge_per_storey=True) == {"FINISHED"}
+    origin = np.array(bpy_scene["bimloc_false_origin"])
+    seen = set()
+    for obj in imported(bpy, path):
+        assert len(obj["ifc_names"]) == len(obj["ifc_guids"]) == len(obj["ifc_classes"])
+        centres, normals = _face_centroids_world(addon, obj, bpy_scene)
+        for face in np.linspace(0, len(obj.data.polygons) - 1, 12).astype(int):
+            assert bpy.ops.bimloc.identify_element(object_name=obj.name, face_index=int(face)) == {"FINISHED"}
+            got = json.loads(bpy_scene["bimloc_picked"])
+            t = truth[got["guid"]]
+            assert (got["ifc_class"], got["name"]) == (t["ifc_class"], t["name"])
+            assert _inside(centres[face], t["bounds_m"]), (got, centres[face])
+            seen.add(got["guid"])
+            # The element's faces are selected, and only those.
+            sel = np.empty(len(obj.data.polygons), dtype=bool)
+            obj.data.polygons.foreach_get("select", sel)
+            owner = np.empty(len(obj.data.polygons), dtype=np.int32)
+            obj.data.attributes["ifc_element"].data.foreach_get("value", owner)
+            assert np.array_equal(sel, owner == got["element"]) and bpy.context.view_layer.objects.active == obj
+        # By point (Blender coordinates) and along a ray ending on the face from 5 cm off it.
+        face = len(obj.data.polygons) // 2
+        at = centres[face] - origin
+        assert bpy.ops.bimloc.identify_element(use_location=True, location=tuple(at)) == {"FINISHED"}
+        assert _inside(centres[face], truth[json.loads(bpy_scene["bimloc_picked"])["guid"]]["bounds_m"])
+        start = at + 0.05 * normals[face]
+        assert bpy.ops.bimloc.identify_element(use_ray=True, ray_origin=tuple(start),
+                                               ray_direction=tuple(-normals[face])) == {"FINISHED"}
+        assert _inside(centres[face], truth[json.loads(bpy_scene["bimloc_picked"])["guid"]]["bounds_m"])
+    assert len(seen) >= 4
+    # An object per product: the object is the element.
+    for o in list(bpy.data.objects):
+        bpy.data.objects.remove(o)
+    assert bpy.ops.bimloc.import_ifc(filepath=str(path)) == {"FINISHED"}
+    wall = next(o for o in imported(bpy, path) if o["ifc_class"] == "IfcWall")
+    centres, _ = _face_centroids_world(addon, wall, bpy_scene)
+    at = centres[0] - np.array(bpy_scene["bimloc_false_origin"])
+    assert bpy.ops.bimloc.identify_element(use_location=True, location=tuple(at)) == {"FINISHED"}
+    got = json.loads(bpy_scene["bimloc_picked"])
+    assert _inside(centres[0], truth[got["guid"]]["bounds_m"]) and got["element"] == -1
+    # Bad input: a clear error, nothing picked.
+    del bpy_scene["bimloc_picked"]
+    with pytest.raises(RuntimeError, match="out of range"):
+        bpy.ops.bimloc.identify_element(object_name=wall.name, face_index=10**6)
+    with pytest.raises(RuntimeError, match="no IFC face within"):
+        bpy.ops.bimloc.identify_element(use_location=True, location=(1e4, 1e4, 1e4))
+    assert "bimloc_picked" not in bpy_scene
+
+
+def test_reimport_merged_updates_in_place(bpy_scene, addon, sample):
+    import bpy
+
+    path, _ = sample
+    assert bpy.ops.bimloc.import_ifc(filepath=str(path), merge_per_storey=True) == {"FINISHED"}
+    before = sorted((o.name, o["ifc_guid"], len(o.data.polygons)) for o in imported(bpy, path))
+    n = (len(bpy.data.objects), len(bpy.data.meshes), len(bpy.data.collections))
+    assert bpy.ops.bimloc.import_ifc(filepath=str(path), merge_per_storey=True) == {"FINISHED"}
+    assert sorted((o.name, o["ifc_guid"], len(o.data.polygons)) for o in imported(bpy, path)) == before
+    assert (len(bpy.data.objects), len(bpy.data.meshes), len(bpy.data.collections)) == n

@@ -30,3 +30,16 @@ def test_small_large_model_imports_every_product(tmp_path):
     columns = [x for x in model.meshes if x.element.ifc_class == "IfcColumn"]
     v = columns[0].vertices
     assert abs((v.max(0) - v.min(0))[0] - 0.4) < 1e-6  # the mapped box, placed in world coordinates
+
+
+def test_storeys_option_sizes_the_model(tmp_path):
+    from bimloc_addon.errors import InputError
+    from bimloc_addon.synth.large import products_per_storey, storeys_for
+
+    m = generate("large", tmp_path / "one", seed=0, storeys=1)
+    assert m["model"]["n_products"] == products_per_storey() and len(m["model"]["storeys"]) == 1
+    assert storeys_for(100_000) * products_per_storey() >= 100_000 > (storeys_for(100_000) - 1) * products_per_storey()
+    import pytest
+
+    with pytest.raises(InputError, match="large preset only"):
+        generate("corridor", tmp_path / "c", storeys=3)
