@@ -73,6 +73,15 @@ def worker(mode: str, path: str) -> dict:
 
     from bimloc_addon.bim import model as bim_model
 
+    # The same warm-up for every mode: the file in the page cache, ifcopenshell's schema and lazily
+    # imported modules loaded (as in a Blender session that has read an IFC before).
+    import ifcopenshell.util.element  # noqa: F401
+    import ifcopenshell.util.unit
+
+    warm = ifcopenshell.open(path)
+    bim_model.select_body_products(warm, bim_model.DEFAULT_EXCLUDE)
+    ifcopenshell.util.unit.calculate_unit_scale(warm)
+    del warm
     extra = {}
     if mode in IMPORT_MODES:
         import bpy
@@ -96,10 +105,6 @@ def worker(mode: str, path: str) -> dict:
             "stages_cpu_s": report.get("cpu_s", {}),
         }
     elif mode == "iterator":
-        f = ifcopenshell.open(path)
-        bim_model.repair_derived_placeholders(f, path)  # so House.ifc's iterator does the same work
-        products, _ = bim_model.select_body_products(f, bim_model.DEFAULT_EXCLUDE)
-        del f
         with Meter() as meter:  # opening counts (no importer can skip it); repair and product list do not
             f = ifcopenshell.open(path)
             t_open = time.process_time() - meter.cpu0
@@ -173,57 +178,122 @@ def large_model(storeys: int) -> Path:
     return out / "model.ifc"
 
 
+def _ratio(r: dict, it: dict) -> float:
+    return r["cpu_s"] / it["cpu_s"]
+
+
+def _plot(scaling: list[dict], out: Path) -> bool:
+    """CPU time and peak memory against product count (log-log), written to ``out``; False without
+    matplotlib."""
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        return False
+    n = [r["products"] for r in scaling]
+    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 4))
+    for key, label in (("iterator", "ifcopenshell iterator"), ("import", "import, object per product"),
+                       ("import_merged", "import, merged per storey")):
+        a.plot(n, [r[key]["cpu_s"] for r in scaling], "o-", label=label)
+        b.plot(n, [r[key]["peak_mb"] for r in scaling], "o-", label=label)
+    a.plot(n, [1.5 * r["iterator"]["cpu_s"] for r in scaling], "k--", lw=0.8, label="1.5x iterator")
+    for ax, ylabel in ((a, "CPU seconds"), (b, "peak memory above start, MB")):
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xlabel("products (synth --preset large --storeys N)")
+        ax.set_ylabel(ylabel)
+        ax.grid(True, which="both", lw=0.3)
+    a.legend(fontsize=8)
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=100)
+    return True
+
+
 def main():
-    tmp = Path(tempfile.mkdtemp(prefix="bimloc-bench-ifc-"))
     files = [(p, "shared data") for p in sorted(SHARED_IFC.glob("*.ifc"))] if SHARED_IFC.is_dir() else []
-    files.append(large_model(tmp))
-    rows, merged_rows, data = [], [], {"files": {}}
+    files.append((large_model(LARGE_STOREYS), f"synth --preset large ({LARGE_STOREYS} storeys)"))
+    data: dict = {"files": {}, "scaling": []}
+    ratio_rows, cost_rows = [], []
     for path, origin in files:
         print(f"  {path.name} ({origin})", flush=True)
-        it = _run_worker("iterator", path)
-        imp = _run_worker("import", path)
-        ratio = imp["seconds"] / it["seconds"]
-        data["files"][path.name] = {"origin": origin, "iterator": it, "import": imp, "ratio": ratio}
-        if imp["objects"] >= LARGE_MIN_ELEMENTS:
-            merged = _run_worker("import_merged", path)
-            data["files"][path.name]["import_merged"] = merged
-            merged_rows.append(
-                f"| {path.name} | {merged['objects']} | {it['seconds']:.2f} | "
-                f"{merged['seconds']:.2f} | {merged['seconds'] / it['seconds']:.2f} | "
-                f"{merged['peak_mb']:.0f} |"
-            )
-        rows.append(
-            f"| {path.name} | {imp['products_with_body']} | {imp['objects']} | {imp['meshes']} | "
-            f"{imp['failures']} | {it['seconds']:.2f} | {imp['seconds']:.2f} | {ratio:.2f} | "
-            f"{it['peak_mb']:.0f} | {imp['peak_mb']:.0f} |"
-        )
+        small = path.stat().st_size < 3_000_000 and path.parent == SHARED_IFC
+        repeat = 2 if small else 1  # fresh processes; the least CPU time counts
+        it = _best("iterator", path, repeat)
+        res = {mode: _best(mode, path, repeat) for mode in IMPORT_MODES}
+        name = path.name if path.parent == SHARED_IFC else f"large ({res['import']['products_with_body']})"
+        data["files"][name] = {"origin": origin, "iterator": it, **res,
+                               "ratios": {m: _ratio(r, it) for m, r in res.items()}}
+        imp = res["import"]
+        ratio_rows.append(
+            f"| {name} | {imp['products_with_body']} | {imp['meshes']} | {it['cpu_s']:.3f} | "
+            + " | ".join(f"{res[m]['cpu_s']:.3f} ({_ratio(res[m], it):.2f}x)" for m in IMPORT_MODES) + " |")
+        cost_rows.append(
+            f"| {name} | {it['wall_s']:.2f} | {imp['wall_s']:.2f} | {res['import_merged']['wall_s']:.2f} | "
+            f"{it['load']:.1f} / {imp['load']:.1f} | {it['peak_mb']:.0f} | {imp['peak_mb']:.0f} | "
+            f"{res['import_merged']['peak_mb']:.0f} | {res['reimport']['peak_mb']:.0f} |")
+    scale_rows = []
+    for storeys in SCALING_STOREYS:
+        path = large_model(storeys)
+        print(f"  large, {storeys} storeys", flush=True)
+        row = {"storeys": storeys, "iterator": _run_worker("iterator", path),
+               "import": _run_worker("import", path), "import_merged": _run_worker("import_merged", path)}
+        row["products"] = row["import"]["products_with_body"]
+        data["scaling"].append(row)
+        it = row["iterator"]
+        scale_rows.append(
+            f"| {row['products']} | {it['cpu_s']:.2f} | {row['import']['cpu_s']:.2f} "
+            f"({_ratio(row['import'], it):.2f}x) | {row['import_merged']['cpu_s']:.2f} "
+            f"({_ratio(row['import_merged'], it):.2f}x) | {it['wall_s']:.1f} / {row['import']['wall_s']:.1f} / "
+            f"{row['import_merged']['wall_s']:.1f} | {it['load']:.1f} | {it['peak_mb']:.0f} | "
+            f"{row['import']['peak_mb']:.0f} | {row['import_merged']['peak_mb']:.0f} |")
+    plot = RESULTS / "ifc_scaling.png"
+    plotted = _plot(data["scaling"], plot)
     map_rows = []
     for path, _ in files:
-        if path.name not in ("duplex.ifc", "AC20-FZK-Haus.ifc") and path.parent == SHARED_IFC:
+        if path.name not in ("duplex.ifc", "AC20-FZK-Haus.ifc"):
             continue
         m = _run_worker("map", path)
         data["files"][path.name]["map"] = m
         map_rows.append(
-            f"| {path.name} | {m['points']} | {m['seconds']:.2f} | {m['points_per_s']:,.0f} | "
+            f"| {path.name} | {m['points']} | {m['wall_s']:.2f} | {m['points_per_s']:,.0f} | "
             f"{m['points_per_s_no_hidden_removal']:,.0f} |"
         )
     md = (
-        "Import = `ImportSession.run()` into a new scene (open, repair, triangulate, build meshes/objects, "
-        "link), bpy already imported. Iterator = ifcopenshell.geom.iterator alone over the same products "
-        "with the same settings and threads (local coordinates, welded vertices), including opening the "
-        "file; the in-memory repair (House.ifc) and the product list are done but not counted. Peak = "
-        "ru_maxrss above the process's level before the work (MB). Goal: import <= 1.5x the iterator.\n\n"
-        "| file | body products | objects | meshes | failed | iterator s | import s | ratio | "
-        "iterator peak MB | import peak MB |\n|---|---|---|---|---|---|---|---|---|---|\n"
-        + "\n".join(rows)
+        "**CPU time** (`time.process_time`, all threads of the process) is what the goal is judged on: this "
+        "2-core machine is shared with other jobs, so wall times (and CPU times, less so) are inflated by "
+        "their load; the 1-minute load average during each run is listed. Every figure comes from a fresh "
+        "process (`--worker`), bpy and ifcopenshell already imported; the least CPU time of 2 runs for the "
+        "shared files, 1 run for the large ones.\n\n"
+        "- **iterator**: `ifcopenshell.open` + `ifcopenshell.geom.iterator` over the body products (same "
+        "settings: local coordinates, welded vertices; same threads: all cores), every shape fetched. The "
+        "in-memory repair (House.ifc) and the product list are done but not counted.\n"
+        "- **import**: `ImportSession.run()` into a new scene: open, repair, product list, triangulate, "
+        "meshes, objects, collections, links. **merged**: the same with merge per storey (one object per "
+        "storey, `ifc_element` face attribute). **re-import**: a second import of the same file into the "
+        "same scene, updating the objects in place by GlobalId.\n"
+        "- Goal: import <= 1.5x the iterator's CPU time, per file.\n\n"
+        "| file | body products | meshes | iterator CPU s | import CPU s | merged CPU s | re-import CPU s | "
+        "re-import merged CPU s |\n|---|---|---|---|---|---|---|---|\n"
+        + "\n".join(ratio_rows)
+        + "\n\nWall seconds, load and peak memory (VmHWM reset before the work, minus the resident size "
+        "before it):\n\n| file | iterator wall s | import wall s | merged wall s | load (iterator / import) | "
+        "iterator peak MB | import peak MB | merged peak MB | re-import peak MB |\n"
+        "|---|---|---|---|---|---|---|---|---|\n"
+        + "\n".join(cost_rows)
+        + "\n\nGrowth with the product count (`synth --preset large --storeys N`, 620 products and 41 "
+        "distinct geometries per storey; one run each):\n\n| products | iterator CPU s | import CPU s | "
+        "merged CPU s | wall s (iterator / import / merged) | load | iterator peak MB | import peak MB | "
+        "merged peak MB |\n|---|---|---|---|---|---|---|---|---|\n"
+        + "\n".join(scale_rows)
+        + ("\n\n![CPU time and peak memory against products](bench/results/ifc_scaling.png)" if plotted else
+           "\n\n(matplotlib missing: no plot)")
         + "\n\nMap sampling (`build_map`, default 100 points/m², model already loaded, storey by storey, "
-        "hidden-face removal by raycasting):\n\n| file | points | seconds | points/s | "
+        "hidden-face removal by raycasting; wall seconds):\n\n| file | points | seconds | points/s | "
         "points/s without hidden-face removal |\n|---|---|---|---|---|\n"
         + "\n".join(map_rows)
-        + "\n\nLarge models with merge per storey (one object per storey, `ifc_element` face attribute):"
-        "\n\n| file | objects | iterator s | import s | ratio | import peak MB |\n|---|---|---|---|---|---|\n"
-        + "\n".join(merged_rows)
-        + f"\n\nLarge model: {files[-1][1]}."
     )
     write_section("ifc", "IFC import and BIM map sampling", md, data)
 

@@ -162,6 +162,20 @@ def mesh_from_arrays(name: str, vertices: np.ndarray, faces: np.ndarray, offset=
     return mesh
 
 
+def mesh_has_arrays(mesh, vertices: np.ndarray, faces: np.ndarray) -> bool:
+    """Does ``mesh`` hold exactly these vertices (as float32) and triangles, in this order?"""
+    if len(mesh.vertices) != len(vertices) or len(mesh.polygons) != len(faces) or \
+            len(mesh.loops) != 3 * len(faces):
+        return False
+    co = np.empty(3 * len(vertices), dtype=np.float32)
+    corner = np.empty(3 * len(faces), dtype=np.int32)
+    pos, cv = mesh.attributes.get("position"), mesh.attributes.get(".corner_vert")
+    (pos.data.foreach_get("vector", co) if pos is not None else mesh.vertices.foreach_get("co", co))
+    (cv.data.foreach_get("value", corner) if cv is not None else mesh.loops.foreach_get("vertex_index", corner))
+    return bool(np.array_equal(co, np.asarray(vertices, dtype=np.float32).ravel())
+                and np.array_equal(corner, np.asarray(faces, dtype=np.int32).ravel()))
+
+
 def _set_attribute(mesh, name: str, field: str, values: np.ndarray, fallback, fallback_field: str) -> None:
     """Write a built-in attribute from one buffer through ``mesh.attributes`` (one memcpy: 20-150x faster
     than ``vertices``/``loops.foreach_set`` in Blender 4-5, which go element by element), or through the

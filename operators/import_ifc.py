@@ -10,6 +10,7 @@ what was built. Re-importing a file updates objects in place, matched by ``ifc_g
 
 from __future__ import annotations
 
+import hashlib
 import importlib
 import json
 import sys
@@ -178,6 +179,11 @@ class ImportSession:
             if guid:
                 self._existing[guid] = o
         self._meshes: dict[str, object] = {}
+        self._reusable_meshes: dict[str, list] = {}  # content digest -> meshes of earlier imports
+        for me in bpy.data.meshes:
+            key = me.get("ifc_geometry")
+            if key:
+                self._reusable_meshes.setdefault(key, []).append(me)
         if self.merge_per_storey:
             self._prepare_merged(M)
             return
@@ -285,15 +291,29 @@ class ImportSession:
 
     def _mesh(self, em, name: str):
         """One mesh per geometry, minus its far-off offset (see _prepare), named after its first user
-        (created in name order too)."""
+        (created in name order too). A mesh of an earlier import with the same content (vertices,
+        triangles, materials: ``ifc_geometry`` digest) is reused, so re-importing an unchanged model
+        builds no meshes and reassigns no object data."""
         faces, mat_ids = em.faces, em.material_ids
         keep = _proper_triangles(faces)
         slots, slot_of = self._slots(mat_ids)
+        offset = self._offsets[em.geometry_id]
+        digest = hashlib.blake2b(digest_size=16)
+        for part in (em.vertices, offset, faces[keep], mat_ids[keep]):
+            digest.update(np.ascontiguousarray(part).tobytes())
+        digest.update("|".join(self.materials[i]["ifc_style"] for i in slots).encode())
+        key = digest.hexdigest()
+        existing = self._existing.get(em.element.guid)
+        own = existing.data if existing is not None and existing.type == "MESH" else None
+        for mesh in ([own] if own is not None and own.get("ifc_geometry") == key else []) + \
+                self._reusable_meshes.get(key, []):
+            if convert.mesh_has_arrays(mesh, em.vertices - offset, faces[keep]):
+                return mesh  # (not edited since: its vertices and triangles are still the file's)
         face_data = {"material_index": slot_of[mat_ids[keep]]} if slots else None
-        mesh = self._track(convert.mesh_from_arrays(name, em.vertices, faces[keep],
-                                                    offset=self._offsets[em.geometry_id],
+        mesh = self._track(convert.mesh_from_arrays(name, em.vertices, faces[keep], offset=offset,
                                                     face_data=face_data, checked=True))
         mesh["ifc_representation"] = em.representation_id
+        mesh["ifc_geometry"] = key
         for s in slots:
             mesh.materials.append(self.materials[s])
         return mesh
@@ -375,9 +395,10 @@ class ImportSession:
             if obj is None:  # re-import: update the existing object in place
                 obj = self._existing[guid]
                 old = obj.data
-                if old is not None and old != mesh:
-                    old_meshes.append(old)
-                obj.data = mesh
+                if old != mesh:
+                    if old is not None:
+                        old_meshes.append(old)
+                    obj.data = mesh
                 if merged:
                     obj.matrix_world = Matrix.Identity(4)
                     for k, v in self._merged_mesh_props(item).items():

@@ -173,8 +173,19 @@ def test_reimport_updates_in_place(bpy_scene, addon, sample):
     before = {o["ifc_guid"]: o.name for o in imported(bpy, path)}
     moved = bpy.data.objects[next(iter(before.values()))]
     moved.location.x += 5.0
+    edited = next(o for o in imported(bpy, path) if o.data.users == 1 and o != moved)
+    edited.data.vertices[0].co.z += 1.0  # a user's edit: re-import must not keep this mesh
+    meshes = {o["ifc_guid"]: o.data.name for o in imported(bpy, path)}
     n_obj, n_coll, n_mat = len(bpy.data.objects), len(bpy.data.collections), len(bpy.data.materials)
     assert bpy.ops.bimloc.import_ifc(filepath=str(path)) == {"FINISHED"}
+    # Unchanged meshes are reused (same datablocks), the edited one is rebuilt from the file.
+    again = {o["ifc_guid"]: o.data.name for o in imported(bpy, path)}
+    assert {g: n for g, n in again.items() if g != edited["ifc_guid"]} == \
+        {g: n for g, n in meshes.items() if g != edited["ifc_guid"]}
+    assert again[edited["ifc_guid"]] != meshes[edited["ifc_guid"]]
+    lo, hi = truth[edited["ifc_guid"]]["bounds_m"]
+    w = addon.operators.convert.mesh_world_vertices(edited, bpy_scene)
+    assert np.abs(w.max(0) - hi).max() < 1e-3
     after = {o["ifc_guid"]: o.name for o in imported(bpy, path)}
     assert after == before  # same objects, not duplicates
     assert (len(bpy.data.objects), len(bpy.data.collections), len(bpy.data.materials)) == (
