@@ -219,8 +219,9 @@ def main():
     ratio_rows, cost_rows = [], []
     for path, origin in files:
         print(f"  {path.name} ({origin})", flush=True)
-        small = path.stat().st_size < 3_000_000 and path.parent == SHARED_IFC
-        repeat = 2 if small else 1  # fresh processes; the least CPU time counts
+        # Fresh processes; the least CPU time counts. Two runs where noise matters most (the files that
+        # take a fraction of a second, and the large model the goal is about), one for the slow files.
+        repeat = 2 if path.stat().st_size < 500_000 or path.parent != SHARED_IFC else 1
         it = _best("iterator", path, repeat)
         res = {mode: _best(mode, path, repeat) for mode in IMPORT_MODES}
         name = path.name if path.parent == SHARED_IFC else f"large ({res['import']['products_with_body']})"
@@ -265,8 +266,8 @@ def main():
         "**CPU time** (`time.process_time`, all threads of the process) is what the goal is judged on: this "
         "2-core machine is shared with other jobs, so wall times (and CPU times, less so) are inflated by "
         "their load; the 1-minute load average during each run is listed. Every figure comes from a fresh "
-        "process (`--worker`), bpy and ifcopenshell already imported; the least CPU time of 2 runs for the "
-        "shared files, 1 run for the large ones.\n\n"
+        "process (`--worker`), bpy and ifcopenshell already imported and warmed up on the same file; the "
+        "least CPU time of 2 runs for IfcOpenHouse, SmallModel and the large model, 1 run for the others.\n\n"
         "- **iterator**: `ifcopenshell.open` + `ifcopenshell.geom.iterator` over the body products (same "
         "settings: local coordinates, welded vertices; same threads: all cores), every shape fetched. The "
         "in-memory repair (House.ifc) and the product list are done but not counted.\n"

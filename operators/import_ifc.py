@@ -266,11 +266,6 @@ class ImportSession:
         obj["ifc_file"] = str(self.path)
         return guid, obj, mesh, i
 
-    def _object_props(self, i: int) -> dict:
-        el = self.model.meshes[i].element
-        return {"ifc_guid": el.guid, "ifc_class": el.ifc_class, "ifc_name": el.name,
-                "ifc_storey": el.storey or "", "ifc_file": str(self.path)}
-
     def _build_merged(self, item) -> tuple:
         guid, mesh, props = self._merged_mesh(*item)
         item = item[:2]
@@ -388,7 +383,7 @@ class ImportSession:
         links: dict[int, tuple] = {}  # id(collection) -> (collection, [objects])
         updates = [b for b in self._built if b[1] is None]
         membership = _collection_membership() if updates else {}
-        old_meshes = []
+        old_meshes, meshes, path = [], self.model.meshes, str(self.path)
         for guid, obj, mesh, item in self._built:
             container = item[0] if merged else self.model.meshes[item].element.container
             coll = collections.get(container, root)
@@ -405,8 +400,9 @@ class ImportSession:
                         obj[k] = v
                 else:
                     obj.matrix_world = Matrix(self._rows[item])
-                    for k, v in self._object_props(item).items():
-                        obj[k] = v
+                    el = meshes[item].element  # ifc_guid is the key: unchanged
+                    obj["ifc_class"], obj["ifc_name"], obj["ifc_storey"] = el.ifc_class, el.name, el.storey or ""
+                    obj["ifc_file"] = path
                 now = membership.get(obj.as_pointer(), [])
                 if len(now) == 1 and now[0] == coll:
                     continue
@@ -421,7 +417,6 @@ class ImportSession:
         if unused:
             bpy.data.batch_remove(unused)
         built = {b[0] for b in self._built}
-        path = str(self.path)
         stale = sorted(g for g, o in self._existing.items() if g not in built and o.get("ifc_file") == path)
         created = sum(1 for b in self._built if b[1] is not None)
         self.report = import_report(self.model, objects_created=created, objects_updated=len(updates),
