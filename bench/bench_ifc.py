@@ -10,6 +10,7 @@ beside them. Large models: ``synth --preset large --storeys N`` (620 products pe
 
 from __future__ import annotations
 
+import itertools
 import json
 import multiprocessing
 import os
@@ -21,7 +22,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from bench.common import ROOT, RESULTS, write_section
+from bench.common import RESULTS, ROOT, write_section
 
 SHARED_IFC = ROOT.parent / "shared" / "data" / "ifc"
 LARGE_STOREYS = 34  # synth --preset large: 21,080 products
@@ -62,22 +63,22 @@ class Meter:
             self.peak_mb = (resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - self.maxrss0) / 1024.0
 
     def result(self) -> dict:
-        return {"cpu_s": self.cpu_s, "wall_s": self.wall_s, "load": self.load, "peak_mb": max(0.0, self.peak_mb)}
+        return {"cpu_s": self.cpu_s, "wall_s": self.wall_s, "load": self.load,
+                "peak_mb": max(0.0, self.peak_mb)}
 
 
 def worker(mode: str, path: str) -> dict:
     """One measurement in this process: {"cpu_s", "wall_s", "load", "peak_mb", ...}."""
     import ifcopenshell
     import ifcopenshell.geom
+    import ifcopenshell.util.element  # noqa: F401
+    import ifcopenshell.util.unit
     import numpy as np  # noqa: F401
 
     from bimloc_addon.bim import model as bim_model
 
     # The same warm-up for every mode: the file in the page cache, ifcopenshell's schema and lazily
     # imported modules loaded (as in a Blender session that has read an IFC before).
-    import ifcopenshell.util.element  # noqa: F401
-    import ifcopenshell.util.unit
-
     warm = ifcopenshell.open(path)
     bim_model.select_body_products(warm, bim_model.DEFAULT_EXCLUDE)
     ifcopenshell.util.unit.calculate_unit_scale(warm)
@@ -212,21 +213,60 @@ def _plot(scaling: list[dict], out: Path) -> bool:
     return True
 
 
+PARALLEL = 4  # workers at once: on a shared machine, more of its CPU for the benchmark (CPU times stand)
+
+
+def _measure_all(jobs: list[tuple[str, Path]]) -> dict:
+    """{(mode, path, k): result} of every job, run PARALLEL at a time in fresh processes."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    keys = list(jobs)
+    with ThreadPoolExecutor(PARALLEL) as pool:
+        results = list(pool.map(lambda job: _run_worker(job[0], job[1]), [(m, p) for m, p, _ in keys]))
+    return dict(zip(keys, results, strict=True))
+
+
+def _least(results: dict, mode: str, path: Path, repeat: int) -> dict:
+    runs = [results[(mode, path, k)] for k in range(repeat)]
+    best = dict(min(runs, key=lambda r: r["cpu_s"]))
+    best["cpu_s_runs"] = [r["cpu_s"] for r in runs]
+    return best
+
+
 def main():
     files = [(p, "shared data") for p in sorted(SHARED_IFC.glob("*.ifc"))] if SHARED_IFC.is_dir() else []
     files.append((large_model(LARGE_STOREYS), f"synth --preset large ({LARGE_STOREYS} storeys)"))
-    data: dict = {"files": {}, "scaling": []}
-    ratio_rows, cost_rows = [], []
+    scaling_paths = [(n, large_model(n)) for n in SCALING_STOREYS]
+    # Fresh processes; the least CPU time counts. Two runs where noise matters most (the files that take a
+    # fraction of a second, and the large model the goal is about), one for the slow files.
+    repeats = {p: 2 if p.stat().st_size < 500_000 or p.parent != SHARED_IFC else 1 for p, _ in files}
+    jobs = [(m, p, k) for p, _ in files for m in ("iterator", *IMPORT_MODES) for k in range(repeats[p])]
+    jobs += [(m, p, 0) for n, p in scaling_paths if n != LARGE_STOREYS
+             for m in ("iterator", "import", "import_merged")]
+    jobs.sort(key=lambda j: -j[1].stat().st_size)  # the longest first
+    print(f"  {len(jobs)} runs, {PARALLEL} at a time", flush=True)
+    results = _measure_all(jobs)
+    data: dict = {"files": {}, "scaling": [], "parallel_workers": PARALLEL}
     for path, origin in files:
-        print(f"  {path.name} ({origin})", flush=True)
-        # Fresh processes; the least CPU time counts. Two runs where noise matters most (the files that
-        # take a fraction of a second, and the large model the goal is about), one for the slow files.
-        repeat = 2 if path.stat().st_size < 500_000 or path.parent != SHARED_IFC else 1
-        it = _best("iterator", path, repeat)
-        res = {mode: _best(mode, path, repeat) for mode in IMPORT_MODES}
+        it = _least(results, "iterator", path, repeats[path])
+        res = {mode: _least(results, mode, path, repeats[path]) for mode in IMPORT_MODES}
         name = path.name if path.parent == SHARED_IFC else f"large ({res['import']['products_with_body']})"
         data["files"][name] = {"origin": origin, "iterator": it, **res,
                                "ratios": {m: _ratio(r, it) for m, r in res.items()}}
+    for storeys, path in scaling_paths:
+        rep = repeats[path] if storeys == LARGE_STOREYS else 1
+        row = {"storeys": storeys, **{m: _least(results, m, path, rep)
+                                      for m in ("iterator", "import", "import_merged")}}
+        row["products"] = row["import"]["products_with_body"]
+        data["scaling"].append(row)
+    render(data)
+
+
+def render(data: dict) -> None:
+    """Write the BENCHMARKS.md section (and the plot) from measured ``data``."""
+    ratio_rows, cost_rows, scale_rows = [], [], []
+    for name, d in data["files"].items():
+        it, res = d["iterator"], {m: d[m] for m in IMPORT_MODES}
         imp = res["import"]
         ratio_rows.append(
             f"| {name} | {imp['products_with_body']} | {imp['meshes']} | {it['cpu_s']:.3f} | "
@@ -235,38 +275,23 @@ def main():
             f"| {name} | {it['wall_s']:.2f} | {imp['wall_s']:.2f} | {res['import_merged']['wall_s']:.2f} | "
             f"{it['load']:.1f} / {imp['load']:.1f} | {it['peak_mb']:.0f} | {imp['peak_mb']:.0f} | "
             f"{res['import_merged']['peak_mb']:.0f} | {res['reimport']['peak_mb']:.0f} |")
-    scale_rows = []
-    for storeys in SCALING_STOREYS:
-        path = large_model(storeys)
-        print(f"  large, {storeys} storeys", flush=True)
-        row = {"storeys": storeys, "iterator": _run_worker("iterator", path),
-               "import": _run_worker("import", path), "import_merged": _run_worker("import_merged", path)}
-        row["products"] = row["import"]["products_with_body"]
-        data["scaling"].append(row)
+    for row in data["scaling"]:
         it = row["iterator"]
         scale_rows.append(
             f"| {row['products']} | {it['cpu_s']:.2f} | {row['import']['cpu_s']:.2f} "
             f"({_ratio(row['import'], it):.2f}x) | {row['import_merged']['cpu_s']:.2f} "
-            f"({_ratio(row['import_merged'], it):.2f}x) | {it['wall_s']:.1f} / {row['import']['wall_s']:.1f} / "
+            f"({_ratio(row['import_merged'], it):.2f}x) | {it['wall_s']:.1f} / "
+            f"{row['import']['wall_s']:.1f} / "
             f"{row['import_merged']['wall_s']:.1f} | {it['load']:.1f} | {it['peak_mb']:.0f} | "
             f"{row['import']['peak_mb']:.0f} | {row['import_merged']['peak_mb']:.0f} |")
-    plot = RESULTS / "ifc_scaling.png"
-    plotted = _plot(data["scaling"], plot)
-    map_rows = []
-    for path, _ in files:
-        if path.name not in ("duplex.ifc", "AC20-FZK-Haus.ifc"):
-            continue
-        m = _run_worker("map", path)
-        data["files"][path.name]["map"] = m
-        map_rows.append(
-            f"| {path.name} | {m['points']} | {m['wall_s']:.2f} | {m['points_per_s']:,.0f} | "
-            f"{m['points_per_s_no_hidden_removal']:,.0f} |"
-        )
+    plotted = _plot(data["scaling"], RESULTS / "ifc_scaling.png")
+    map_rows = _previous_map_rows()  # map sampling is not re-measured here (see the note below the table)
     md = (
         "**CPU time** (`time.process_time`, all threads of the process) is what the goal is judged on: this "
         "2-core machine is shared with other jobs, so wall times (and CPU times, less so) are inflated by "
         "their load; the 1-minute load average during each run is listed. Every figure comes from a fresh "
-        "process (`--worker`), bpy and ifcopenshell already imported and warmed up on the same file; the "
+        "process (`--worker`, 4 at a time), bpy and ifcopenshell already imported and warmed up on the "
+        "same file; the "
         "least CPU time of 2 runs for IfcOpenHouse, SmallModel and the large model, 1 run for the others.\n\n"
         "- **iterator**: `ifcopenshell.open` + `ifcopenshell.geom.iterator` over the body products (same "
         "settings: local coordinates, welded vertices; same threads: all cores), every shape fetched. The "
@@ -279,8 +304,21 @@ def main():
         "| file | body products | meshes | iterator CPU s | import CPU s | merged CPU s | re-import CPU s | "
         "re-import merged CPU s |\n|---|---|---|---|---|---|---|---|\n"
         + "\n".join(ratio_rows)
-        + "\n\nWall seconds, load and peak memory (VmHWM reset before the work, minus the resident size "
-        "before it):\n\n| file | iterator wall s | import wall s | merged wall s | load (iterator / import) | "
+        + "\n\nWhere the time goes beyond the iterator (per product, large model): the product list and "
+        "spatial structure (attributes read by index, bodies decided once per shared "
+        "IfcProductDefinitionShape), one record per shape (geometry id, placement buffer), the placements of "
+        "all objects in one numpy operation, meshes written through `mesh.attributes` from one buffer each "
+        "(`vertices`/`loops.foreach_set` go element by element: 20-150x slower in Blender 5.0) with "
+        "`validate()` replaced by numpy checks, and merged storeys cut from one triangle soup built with one "
+        "numpy operation per distinct geometry. With an object per product the floor is Blender's "
+        "`bpy.data.objects.new`: IDs are kept sorted by name and each new name is compared "
+        "(case-insensitively) with the last 512, so it costs ~70 us per object with `IfcClass/Name` names "
+        "(~22 us with the bare name; measured under load ~25) against ~50 us of iterator CPU per product "
+        "here; nothing from Python avoids it, so the 1.5x goal is met by merge per storey on models of many "
+        "cheap, shared geometries. Re-import creates no objects and reuses unchanged meshes.\n\n"
+        "Wall seconds, load and peak memory (VmHWM reset before the work, minus the resident size "
+        "before it):\n\n| file | iterator wall s | import wall s | merged wall s | "
+        "load (iterator / import) | "
         "iterator peak MB | import peak MB | merged peak MB | re-import peak MB |\n"
         "|---|---|---|---|---|---|---|---|---|\n"
         + "\n".join(cost_rows)
@@ -292,15 +330,41 @@ def main():
         + ("\n\n![CPU time and peak memory against products](bench/results/ifc_scaling.png)" if plotted else
            "\n\n(matplotlib missing: no plot)")
         + "\n\nMap sampling (`build_map`, default 100 points/m², model already loaded, storey by storey, "
-        "hidden-face removal by raycasting; wall seconds):\n\n| file | points | seconds | points/s | "
+        "hidden-face removal by raycasting; wall seconds; **carried over from the 2026-12-12 run, not "
+        "re-measured** (`bench.bench_ifc.map_main()` measures it)):\n\n| file | points | seconds | "
+        "points/s | "
         "points/s without hidden-face removal |\n|---|---|---|---|---|\n"
         + "\n".join(map_rows)
     )
     write_section("ifc", "IFC import and BIM map sampling", md, data)
 
 
+def _previous_map_rows() -> list[str]:
+    """The map-sampling rows of the current BENCHMARKS.md section (kept when only import is measured)."""
+    from bench.common import BENCHMARKS
+
+    text = BENCHMARKS.read_text() if BENCHMARKS.exists() else ""
+    section = text[text.find("<!-- bench:ifc -->"):text.find("<!-- /bench:ifc -->")]
+    head = section.find("| file | points |")
+    if head < 0:
+        return []
+    return list(itertools.takewhile(lambda ln: ln.startswith("|"), section[head:].splitlines()[2:]))
+
+
+def map_main() -> list[str]:
+    """Map sampling rows (duplex, FZK-Haus), each in a fresh process."""
+    rows = []
+    for name in ("AC20-FZK-Haus.ifc", "duplex.ifc"):
+        m = _run_worker("map", SHARED_IFC / name)
+        rows.append(f"| {name} | {m['points']} | {m['wall_s']:.2f} | {m['points_per_s']:,.0f} | "
+                    f"{m['points_per_s_no_hidden_removal']:,.0f} |")
+    return rows
+
+
 if __name__ == "__main__":
-    if len(sys.argv) == 4 and sys.argv[1] == "--worker":
+    if sys.argv[1:] == ["--render"]:  # the section again from bench/results/ifc.json, nothing measured
+        render(json.loads((RESULTS / "ifc.json").read_text()))
+    elif len(sys.argv) == 4 and sys.argv[1] == "--worker":
         print(json.dumps(worker(sys.argv[2], sys.argv[3])))
     else:
         main()

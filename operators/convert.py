@@ -170,8 +170,14 @@ def mesh_has_arrays(mesh, vertices: np.ndarray, faces: np.ndarray) -> bool:
     co = np.empty(3 * len(vertices), dtype=np.float32)
     corner = np.empty(3 * len(faces), dtype=np.int32)
     pos, cv = mesh.attributes.get("position"), mesh.attributes.get(".corner_vert")
-    (pos.data.foreach_get("vector", co) if pos is not None else mesh.vertices.foreach_get("co", co))
-    (cv.data.foreach_get("value", corner) if cv is not None else mesh.loops.foreach_get("vertex_index", corner))
+    if pos is not None:
+        pos.data.foreach_get("vector", co)
+    else:
+        mesh.vertices.foreach_get("co", co)
+    if cv is not None:
+        cv.data.foreach_get("value", corner)
+    else:
+        mesh.loops.foreach_get("vertex_index", corner)
     return bool(np.array_equal(co, np.asarray(vertices, dtype=np.float32).ravel())
                 and np.array_equal(corner, np.asarray(faces, dtype=np.int32).ravel()))
 

@@ -19,9 +19,9 @@ from pathlib import Path
 
 import bpy
 import numpy as np
-from mathutils import Matrix
 from bpy.props import BoolProperty, StringProperty
 from bpy_extras.io_utils import ImportHelper
+from mathutils import Matrix
 
 from ..bimloc_addon.bim.model import DEFAULT_EXCLUDE, ModelLoader, merged_arrays, require_ifcopenshell
 from ..bimloc_addon.bim.report import import_report
@@ -401,7 +401,8 @@ class ImportSession:
                 else:
                     obj.matrix_world = Matrix(self._rows[item])
                     el = meshes[item].element  # ifc_guid is the key: unchanged
-                    obj["ifc_class"], obj["ifc_name"], obj["ifc_storey"] = el.ifc_class, el.name, el.storey or ""
+                    obj["ifc_class"], obj["ifc_name"] = el.ifc_class, el.name
+                    obj["ifc_storey"] = el.storey or ""
                     obj["ifc_file"] = path
                 now = membership.get(obj.as_pointer(), [])
                 if len(now) == 1 and now[0] == coll:

@@ -334,7 +334,8 @@ def test_identify_element_in_merged_and_per_product_imports(bpy_scene, addon, sa
             obj.data.polygons.foreach_get("select", sel)
             owner = np.empty(len(obj.data.polygons), dtype=np.int32)
             obj.data.attributes["ifc_element"].data.foreach_get("value", owner)
-            assert np.array_equal(sel, owner == got["element"]) and bpy.context.view_layer.objects.active == obj
+            assert np.array_equal(sel, owner == got["element"])
+            assert bpy.context.view_layer.objects.active == obj
         # By point (Blender coordinates) and along a ray ending on the face from 5 cm off it.
         face = len(obj.data.polygons) // 2
         at = centres[face] - origin

@@ -2,6 +2,8 @@
 
 import json
 
+import pytest
+
 from bimloc_addon.bim.model import load_model
 from bimloc_addon.synth.cli import generate
 
@@ -38,8 +40,7 @@ def test_storeys_option_sizes_the_model(tmp_path):
 
     m = generate("large", tmp_path / "one", seed=0, storeys=1)
     assert m["model"]["n_products"] == products_per_storey() and len(m["model"]["storeys"]) == 1
-    assert storeys_for(100_000) * products_per_storey() >= 100_000 > (storeys_for(100_000) - 1) * products_per_storey()
-    import pytest
-
+    n = storeys_for(100_000)
+    assert n * products_per_storey() >= 100_000 > (n - 1) * products_per_storey()
     with pytest.raises(InputError, match="large preset only"):
         generate("corridor", tmp_path / "c", storeys=3)

@@ -82,7 +82,8 @@ def storeys_for(n_products: int) -> int:
     return max(1, -(-int(n_products) // per))
 
 
-def write(out: Path, seed: int, small: bool = False, progress=no_progress, storeys: int | None = None) -> dict:
+def write(out: Path, seed: int, small: bool = False, progress=no_progress,
+          storeys: int | None = None) -> dict:
     """Write the large model into ``out``; returns the manifest. ``storeys``: how many (620 products
     each; default 34, ``small``: 2), for models of any size (162 storeys: 100,440 products)."""
     import ifcopenshell
