@@ -285,6 +285,13 @@ def render(data: dict) -> None:
             f"{row['import_merged']['wall_s']:.1f} | {it['load']:.1f} | {it['peak_mb']:.0f} | "
             f"{row['import']['peak_mb']:.0f} | {row['import_merged']['peak_mb']:.0f} |")
     plotted = _plot(data["scaling"], RESULTS / "ifc_scaling.png")
+    over = [f"{name} {m.replace('_', ' ')} {_ratio(d[m], d['iterator']):.2f}x"
+            for name, d in data["files"].items() for m in IMPORT_MODES if _ratio(d[m], d["iterator"]) > 1.5]
+    over += [f"{row['products']} products {m.replace('_', ' ')} "
+             f"{_ratio(row[m], row['iterator']):.2f}x (one run)"
+             for row in data["scaling"] if row["storeys"] != LARGE_STOREYS
+             for m in ("import", "import_merged") if _ratio(row[m], row["iterator"]) > 1.5]
+    verdict = ("**Over 1.5x in this run: " + "; ".join(over) + ".**") if over else "Every ratio is <= 1.5x."
     map_rows = _previous_map_rows()  # map sampling is not re-measured here (see the note below the table)
     md = (
         "**CPU time** (`time.process_time`, all threads of the process) is what the goal is judged on: this "
@@ -304,6 +311,7 @@ def render(data: dict) -> None:
         "| file | body products | meshes | iterator CPU s | import CPU s | merged CPU s | re-import CPU s | "
         "re-import merged CPU s |\n|---|---|---|---|---|---|---|---|\n"
         + "\n".join(ratio_rows)
+        + "\n\n" + verdict
         + "\n\nWhere the time goes beyond the iterator (per product, large model): the product list and "
         "spatial structure (attributes read by index, bodies decided once per shared "
         "IfcProductDefinitionShape), one record per shape (geometry id, placement buffer), the placements of "
@@ -314,8 +322,8 @@ def render(data: dict) -> None:
         "`bpy.data.objects.new`: IDs are kept sorted by name and each new name is compared "
         "(case-insensitively) with the last 512, so it costs ~70 us per object with `IfcClass/Name` names "
         "(~22 us with the bare name; measured under load ~25) against ~50 us of iterator CPU per product "
-        "here; nothing from Python avoids it, so the 1.5x goal is met by merge per storey on models of many "
-        "cheap, shared geometries. Re-import creates no objects and reuses unchanged meshes.\n\n"
+        "here; nothing from Python avoids it, so on models of many cheap, shared geometries only merge per "
+        "storey can reach the goal. Re-import creates no objects and reuses unchanged meshes.\n\n"
         "Wall seconds, load and peak memory (VmHWM reset before the work, minus the resident size "
         "before it):\n\n| file | iterator wall s | import wall s | merged wall s | "
         "load (iterator / import) | "
