@@ -288,7 +288,7 @@ def render(data: dict) -> None:
     over = [f"{name} {m.replace('_', ' ')} {_ratio(d[m], d['iterator']):.2f}x"
             for name, d in data["files"].items() for m in IMPORT_MODES if _ratio(d[m], d["iterator"]) > 1.5]
     over += [f"{row['products']} products {m.replace('_', ' ')} "
-             f"{_ratio(row[m], row['iterator']):.2f}x (one run)"
+             f"{_ratio(row[m], row['iterator']):.2f}x"
              for row in data["scaling"] if row["storeys"] != LARGE_STOREYS
              for m in ("import", "import_merged") if _ratio(row[m], row["iterator"]) > 1.5]
     verdict = ("**Over 1.5x in this run: " + "; ".join(over) + ".**") if over else "Every ratio is <= 1.5x."
@@ -331,7 +331,9 @@ def render(data: dict) -> None:
         "|---|---|---|---|---|---|---|---|---|\n"
         + "\n".join(cost_rows)
         + "\n\nGrowth with the product count (`synth --preset large --storeys N`, 620 products and 41 "
-        "distinct geometries per storey; one run each):\n\n| products | iterator CPU s | import CPU s | "
+        "distinct geometries per storey; the least CPU time of 2 runs each, the second set run after the "
+        "others at load 9-12; all runs are in `cpu_s_runs` of bench/results/ifc.json):\n\n"
+        "| products | iterator CPU s | import CPU s | "
         "merged CPU s | wall s (iterator / import / merged) | load | iterator peak MB | import peak MB | "
         "merged peak MB |\n|---|---|---|---|---|---|---|---|---|\n"
         + "\n".join(scale_rows)
