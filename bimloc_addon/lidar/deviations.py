@@ -31,6 +31,12 @@ class DeviationConfig:
     min_moved_area_m2: float = 0.1  # a smaller cluster is reported as clutter, never as a moved element
     max_vertical_offset_m: float = 0.3  # elements move sideways on site; a door 2.4 m down is a look-alike
     max_points_per_scan: int = 20000
+    max_range_m: float = 20.0  # farther points carry the pose's rotation error x range (0.5 deg: 17 cm)
+    max_tangential_m: float = 0.2  # a flat cluster says how far its plane moved along its normal only:
+    # a translation with more than this along the plane is a look-alike face (a crate's side explained
+    # as a partition moved through a wall), not an observation
+    structure_classes: tuple = ("IfcWall", "IfcWallStandardCase", "IfcSlab", "IfcColumn", "IfcBeam",
+                                "IfcCurtainWall", "IfcRoof")  # a moved element cannot pass through these
 
 
 class _Surface:
@@ -100,6 +106,7 @@ class DeviationCollector:
         """Measure one localized scan (world-frame points, sensor position). A near point supports its
         element only when that surface faces the sensor (a column's base is coplanar with the floor)."""
         cfg = self.config
+        points_w = points_w[np.linalg.norm(points_w - np.asarray(sensor_xyz), axis=1) < cfg.max_range_m]
         if len(points_w) > cfg.max_points_per_scan:
             points_w = points_w[self.rng.choice(len(points_w), cfg.max_points_per_scan, replace=False)]
         d, el, normal = self.surface.nearest(points_w)
@@ -191,6 +198,27 @@ class DeviationCollector:
         counts = np.bincount(el[el >= 0])
         return {int(i): int(c) for i, c in enumerate(counts) if c}
 
+    def _through_structure(self, e: int, epts: np.ndarray, t: np.ndarray, margin: float = 0.05) -> bool:
+        """Whether element ``e`` moved by ``t`` would cut through a wall, slab or column on its way (the
+        box swept from the planned to the moved position) that it did not cut through where it was
+        planned (bounding boxes, ``margin`` m inside each)."""
+        m = self.bim_map
+        if not hasattr(self, "_boxes"):
+            order = np.argsort(m.element, kind="stable")
+            el = m.element[order]
+            starts = np.r_[0, np.nonzero(np.diff(el))[0] + 1]
+            self._boxes = {int(el[a]): (m.points[order[a:b]].min(axis=0), m.points[order[a:b]].max(axis=0))
+                           for a, b in zip(starts, np.r_[starts[1:], len(el)], strict=True) if el[a] >= 0}
+        lo, hi = epts.min(axis=0), epts.max(axis=0)
+        for other, (olo, ohi) in self._boxes.items():
+            info = m.elements.get(other)
+            if other == e or info is None or info.ifc_class not in self.config.structure_classes:
+                continue
+            swept_lo, swept_hi = np.minimum(lo, lo + t), np.maximum(hi, hi + t)  # on its way there too
+            if _boxes_overlap(swept_lo, swept_hi, olo, ohi, margin) and not _boxes_overlap(lo, hi, olo, ohi, margin):
+                return True
+        return False
+
     def _explain_as_moved(self, cpts: np.ndarray, near_support: dict[int, int]) -> dict | None:
         """The best element whose planned surface, translated, fits the cluster; None when none does."""
         from scipy.spatial import cKDTree
@@ -199,6 +227,7 @@ class DeviationCollector:
         m = self.bim_map
         if len(cpts) * cfg.voxel_m ** 2 < cfg.min_moved_area_m2:
             return None
+        plane_normal = _flat_normal(cpts, cfg.voxel_m)
         lo, hi = cpts.min(axis=0) - cfg.candidate_radius_m, cpts.max(axis=0) + cfg.candidate_radius_m
         inside = np.all((m.points >= lo) & (m.points <= hi), axis=1)
         best = None
@@ -219,6 +248,11 @@ class DeviationCollector:
                 if (explained < cfg.min_explained or offset <= cfg.far_m or offset > cfg.candidate_radius_m
                         or abs(t[2]) > cfg.max_vertical_offset_m):
                     continue
+                if self._through_structure(int(e), epts, t):
+                    continue
+                if plane_normal is not None and np.linalg.norm(
+                        t - (t @ plane_normal) * plane_normal) > cfg.max_tangential_m:
+                    continue
                 # the best explanation; one within 3 % that needs a smaller move wins (the simpler one)
                 if best is None or explained > best[1] + 0.03 or (
                         explained > best[1] - 0.03 and offset < np.linalg.norm(best[3])):
@@ -230,6 +264,19 @@ class DeviationCollector:
         return {**m.element_label(e), "offset": t.tolist(), "offset_m": float(np.linalg.norm(t)),
                 "mean_distance_m": float(d.mean()), "fit_rmse_m": float(rmse), "explained": float(explained),
                 "planned_support_voxels": int(near_support.get(e, 0))}
+
+
+def _boxes_overlap(lo_a, hi_a, lo_b, hi_b, margin: float) -> bool:
+    return bool(np.all(lo_a + margin < hi_b) and np.all(lo_b + margin < hi_a))
+
+
+def _flat_normal(cpts: np.ndarray, voxel_m: float) -> np.ndarray | None:
+    """The unit normal of a cluster that is one plane (thinner than a voxel across its smallest
+    principal axis), None for a cluster with depth (a column's corner, a box)."""
+    if len(cpts) < 10:
+        return None
+    evals, evecs = np.linalg.eigh(np.cov((cpts - cpts.mean(axis=0)).T))
+    return evecs[:, 0] if np.sqrt(max(evals[0], 0.0)) < 0.5 * voxel_m else None
 
 
 def _voxel_keys(points: np.ndarray, voxel_m: float) -> np.ndarray:

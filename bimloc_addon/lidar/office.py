@@ -64,8 +64,9 @@ def _merge(parts):
     return np.vstack(vs), np.vstack(fs)
 
 
-def _parts(switches: frozenset[str]):
-    """(name, ifc class, (v, f), in the BIM, in the world) for every part of the storey."""
+def _parts(switches: frozenset[str], as_built: bool):
+    """(name, ifc class, (v, f), in the BIM, in the world) for every part of the storey, where it stands
+    as built (``as_built``) or as planned."""
     out = []
 
     def add(name, cls, mesh, bim=True, world=True):
@@ -95,7 +96,7 @@ def _parts(switches: frozenset[str]):
             leaf_y = (wy0 - 0.9, wy0) if sgn < 0 else (wy1, wy1 + 0.9)
             add(f"Door {side}{k}", "IfcDoor", box_mesh((d0 - 0.05, leaf_y[0], 0.0), (d0, leaf_y[1], 2.1)))
             if k > 0:
-                dx = MOVED_WALL_OFFSET if (f"Partition {side}{k}" == MOVED_WALL and "moved-wall" in switches) \
+                dx = MOVED_WALL_OFFSET if (f"Partition {side}{k}" == MOVED_WALL and "moved-wall" in switches and as_built) \
                     else np.zeros(3)
                 add(f"Partition {side}{k}", "IfcWall",
                     box_mesh(np.array((x0 - 0.06, ry0, 0)) + dx, np.array((x0 + 0.06, ry1, HEIGHT)) + dx))
@@ -132,7 +133,7 @@ def office_storey(switches=(), bim: bool = True):
     if unknown:
         raise ValueError(f"unknown as-built switches {sorted(unknown)} (known: {list(SWITCHES)})")
     verts, faces, owner, elements, n = [], [], [], {}, 0
-    for i, (name, cls, (v, f), in_bim, in_world) in enumerate(_parts(sw)):
+    for i, (name, cls, (v, f), in_bim, in_world) in enumerate(_parts(sw, as_built=not bim)):
         if (bim and not in_bim) or (not bim and not in_world):
             continue
         e = i if in_bim else -1

@@ -136,7 +136,7 @@ def localize(bim_map: BimMap, scans, init_path=None, pairs_path=None, global_ini
         if T is None:
             return
         pw = apply(T, scan.points)
-        if collector is not None:
+        if collector is not None and report.state == TRACKING:  # a pose the evidence vouches for
             collector.add(report.index, pw, T[:3, 3])
         if preview_points:
             preview[report.index] = pw[rng.choice(len(pw), min(preview_points, len(pw)), replace=False)]

@@ -1,0 +1,99 @@
+"""LiDAR localization where the BIM is incomplete: a simulated office storey (``lidar.office``: 518
+elements, 55 k triangles) whose BIM lacks the floor and ceiling slabs, with a wall moved 0.5 m, crates
+and a shelf not in the BIM and people walking; the map is the planned storey at 100 points/m²."""
+
+import numpy as np
+import pytest
+
+from bimloc_addon.lidar.map import ElementInfo, map_from_mesh
+from bimloc_addon.lidar.office import MOVED_WALL, MOVED_WALL_OFFSET, office_storey, simulate_office
+from bimloc_addon.lidar.pipeline import localize
+from bimloc_addon.transforms import make_pose, rotvec_to_matrix
+
+SWITCHES = ("moved-wall", "furniture", "people", "missing-floor", "missing-ceiling")
+N_SCANS = 80  # 8 s: out of room S1 past the moved partition, into the corridor
+
+
+def office_map(switches):
+    v, f, fe, el = office_storey(switches, bim=True)
+    info = {i: ElementInfo(i, g, c, "Ground floor", n) for i, (n, c, g) in el.items()}
+    return map_from_mesh(v, f, fe, info, 100.0, storey_elevations={"Ground floor": 0.0})
+
+
+def rough(T):
+    return T @ make_pose(rotvec_to_matrix([0.0, 0.0, np.deg2rad(2.0)]), [0.15, -0.13, 0.0])  # 0.2 m / 2 deg off
+
+
+@pytest.fixture(scope="module")
+def bim_map():
+    return office_map(SWITCHES)
+
+
+@pytest.mark.slow
+def test_incomplete_bim_no_silent_drift_floor_learned_no_false_deviation(bim_map):
+    ts, gt, scans = simulate_office(SWITCHES, n_scans=N_SCANS, seed=1)
+    res = localize(bim_map, scans, init_pose=rough(gt[0]))
+    states = np.array([r.state for r in res.reports])
+    assert not np.any(states == "lost")
+    ok = states != "lost"
+    err = np.linalg.norm(res.trajectory.positions - gt[ok, :3, 3], axis=1)
+    # most scan points have no BIM counterpart below and above the sensor: judged by the BIM matches
+    assert np.median([r.n_matched / r.n_used for r in res.reports]) < 0.9
+    tracked = states[ok] == "tracking"
+    assert tracked.sum() >= N_SCANS // 2
+    assert err[tracked].max() < 0.1  # a scan reported tracking is right
+    assert np.sqrt(np.mean(err ** 2)) < 0.03
+    # the floor the BIM lacks joins the tracker's map at the storey's elevation, reported as not in the BIM
+    floors = [s for s in res.surfaces if s["kind"] == "floor"]
+    assert len(floors) == 1 and floors[0]["z_m"] == 0.0 and floors[0]["in_bim"] is False
+    assert floors[0]["height_from"] == "storey elevation"
+    assert any(r.n_not_in_bim > 0 for r in res.reports)
+    report = res.report()
+    assert report["not_in_bim_surfaces"] == res.surfaces
+    assert sum(c["to_scan"] - c["from_scan"] + 1 for c in report["constraints"]) == N_SCANS
+    for c in report["constraints"]:
+        assert sorted(c["from_map"] + c["from_prediction"]) == sorted(["rx", "ry", "rz", "tx", "ty", "tz"])
+    # deviations: the moved wall and nothing else; the missing floor is no cluster of clutter
+    dev = res.deviations
+    assert [e["name"] for e in dev["elements"]] == [MOVED_WALL]
+    assert dev["elements"][0]["offset_m"] == pytest.approx(0.5, abs=0.05)
+    assert np.allclose(dev["elements"][0]["offset"], MOVED_WALL_OFFSET, atol=0.05)
+    for c in dev["not_in_bim"]:
+        assert c["extent_m"][0] < 3.0 and c["extent_m"][1] < 3.0  # crates, shelf, people: not a floor
+
+
+@pytest.mark.slow
+def test_a_two_second_gap_is_recovered_within_five_scans(bim_map):
+    ts, gt, scans = simulate_office(SWITCHES, n_scans=N_SCANS, gap=(4.5, 6.5), seed=2)
+    res = localize(bim_map, scans, init_pose=rough(gt[0]), deviations=False)
+    losses = res.losses()
+    assert len(losses) == 1 and losses[0]["gap_s"] == pytest.approx(2.1)
+    first_after = int(np.searchsorted(ts, 6.5))
+    assert losses[0]["recovered_at"] is not None and losses[0]["recovered_at"] - first_after < 5
+    states = [r.state for r in res.reports]
+    ok = np.array(states) != "lost"
+    err = np.linalg.norm(res.trajectory.positions - gt[ok, :3, 3], axis=1)
+    after = np.nonzero(ok)[0] >= losses[0]["recovered_at"]
+    assert err[after].max() < 0.05
+
+
+def test_ouster_64_beam_scans_are_tracked():
+    """An Ouster-style 64-beam scan (131 k rays, ~130 k points indoors) is subsampled like a VLP-16's."""
+    sw = ("missing-floor",)
+    ts, gt, scans = simulate_office(sw, n_scans=4, seed=3, beams="os64")
+    assert len(scans[0]) > 120_000
+    res = localize(office_map(sw), scans, init_pose=gt[0], deviations=False)
+    assert all(r.state != "lost" for r in res.reports) and all(r.n_used <= 1500 for r in res.reports)
+    assert np.max(np.linalg.norm(res.trajectory.positions - gt[:, :3, 3], axis=1)) < 0.03
+
+
+def test_office_storey_is_office_size_and_switches_change_the_world():
+    v, f, fe, el = office_storey((), bim=True)
+    assert len(f) >= 50_000 and len(el) >= 500
+    vw, fw, few, _ = office_storey(("missing-floor",), bim=True)
+    assert "Floor slab" not in {n for n, _, _ in office_storey(("missing-floor",), bim=True)[3].values()}
+    assert len(fw) == len(f) - 12
+    v2, f2, fe2, _ = office_storey(("furniture",), bim=False)
+    assert (fe2 == -1).sum() == 4 * 12  # four boxes the BIM lacks
+    with pytest.raises(ValueError, match="unknown as-built switches"):
+        office_storey(("flooded",))
