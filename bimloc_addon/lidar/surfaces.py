@@ -3,7 +3,7 @@
 After a well-constrained scan, its points without a map counterpart are split into those below the
 sensor and those above it (world frame, metres). A horizontal plane among them (a peak of the height
 histogram holding ``min_points``) is a candidate; one seen in ``min_scans`` scans at the same height
-(within ``tol_m``) joins the tracker's map as an infinite plane over the storey's footprint, marked
+(within ``tol_m``; one scan for a floor at the storey's elevation) joins the tracker's map as an infinite plane over the storey's footprint, marked
 not-in-BIM. A floor within ``snap_m`` of the storey's elevation is put at the elevation (the BIM's own
 figure; the scans only say that a floor is there).
 """
@@ -84,13 +84,19 @@ class SurfaceLearner:
             cands = self._candidates.setdefault((storey, kind), [])
             cands.append((scan_index, zc, int(near.sum())))
             agree = [c for c in cands if abs(c[1] - zc) < cfg.tol_m]
-            if len(agree) >= cfg.min_scans:
+            elev = self._elevation(storey)
+            at_elevation = kind == "floor" and elev is not None and abs(zc - elev) <= cfg.snap_m
+            if len(agree) >= (1 if at_elevation else cfg.min_scans):  # the BIM's elevation confirms a floor
                 self._add(kind, storey, float(np.median([c[1] for c in agree])), agree)
 
-    def _add(self, kind, storey, z, agree):
+    def _elevation(self, storey) -> float | None:
         elev = self.elevations.get(storey)
         if elev is None and storey is None and len(self.elevations) == 1:  # a one-storey map
             elev = next(iter(self.elevations.values()))
+        return elev
+
+    def _add(self, kind, storey, z, agree):
+        elev = self._elevation(storey)
         source = "scans"
         if kind == "floor" and elev is not None and abs(z - elev) <= self.config.snap_m:
             z, source = float(elev), "storey elevation"

@@ -55,9 +55,13 @@ class TrackerConfig:
     recovery_yaw_step_deg: float = 15.0
     # prediction noise (random walk of the constant-velocity model, per second): a person walking
     sigma_trans_m_s: float = 0.5  # m / sqrt(s): weak, so that it only decides what the scan leaves open
-    sigma_rot_deg_s: float = 15.0  # deg / sqrt(s)
+    sigma_rot_deg_s: float = 15.0  # deg / sqrt(s), heading
+    sigma_tilt_deg_s: float = 5.0  # roll and pitch: a carried sensor stays about level
+    sigma_z_m_s: float = 0.1  # height: a carried sensor stays at about its height over the floor
     odometry_noise: float = 0.2  # factor on the two above with an odometry prior
-    tracking_sigma_m: float = 0.03  # position sigma (largest axis) above: degraded
+    tracking_sigma_m: float = 0.025  # position sigma (largest axis) above: degraded (the sigma is
+    # optimistic where the map is thin, neighbouring residuals are correlated: 0.025 m kept every
+    # tracked scan within 0.1 m on the sequences measured)
     tracking_sigma_deg: float = 1.0
     lost_sigma_m: float = 1.0  # above: lost (the prediction has nothing left to say)
     recovery_share: float = 0.8  # a search result matches this part of the recent tracked scans' share
@@ -201,7 +205,9 @@ class Tracker:
             return self.P.copy()
         dt = max(t - self.last[0], 1e-3)
         k = self.cfg.odometry_noise if self.odometry is not None else 1.0
-        q = np.r_[[np.deg2rad(k * self.cfg.sigma_rot_deg_s) ** 2] * 3, [(k * self.cfg.sigma_trans_m_s) ** 2] * 3]
+        c = self.cfg
+        q = np.r_[[np.deg2rad(k * c.sigma_tilt_deg_s) ** 2] * 2, np.deg2rad(k * c.sigma_rot_deg_s) ** 2,
+                  [(k * c.sigma_trans_m_s) ** 2] * 2, (k * c.sigma_z_m_s) ** 2]
         return self.P + np.diag(q * dt)
 
     # --- one scan ---------------------------------------------------------------------------------
