@@ -42,21 +42,23 @@ def _scans(switches, gap=None, beams="vlp16", n_scans=None):
     from bimloc_addon.lidar.office import simulate_office
 
     CACHE.mkdir(parents=True, exist_ok=True)
-    path = CACHE / f"office-{'-'.join(switches)}-{gap}-{beams}-{n_scans}.pkl"
+    full = None if beams == "vlp16" else n_scans  # VLP-16 walks are simulated whole and cut
+    path = CACHE / f"office-{'-'.join(switches)}-{gap}-{beams}-{full}.pkl"
     if path.is_file():
-        return pickle.loads(path.read_bytes())
-    out = simulate_office(switches, gap=gap, beams=beams, n_scans=n_scans)
-    path.write_bytes(pickle.dumps(out))
-    return out
+        ts, gt, scans = pickle.loads(path.read_bytes())
+    else:
+        ts, gt, scans = simulate_office(switches, gap=gap, beams=beams, n_scans=full)
+        path.write_bytes(pickle.dumps((ts, gt, scans)))
+    return ts[:n_scans], gt[:n_scans], scans[:n_scans]
 
 
-def _accuracy(ts, gt, poses, ok=None):
+def _accuracy(ts, gt, poses, ok=None, moved_xy=MOVED_WALL_XY):
     from bimloc_addon.transforms import rotation_error_rad
 
     ok = np.ones(len(ts), dtype=bool) if ok is None else ok
     err = np.linalg.norm(poses[:, :3, 3] - gt[:, :3, 3], axis=1)
     rot = np.degrees([rotation_error_rad(a[:3, :3], b[:3, :3]) for a, b in zip(poses, gt, strict=True)])
-    dist = np.linalg.norm(gt[:, :2, 3] - MOVED_WALL_XY, axis=1)
+    dist = np.linalg.norm(gt[:, :2, 3] - np.asarray(moved_xy)[:2], axis=1)
     near = dist < dist.min() + 2.0
     jumps = np.r_[0.0, np.linalg.norm(np.diff(poses[:, :3, 3] - gt[:, :3, 3], axis=0), axis=1)]
     return {"ate_trans_rmse_m": float(np.sqrt(np.mean(err[ok] ** 2))), "ate_trans_max_m": float(err[ok].max()),
@@ -64,11 +66,12 @@ def _accuracy(ts, gt, poses, ok=None):
             "max_jump_near_moved_wall_m": float(jumps[near & ok].max())}
 
 
-def run_ours(bim_map, ts, gt, scans):
+def run_ours(bim_map, ts, gt, scans, T0=None, moved_guids=None):
     from bimloc_addon.lidar.pipeline import localize
     from bimloc_addon.transforms import make_pose, rotvec_to_matrix
 
-    T0 = gt[0] @ make_pose(rotvec_to_matrix([0.0, 0.0, np.deg2rad(2.0)]), [0.15, -0.13, 0.0])  # rough init
+    if T0 is None:
+        T0 = gt[0] @ make_pose(rotvec_to_matrix([0.0, 0.0, np.deg2rad(2.0)]), [0.15, -0.13, 0.0])  # rough init
     res = localize(bim_map, scans, init_pose=T0)
     states = np.array([r.state for r in res.reports])
     localized = states != "lost"
@@ -89,89 +92,171 @@ def run_ours(bim_map, ts, gt, scans):
              "search_cpu_ms_median": float(np.median(cpu[search][1:])) if search[1:].any() else None,
              "losses": res.losses(), "constraints": res.constraints(),
              "not_in_bim_surfaces": res.surfaces,
-             "deviating_elements": [{"name": e["name"], "offset_m": e["offset_m"], "offset": e["offset"]}
-                                    for e in dev["elements"]],
+             "deviating_elements": [{"name": e["name"], "guid": e["guid"], "offset_m": e["offset_m"],
+                                     "offset": e["offset"]} for e in dev["elements"]],
              "not_in_bim_clusters": len(dev["not_in_bim"])}
     wall = np.array([r.time_ms for r in res.reports]) / 1e3
     return poses, wall[1:], cpu[1:] / 1e3, extra, localized
+
+
+def _ifc_walks() -> dict:
+    """``synth --preset walk`` scenes under out/walks/*/ (or $BIMLOC_WALKS): (map, ts, gt, scans, init,
+    moved centre, moved guids, gap scans)."""
+    import json
+    from pathlib import Path
+
+    from bimloc_addon.formats.trajectory import read_tum
+    from bimloc_addon.lidar.map import map_from_model
+    from bimloc_addon.lidar.pipeline import open_sequence
+
+    root = Path(os.environ.get("BIMLOC_WALKS", ROOT / "out" / "walks"))
+    out = {}
+    for man in sorted(root.glob("*/manifest.json")):
+        d = man.parent
+        if not (d / "scans.txt").is_file():
+            continue
+        m = json.loads(man.read_text())
+        gt = read_tum(d / "scans_gt.txt")
+        scans = list(open_sequence(d / "scans.txt")[0])
+        moved = [x for x in m.get("deviations", []) if x.get("kind") == "moved"]
+        gap = list(open_sequence(d / "scans_gap.txt")[0]) if (d / "scans_gap.txt").is_file() else None
+        out[m["model"]["source_name"] if "source_name" in m.get("model", {}) else d.name] = (
+            map_from_model(d / "model.ifc", density_pts_m2=100.0), gt.timestamps, gt.poses, scans,
+            read_tum(d / "scans_init.txt").poses[0],
+            moved[0]["planned_center_m"] if moved else gt.poses[len(gt) // 2][:3, 3],
+            [x["guid"] for x in moved], gap, m.get("as_built", {}).get("switches", []))
+    return out
+
+
+def _compare(bim_map, ts, gt, scans, T0, moved_xy, moved_guids, compare: bool, label: str):
+    """One walk: rows of the table and the figures per method."""
+    methods = {OURS: lambda: run_ours(bim_map, ts, gt, scans, T0)}
+    if compare:
+        methods["open3d point-to-plane loop"] = lambda: run_open3d(bim_map, scans, gt[0])
+        try:
+            import small_gicp  # noqa: F401
+
+            for kind in ("PLANE_ICP", "GICP"):
+                methods[f"small_gicp {kind}"] = (lambda k=kind: run_small_gicp(bim_map, scans, gt[0], k))
+        except ImportError:
+            pass
+        try:
+            import kiss_icp  # noqa: F401
+
+            methods["KISS-ICP (odometry, no map)"] = lambda: run_kiss_icp(scans, gt[0])
+        except ImportError:
+            pass
+    rows, figs = [], {}
+    for mname, fn in methods.items():
+        print(f"  {label}: {mname} ...", flush=True)
+        load = os.getloadavg()[0]
+        out = fn()
+        poses, wall, cpu = out[:3]
+        extra = out[3] if len(out) > 3 else {}
+        ok = out[4] if len(out) > 4 else None
+        acc = _accuracy(ts, gt, poses, ok, moved_xy)
+        m = {**acc, "median_wall_ms": 1e3 * float(np.median(wall)), "median_cpu_ms": 1e3 * float(np.median(cpu)),
+             "p95_cpu_ms": 1e3 * float(np.percentile(cpu, 95)), "load_1min": load, **extra}
+        if extra:
+            m["false_deviations"] = [e["name"] for e in extra["deviating_elements"]
+                                     if moved_guids is not None and e["guid"] not in moved_guids]
+        figs[mname] = m
+        st = extra.get("states")
+        mt = extra.get("max_err_tracking_m")
+        rows.append(f"| {mname} | {m['median_cpu_ms']:.1f} | {m['p95_cpu_ms']:.1f} | {m['median_wall_ms']:.1f} | "
+                    f"{load:.1f} | {acc['ate_trans_rmse_m']:.4f} | {acc['ate_trans_max_m']:.3f} | "
+                    f"{acc['ate_rot_rmse_deg']:.3f} | {acc['max_jump_near_moved_wall_m']:.3f} | "
+                    + (f"{st['tracking']}/{st['degraded']}/{st['recovered']}/{st['lost']} | "
+                       f"{'–' if mt is None else f'{mt:.3f}'} |" if st else "– | – |"))
+    return rows, figs
+
+
+HEADER = ("| method | median CPU ms/scan | p95 CPU ms | median wall ms | load | ATE trans RMSE m | "
+          "ATE max m | ATE rot RMSE ° | max jump near the moved wall m | tracking/degraded/recovered/lost | "
+          "max error of `tracking` scans m |\n|---|---|---|---|---|---|---|---|---|---|---|\n")
+
+
+def _ours_line(name, ours, gap=None) -> str:
+    dev = ", ".join(f"{e['name']} {e['offset_m']:.3f} m" for e in ours["deviating_elements"]) or "none"
+    surf = ", ".join(f"{s['kind']} at {s['z_m']:.3f} m ({s['height_from']}, from scan {s['first_scan']})"
+                     for s in ours["not_in_bim_surfaces"]) or "none"
+    loss = "; ".join(f"gap {lo['gap_s']:.1f} s → recovered at scan {lo['recovered_at']} by {lo['recovery']}, "
+                     f"lost scans {lo['lost_scans']}" for lo in ours["losses"]) or "no loss"
+    srch = (f"; search CPU per recovered scan: median {ours['search_cpu_ms_median']:.0f} ms, "
+            f"max {ours['search_cpu_ms_max']:.0f} ms" if ours["search_cpu_ms_max"] is not None else "")
+    fd = ours.get("false_deviations")
+    return (f"- {name}: deviating elements reported: {dev}" + ("" if fd is None else f" (false: {len(fd)})") +
+            f"; not-in-BIM surfaces: {surf}; not-in-BIM clusters: {ours['not_in_bim_clusters']}; {loss}{srch}"
+            + ("" if gap is None else f"; 2 s gap variant: {gap}") + ".")
+
+
+def _gap_figure(bim_map, gt_all_ts, gt_all, gap_scans, T0) -> str:
+    ts = np.array([s.timestamp for s in gap_scans])
+    idx = np.searchsorted(gt_all_ts, ts - 1e-6)
+    poses, wall, cpu, extra, ok = run_ours(bim_map, ts, gt_all[idx], gap_scans, T0)
+    lo = [x for x in extra["losses"] if x["gap_s"]]
+    if not lo:
+        return "no gap found in the stream"
+    lo = lo[0]
+    first = int(np.searchsorted(ts, lo["from_t"] + lo["gap_s"] - 1e-6))
+    err = np.linalg.norm(poses[:, :3, 3] - gt_all[idx][:, :3, 3], axis=1)
+    after = err[lo["recovered_at"]:] if lo["recovered_at"] is not None else np.array([np.nan])
+    return (f"gap {lo['gap_s']:.1f} s, recovered {'never' if lo['recovered_at'] is None else lo['recovered_at'] - first}"
+            f" scans after it by {lo['recovery']}, max error after {np.nanmax(after):.3f} m, search CPU "
+            f"{extra['search_cpu_ms_max'] or 0:.0f} ms")
 
 
 def main():
     if BENCH_PKGS.is_dir() and str(BENCH_PKGS) not in sys.path:
         sys.path.append(str(BENCH_PKGS))
     quick = os.environ.get("BIMLOC_BENCH_QUICK")
-    walks = {"office, moved-wall+furniture+people+missing-floor": (SWITCHES, None, "vlp16", True),
+    data, tables, lines = {"walks": {}, "load_start": os.getloadavg()}, [], []
+    for name, (map_, ts, gt, scans, T0, moved, guids, gap, sw) in _ifc_walks().items():
+        rows, figs = _compare(map_, ts, gt, scans, T0, moved, guids, True, name)
+        gap_fig = _gap_figure(map_, ts, gt, gap, T0) if gap else None
+        pts = float(np.mean([len(x) for x in scans]))
+        data["walks"][name] = {"n_scans": len(scans), "switches": sw, "methods": figs, "gap": gap_fig}
+        tables.append(f"**`synth --preset walk` through {name}** (as built: {', '.join(sw)}; {len(scans)} scans, "
+                      f"{pts:.0f} points each; map {len(map_.points)} points at 100/m²)\n\n" + HEADER + "\n".join(rows))
+        lines.append(_ours_line(name, figs[OURS], gap_fig))
+    walks = {"office, moved-wall+furniture+people+missing-floor (first 300 scans)": (SWITCHES, None, "vlp16", True),
              "office, + missing-ceiling": ((*SWITCHES, "missing-ceiling"), None, "vlp16", False),
              "office, 2 s gap (t = 20–22 s)": (SWITCHES, (20.0, 22.0), "vlp16", False),
              "office, Ouster-style 64 beams (first 60 scans)": (SWITCHES, None, "os64", False)}
-    data, tables, goals = {"walks": {}, "load_start": os.getloadavg()}, [], []
+    if os.environ.get("BIMLOC_BENCH_NO_OFFICE"):
+        walks = {}
+    from bimloc_addon.lidar.office import MOVED_WALL
+
     for name, (sw, gap, beams, compare) in walks.items():
-        n = 60 if beams == "os64" else (150 if quick else None)
+        n = 60 if beams == "os64" else (150 if quick else (300 if compare else None))
         bim_map, n_tri, n_el = _office_map(sw)
         ts, gt, scans = _scans(sw, gap, beams, n)
-        pts = float(np.mean([len(s) for s in scans]))
-        rows, walk = [], {"n_scans": len(scans), "points_per_scan": pts, "triangles": n_tri, "elements": n_el,
-                          "map_points": len(bim_map.points), "methods": {}}
-        methods = {OURS: lambda: run_ours(bim_map, ts, gt, scans)}
-        if compare:
-            methods["open3d point-to-plane loop"] = lambda: run_open3d(bim_map, scans, gt[0])
-            try:
-                import small_gicp  # noqa: F401
-
-                for kind in ("PLANE_ICP", "GICP"):
-                    methods[f"small_gicp {kind}"] = (lambda k=kind: run_small_gicp(bim_map, scans, gt[0], k))
-            except ImportError:
-                pass
-            try:
-                import kiss_icp  # noqa: F401
-
-                methods["KISS-ICP (odometry, no map)"] = lambda: run_kiss_icp(scans, gt[0])
-            except ImportError:
-                pass
-        for mname, fn in methods.items():
-            print(f"  {name}: {mname} ...", flush=True)
-            load = os.getloadavg()[0]
-            out = fn()
-            poses, wall, cpu = out[:3]
-            extra = out[3] if len(out) > 3 else {}
-            ok = out[4] if len(out) > 4 else None
-            acc = _accuracy(ts, gt, poses, ok)
-            m = {**acc, "median_wall_ms": 1e3 * float(np.median(wall)), "median_cpu_ms": 1e3 * float(np.median(cpu)),
-                 "p95_cpu_ms": 1e3 * float(np.percentile(cpu, 95)), "load_1min": load, **extra}
-            walk["methods"][mname] = m
-            st = extra.get("states")
-            rows.append(f"| {mname} | {m['median_cpu_ms']:.1f} | {m['p95_cpu_ms']:.1f} | {m['median_wall_ms']:.1f} | "
-                        f"{load:.1f} | {acc['ate_trans_rmse_m']:.4f} | {acc['ate_trans_max_m']:.3f} | "
-                        f"{acc['ate_rot_rmse_deg']:.3f} | {acc['max_jump_near_moved_wall_m']:.3f} | "
-                        + (f"{st['tracking']}/{st['degraded']}/{st['recovered']}/{st['lost']} | "
-                           f"{extra['max_err_tracking_m']:.3f} |" if st else "– | – |"))
-        data["walks"][name] = walk
+        guids = [i.guid for i in bim_map.elements.values() if i.name == MOVED_WALL]
+        rows, figs = _compare(bim_map, ts, gt, scans, None, MOVED_WALL_XY, guids, compare, name)
+        pts = float(np.mean([len(x) for x in scans]))
+        data["walks"][name] = {"n_scans": len(scans), "points_per_scan": pts, "triangles": n_tri, "elements": n_el,
+                               "map_points": len(bim_map.points), "methods": figs}
         tables.append(f"**{name}** ({len(scans)} scans, {pts:.0f} points each; map {len(bim_map.points)} points "
-                      f"from {n_tri} triangles, {n_el} elements)\n\n"
-                      "| method | median CPU ms/scan | p95 CPU ms | median wall ms | load | ATE trans RMSE m | "
-                      "ATE max m | ATE rot RMSE ° | max jump near the moved wall m | tracking/degraded/"
-                      "recovered/lost | max error of `tracking` scans m |\n"
-                      "|---|---|---|---|---|---|---|---|---|---|---|\n" + "\n".join(rows))
-        ours = walk["methods"][OURS]
-        dev = ", ".join(f"{e['name']} {e['offset_m']:.3f} m" for e in ours["deviating_elements"]) or "none"
-        surf = ", ".join(f"{s['kind']} at {s['z_m']:.3f} m ({s['height_from']}, from scan {s['first_scan']})"
-                         for s in ours["not_in_bim_surfaces"]) or "none"
-        loss = "; ".join(f"gap {lo['gap_s']} s → recovered at scan {lo['recovered_at']} by {lo['recovery']}, "
-                         f"lost scans {lo['lost_scans']}" for lo in ours["losses"]) or "no loss"
-        srch = (f"; search CPU per recovered scan: median {ours['search_cpu_ms_median']:.0f} ms, "
-                f"max {ours['search_cpu_ms_max']:.0f} ms" if ours["search_cpu_ms_max"] is not None else "")
-        goals.append(f"- {name}: deviating elements reported: {dev}; not-in-BIM surfaces: {surf}; "
-                     f"not-in-BIM clusters: {ours['not_in_bim_clusters']}; {loss}{srch}.")
+                      f"from {n_tri} triangles, {n_el} elements)\n\n" + HEADER + "\n".join(rows))
+        lines.append(_ours_line(name, figs[OURS]))
     cache = _cache_figures()
     data["map_cache"] = cache
-    md = ("\n\n".join(tables) + "\n\nOurs per walk:\n" + "\n".join(goals) +
+    md = ("\n\n".join(tables) + "\n\nOurs per walk:\n" + "\n".join(lines) +
           f"\n\nMap cache (`lidar.map.map_from_model`, {cache['model']}, 100 points/m², {cache['points']} points): "
           f"first run {cache['build_wall_s']:.1f} s wall / {cache['build_cpu_s']:.1f} s CPU (triangulate, sample, "
           f"write), second run {cache['load_wall_s']:.2f} s wall / {cache['load_cpu_s']:.2f} s CPU to read it, "
           f"+ {cache['tree_wall_s']:.2f} s wall / {cache['tree_cpu_s']:.2f} s CPU for the storey's k-d tree "
-          f"(load {cache['load']:.1f}).\n\n" + " ".join(NOTES.split()))
-    write_section("lidar_walks", "LiDAR localization with an incomplete BIM (office storey walks)", md, data)
+          f"(load {cache['load']:.1f}).\n\n" + " ".join(NOTES.split()) + " " + " ".join(NOTES_WALK.split()))
+    write_section("lidar_walks", "LiDAR localization with an incomplete BIM (walks: real IFCs, office storey)",
+                  md, data)
     print(md)
+
+
+NOTES_WALK = """Real-IFC walks: `synth --preset walk` (helper 11w's preset: VLP-16 on a trolley 1.2 m above
+the floor, 10 Hz, route through the storey past the moved wall; `scans_init.txt` as the initial pose for
+ours, the true first pose for the others), generated here with `write_walk(..., keyframes=1,
+degenerate=False, as_built=[moved-wall, furniture, people, missing-floor])`; maps from each `model.ifc`
+at 100 points/m² through the map cache. "false" counts reported elements that the manifest did not move."""
 
 
 NOTES = """Simulated VLP-16 (16 beams ±15°, 0.2°, 3 cm noise, 10 Hz) or an Ouster-style 64-beam pattern

@@ -41,6 +41,7 @@ TRACKING, DEGRADED, RECOVERED, LOST = "tracking", "degraded", "recovered", "lost
 class TrackerConfig:
     voxel_m: float = 0.3  # subsampling grid
     max_points: int = 1500  # random cap after the grid
+    min_points: int = 600  # fewer after the grid: subsample again on half the grid
     icp: IcpConfig = field(default_factory=IcpConfig)
     min_matched: int = 60  # scan points with an inlier on a BIM surface, at least
     min_matched_share: float = 0.1  # ... and this share of the used points
@@ -64,6 +65,7 @@ class TrackerConfig:
     # tracked scan within 0.1 m on the sequences measured)
     tracking_sigma_deg: float = 1.0
     lost_sigma_m: float = 1.0  # above: lost (the prediction has nothing left to say)
+    min_share_drop: float = 0.5  # a scan matching under this part of the recent share is searched again
     recovery_share: float = 0.8  # a search result matches this part of the recent tracked scans' share
     max_innovation: float = 25.0  # Mahalanobis^2 of the registered pose from the prediction above: a jump
     learn_surfaces: bool = True
@@ -195,10 +197,18 @@ class Tracker:
         return scale_motion(invert(T0) @ T1, (t - t1) / (t1 - t0))
 
     def predict(self, t: float) -> np.ndarray:
+        """The pose at ``t``. Without odometry, constant velocity in the horizontal position and the
+        heading only: height, roll and pitch stay at the last pose's (a carried sensor bobs about a
+        level pose; extrapolating the bob is drift where the scan does not constrain it, a small room
+        with no floor in view)."""
         if self.last is None:
             return self.T_init.copy()
-        D = self._relative_motion(t)
-        return self.last[1] @ D
+        T1 = self.last[1]
+        T = T1 @ self._relative_motion(t)
+        if self.odometry is None:
+            T[2, 3] = T1[2, 3]
+            T[:3, :3] = rotvec_to_matrix([0.0, 0.0, level_rotation(T[:3, :3])[1]]) @ level_rotation(T1[:3, :3])[0]
+        return T
 
     def predicted_covariance(self, t: float) -> np.ndarray:
         if self.last is None:
@@ -219,6 +229,8 @@ class Tracker:
         P_pred = self.predicted_covariance(scan.timestamp)
         info_pred = np.linalg.inv(P_pred)
         sel = subsample(scan.points, cfg.voxel_m, cfg.max_points, self.rng)
+        if len(sel) < cfg.min_points:  # a small room: a finer grid (a few hundred points pin nothing)
+            sel = subsample(scan.points, 0.5 * cfg.voxel_m, cfg.max_points, self.rng)
         raw = pts = scan.points[sel]
         span = float(np.ptp(scan.times)) if scan.times is not None else 0.0
         skewed = cfg.deskew and span > 0 and gap is not None and 0 < gap <= cfg.gap_s
@@ -277,7 +289,7 @@ class Tracker:
         else:
             P_post = np.linalg.inv(res.info_phys + info_pred)
         sig_m, sig_deg = _sigmas(P_post)
-        held = held_by_prediction(res, info_pred) if state != LOST else list(AXES)
+        held = list(res.degenerate) if state != LOST else list(AXES)
         if state == TRACKING:
             if held or sig_m > cfg.tracking_sigma_m or sig_deg > cfg.tracking_sigma_deg:
                 state = DEGRADED
@@ -303,7 +315,7 @@ class Tracker:
                 self.surfaces.footprints[storey] = (*mp[:, :2].min(axis=0), *mp[:, :2].max(axis=0))
             pw = pts[res.unmatched] @ res.T[:3, :3].T + res.T[:3, 3]
             self.surfaces.observe(report.index, storey, pw, res.T[:3, 3], len(pts))
-        if state == TRACKING:
+        if state in (TRACKING, DEGRADED, RECOVERED):
             self.shares = (self.shares + [res.n_matched / max(len(pts), 1)])[-20:]
         if self.last is not None and not lost_gap and how != "search":
             self.prev = self.last
@@ -329,6 +341,9 @@ class Tracker:
             return f"{res.n_matched} points matched on BIM surfaces (< {need:.0f})"
         if res.rmse_m > cfg.max_rmse_m:
             return f"inlier RMSE {res.rmse_m:.3f} m (> {cfg.max_rmse_m})"
+        if self.shares and res.n_matched < cfg.min_share_drop * float(np.median(self.shares)) * len(pts):
+            return (f"{res.n_matched} points matched on BIM surfaces, under {cfg.min_share_drop:.0%} of the "
+                    f"recent scans' share")
         if np.linalg.norm(res.T[:3, 3] - T_pred[:3, 3]) > reach:
             return f"registered {np.linalg.norm(res.T[:3, 3] - T_pred[:3, 3]):.2f} m from the prediction"
         return ""
