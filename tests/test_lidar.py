@@ -126,6 +126,10 @@ def test_degenerate_corridor_is_detected_and_the_prediction_kept():
     reports, stamps, poses = track(bim_map, scans, gt[0])
     assert all("tx" in r.degenerate for r in reports)
     assert all(r.condition < 1e-3 for r in reports)
+    # reported as such: not tracking, the along-corridor direction from the prediction, its sigma growing
+    assert all(r.state == "degraded" and "tx" in r.constrained_by["prediction"] for r in reports)
+    assert all("ty" in r.constrained_by["map"] for r in reports)
+    assert reports[-1].sigma_m > reports[1].sigma_m
     err = poses[:, :3, 3] - gt[:, :3, 3]
     assert np.max(np.abs(err[:, 1:])) < 0.03  # across the corridor: constrained
     assert np.ptp(poses[:, 0, 3]) < 0.01  # along it: no drift from noise, no made-up motion

@@ -97,3 +97,37 @@ def test_office_storey_is_office_size_and_switches_change_the_world():
     assert (fe2 == -1).sum() == 4 * 12  # four boxes the BIM lacks
     with pytest.raises(ValueError, match="unknown as-built switches"):
         office_storey(("flooded",))
+
+
+@pytest.mark.slow
+@pytest.mark.blender  # write_walk renders its keyframe with bpy
+def test_walk_through_duplex_with_missing_floor(shared_data, tmp_path):
+    """``synth --preset walk`` through duplex.ifc (its floor slabs leave bare patches that the as-built
+    world covers: missing-floor), with the moved wall, furniture and people: accurate, no tracked scan
+    off by 0.1 m, no element reported that did not move."""
+    import json
+
+    from bimloc_addon.formats.trajectory import read_tum
+    from bimloc_addon.lidar.map import map_from_model
+    from bimloc_addon.lidar.pipeline import open_sequence
+    from bimloc_addon.metrics import evaluate
+    from bimloc_addon.synth.walk_preset import write_walk
+
+    sw = ["moved-wall", "furniture", "people", "missing-floor"]
+    write_walk(shared_data / "ifc" / "duplex.ifc", tmp_path, seed=0, small=True, engine="workbench",
+               keyframes=1, degenerate=False, as_built=sw, scans=60, gap_s=None)
+    manifest = json.loads((tmp_path / "manifest.json").read_text())
+    assert "missing-floor" not in manifest["as_built"]["skipped"]
+    bim_map = map_from_model(tmp_path / "model.ifc", density_pts_m2=100.0)
+    scans, total = open_sequence(tmp_path / "scans.txt")
+    res = localize(bim_map, scans, init_path=tmp_path / "scans_init.txt", total=total)
+    gt = read_tum(tmp_path / "scans_gt.txt")
+    ev = evaluate(gt, res.trajectory)
+    assert ev["ate_trans_m"]["rmse"] < 0.03 and ev["ate_rot_deg"]["rmse"] < 0.3
+    states = np.array([r.state for r in res.reports])
+    idx = np.searchsorted(gt.timestamps, res.trajectory.timestamps - 1e-6)
+    err = np.linalg.norm(res.trajectory.positions - gt.positions[idx], axis=1)
+    tracked = states[states != "lost"] == "tracking"
+    assert not tracked.any() or err[tracked].max() < 0.1
+    moved = {d["guid"] for d in manifest["deviations"] if d["kind"] == "moved"}
+    assert all(e["guid"] in moved for e in res.deviations["elements"])
