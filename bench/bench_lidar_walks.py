@@ -63,7 +63,7 @@ def _accuracy(ts, gt, poses, ok=None, moved_xy=MOVED_WALL_XY):
     jumps = np.r_[0.0, np.linalg.norm(np.diff(poses[:, :3, 3] - gt[:, :3, 3], axis=0), axis=1)]
     return {"ate_trans_rmse_m": float(np.sqrt(np.mean(err[ok] ** 2))), "ate_trans_max_m": float(err[ok].max()),
             "ate_rot_rmse_deg": float(np.sqrt(np.mean(rot[ok] ** 2))),
-            "max_jump_near_moved_wall_m": float(jumps[near & ok].max())}
+            "max_jump_near_moved_wall_m": float(jumps[near & ok].max()) if (near & ok).any() else float("nan")}
 
 
 def run_ours(bim_map, ts, gt, scans, T0=None, moved_guids=None):
@@ -88,8 +88,8 @@ def run_ours(bim_map, ts, gt, scans, T0=None, moved_guids=None):
     extra = {"states": {s: int((states == s).sum()) for s in ("tracking", "degraded", "recovered", "lost")},
              "max_err_tracking_m": float(err[tracked].max()) if tracked.any() else None,
              "max_err_degraded_m": float(err[states == "degraded"].max()) if (states == "degraded").any() else None,
-             "search_cpu_ms_max": float(cpu[search][1:].max()) if search[1:].any() else None,
-             "search_cpu_ms_median": float(np.median(cpu[search][1:])) if search[1:].any() else None,
+             "search_cpu_ms_max": float(cpu[1:][search[1:]].max()) if search[1:].any() else None,
+             "search_cpu_ms_median": float(np.median(cpu[1:][search[1:]])) if search[1:].any() else None,
              "losses": res.losses(), "constraints": res.constraints(),
              "not_in_bim_surfaces": res.surfaces,
              "deviating_elements": [{"name": e["name"], "guid": e["guid"], "offset_m": e["offset_m"],
@@ -213,22 +213,28 @@ def main():
     data, tables, lines = {"walks": {}, "load_start": os.getloadavg()}, [], []
     for name, (map_, ts, gt, scans, T0, moved, guids, gap, sw) in _ifc_walks().items():
         rows, figs = _compare(map_, ts, gt, scans, T0, moved, guids, True, name)
-        gap_fig = _gap_figure(map_, ts, gt, gap, T0) if gap else None
+        try:
+            gap_fig = _gap_figure(map_, ts, gt, gap, T0) if gap else None
+        except Exception as exc:  # noqa: BLE001 (a figure, not the run)
+            gap_fig = f"not measured ({type(exc).__name__}: {exc})"
         pts = float(np.mean([len(x) for x in scans]))
         data["walks"][name] = {"n_scans": len(scans), "switches": sw, "methods": figs, "gap": gap_fig}
         tables.append(f"**`synth --preset walk` through {name}** (as built: {', '.join(sw)}; {len(scans)} scans, "
                       f"{pts:.0f} points each; map {len(map_.points)} points at 100/m²)\n\n" + HEADER + "\n".join(rows))
         lines.append(_ours_line(name, figs[OURS], gap_fig))
-    walks = {"office, moved-wall+furniture+people+missing-floor (first 300 scans)": (SWITCHES, None, "vlp16", True),
+    n_cmp = 150 if quick else 300
+    walks = {f"office, moved-wall+furniture+people+missing-floor (first {n_cmp} scans)": (SWITCHES, None, "vlp16", True),
              "office, + missing-ceiling": ((*SWITCHES, "missing-ceiling"), None, "vlp16", False),
              "office, 2 s gap (t = 20–22 s)": (SWITCHES, (20.0, 22.0), "vlp16", False),
              "office, Ouster-style 64 beams (first 60 scans)": (SWITCHES, None, "os64", False)}
     if os.environ.get("BIMLOC_BENCH_NO_OFFICE"):
         walks = {}
+    if quick:  # the long office walks (missing ceiling, the gap) only in a full run
+        walks = {k: v for k, v in walks.items() if v[3] or v[2] == "os64"}
     from bimloc_addon.lidar.office import MOVED_WALL
 
     for name, (sw, gap, beams, compare) in walks.items():
-        n = 60 if beams == "os64" else (150 if quick else (300 if compare else None))
+        n = 60 if beams == "os64" else (n_cmp if compare else None)
         bim_map, n_tri, n_el = _office_map(sw)
         ts, gt, scans = _scans(sw, gap, beams, n)
         guids = [i.guid for i in bim_map.elements.values() if i.name == MOVED_WALL]
