@@ -74,7 +74,8 @@ def run_bimloc(bim_map, scans, T0):
         times.append(time.perf_counter() - t)
         cpu.append(time.process_time() - c)
         poses.append(T if T is not None else (poses[-1] if poses else T0))
-    return np.array(poses), np.array(times[1:]), np.array(cpu[1:])  # the first scan includes the initial search
+    # the first scan includes the initial search
+    return np.array(poses), np.array(times[1:]), np.array(cpu[1:])
 
 
 def run_open3d(bim_map, scans, T0):

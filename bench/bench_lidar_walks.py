@@ -34,7 +34,9 @@ def _office_map(switches):
 
     v, f, fe, el = office_storey(switches, bim=True)
     info = {i: ElementInfo(i, g, c, "Ground floor", n) for i, (n, c, g) in el.items()}
-    m = map_from_mesh(v, f, fe, info, 100.0, source="office storey", storey_elevations={"Ground floor": ELEVATION})
+    m = map_from_mesh(
+        v, f, fe, info, 100.0, source="office storey", storey_elevations={"Ground floor": ELEVATION}
+    )
     return m, len(f), len(el)
 
 
@@ -61,9 +63,12 @@ def _accuracy(ts, gt, poses, ok=None, moved_xy=MOVED_WALL_XY):
     dist = np.linalg.norm(gt[:, :2, 3] - np.asarray(moved_xy)[:2], axis=1)
     near = dist < dist.min() + 2.0
     jumps = np.r_[0.0, np.linalg.norm(np.diff(poses[:, :3, 3] - gt[:, :3, 3], axis=0), axis=1)]
-    return {"ate_trans_rmse_m": float(np.sqrt(np.mean(err[ok] ** 2))), "ate_trans_max_m": float(err[ok].max()),
-            "ate_rot_rmse_deg": float(np.sqrt(np.mean(rot[ok] ** 2))),
-            "max_jump_near_moved_wall_m": float(jumps[near & ok].max()) if (near & ok).any() else float("nan")}
+    return {
+        "ate_trans_rmse_m": float(np.sqrt(np.mean(err[ok] ** 2))),
+        "ate_trans_max_m": float(err[ok].max()),
+        "ate_rot_rmse_deg": float(np.sqrt(np.mean(rot[ok] ** 2))),
+        "max_jump_near_moved_wall_m": float(jumps[near & ok].max()) if (near & ok).any() else float("nan"),
+    }
 
 
 def run_ours(bim_map, ts, gt, scans, T0=None, moved_guids=None):
@@ -71,7 +76,9 @@ def run_ours(bim_map, ts, gt, scans, T0=None, moved_guids=None):
     from bimloc_addon.transforms import make_pose, rotvec_to_matrix
 
     if T0 is None:
-        T0 = gt[0] @ make_pose(rotvec_to_matrix([0.0, 0.0, np.deg2rad(2.0)]), [0.15, -0.13, 0.0])  # rough init
+        T0 = gt[0] @ make_pose(
+            rotvec_to_matrix([0.0, 0.0, np.deg2rad(2.0)]), [0.15, -0.13, 0.0]
+        )  # rough init
     res = localize(bim_map, scans, init_pose=T0)
     states = np.array([r.state for r in res.reports])
     localized = states != "lost"
@@ -85,16 +92,23 @@ def run_ours(bim_map, ts, gt, scans, T0=None, moved_guids=None):
     search = np.array([r.recovery == "search" for r in res.reports])
     cpu = np.array([r.cpu_ms for r in res.reports])
     dev = res.deviations
-    extra = {"states": {s: int((states == s).sum()) for s in ("tracking", "degraded", "recovered", "lost")},
-             "max_err_tracking_m": float(err[tracked].max()) if tracked.any() else None,
-             "max_err_degraded_m": float(err[states == "degraded"].max()) if (states == "degraded").any() else None,
-             "search_cpu_ms_max": float(cpu[1:][search[1:]].max()) if search[1:].any() else None,
-             "search_cpu_ms_median": float(np.median(cpu[1:][search[1:]])) if search[1:].any() else None,
-             "losses": res.losses(), "constraints": res.constraints(),
-             "not_in_bim_surfaces": res.surfaces,
-             "deviating_elements": [{"name": e["name"], "guid": e["guid"], "offset_m": e["offset_m"],
-                                     "offset": e["offset"]} for e in dev["elements"]],
-             "not_in_bim_clusters": len(dev["not_in_bim"])}
+    extra = {
+        "states": {s: int((states == s).sum()) for s in ("tracking", "degraded", "recovered", "lost")},
+        "max_err_tracking_m": float(err[tracked].max()) if tracked.any() else None,
+        "max_err_degraded_m": float(err[states == "degraded"].max())
+        if (states == "degraded").any()
+        else None,
+        "search_cpu_ms_max": float(cpu[1:][search[1:]].max()) if search[1:].any() else None,
+        "search_cpu_ms_median": float(np.median(cpu[1:][search[1:]])) if search[1:].any() else None,
+        "losses": res.losses(),
+        "constraints": res.constraints(),
+        "not_in_bim_surfaces": res.surfaces,
+        "deviating_elements": [
+            {"name": e["name"], "guid": e["guid"], "offset_m": e["offset_m"], "offset": e["offset"]}
+            for e in dev["elements"]
+        ],
+        "not_in_bim_clusters": len(dev["not_in_bim"]),
+    }
     wall = np.array([r.time_ms for r in res.reports]) / 1e3
     return poses, wall[1:], cpu[1:] / 1e3, extra, localized
 
@@ -121,10 +135,16 @@ def _ifc_walks() -> dict:
         moved = [x for x in m.get("deviations", []) if x.get("kind") == "moved"]
         gap = list(open_sequence(d / "scans_gap.txt")[0]) if (d / "scans_gap.txt").is_file() else None
         out[m["model"]["source_name"] if "source_name" in m.get("model", {}) else d.name] = (
-            map_from_model(d / "model.ifc", density_pts_m2=100.0), gt.timestamps, gt.poses, scans,
+            map_from_model(d / "model.ifc", density_pts_m2=100.0),
+            gt.timestamps,
+            gt.poses,
+            scans,
             read_tum(d / "scans_init.txt").poses[0],
             moved[0]["planned_center_m"] if moved else gt.poses[len(gt) // 2][:3, 3],
-            [x["guid"] for x in moved], gap, m.get("as_built", {}).get("switches", []))
+            [x["guid"] for x in moved],
+            gap,
+            m.get("as_built", {}).get("switches", []),
+        )
     return out
 
 
@@ -137,7 +157,7 @@ def _compare(bim_map, ts, gt, scans, T0, moved_xy, moved_guids, compare: bool, l
             import small_gicp  # noqa: F401
 
             for kind in ("PLANE_ICP", "GICP"):
-                methods[f"small_gicp {kind}"] = (lambda k=kind: run_small_gicp(bim_map, scans, gt[0], k))
+                methods[f"small_gicp {kind}"] = lambda k=kind: run_small_gicp(bim_map, scans, gt[0], k)
         except ImportError:
             pass
         try:
@@ -155,39 +175,75 @@ def _compare(bim_map, ts, gt, scans, T0, moved_xy, moved_guids, compare: bool, l
         extra = out[3] if len(out) > 3 else {}
         ok = out[4] if len(out) > 4 else None
         acc = _accuracy(ts, gt, poses, ok, moved_xy)
-        m = {**acc, "median_wall_ms": 1e3 * float(np.median(wall)), "median_cpu_ms": 1e3 * float(np.median(cpu)),
-             "p95_cpu_ms": 1e3 * float(np.percentile(cpu, 95)), "load_1min": load, **extra}
+        m = {
+            **acc,
+            "median_wall_ms": 1e3 * float(np.median(wall)),
+            "median_cpu_ms": 1e3 * float(np.median(cpu)),
+            "p95_cpu_ms": 1e3 * float(np.percentile(cpu, 95)),
+            "load_1min": load,
+            **extra,
+        }
         if extra:
-            m["false_deviations"] = [e["name"] for e in extra["deviating_elements"]
-                                     if moved_guids is not None and e["guid"] not in moved_guids]
+            m["false_deviations"] = [
+                e["name"]
+                for e in extra["deviating_elements"]
+                if moved_guids is not None and e["guid"] not in moved_guids
+            ]
         figs[mname] = m
         st = extra.get("states")
         mt = extra.get("max_err_tracking_m")
-        rows.append(f"| {mname} | {m['median_cpu_ms']:.1f} | {m['p95_cpu_ms']:.1f} | {m['median_wall_ms']:.1f} | "
-                    f"{load:.1f} | {acc['ate_trans_rmse_m']:.4f} | {acc['ate_trans_max_m']:.3f} | "
-                    f"{acc['ate_rot_rmse_deg']:.3f} | {acc['max_jump_near_moved_wall_m']:.3f} | "
-                    + (f"{st['tracking']}/{st['degraded']}/{st['recovered']}/{st['lost']} | "
-                       f"{'–' if mt is None else f'{mt:.3f}'} |" if st else "– | – |"))
+        rows.append(
+            f"| {mname} | {m['median_cpu_ms']:.1f} | {m['p95_cpu_ms']:.1f} | {m['median_wall_ms']:.1f} | "
+            f"{load:.1f} | {acc['ate_trans_rmse_m']:.4f} | {acc['ate_trans_max_m']:.3f} | "
+            f"{acc['ate_rot_rmse_deg']:.3f} | {acc['max_jump_near_moved_wall_m']:.3f} | "
+            + (
+                f"{st['tracking']}/{st['degraded']}/{st['recovered']}/{st['lost']} | "
+                f"{'–' if mt is None else f'{mt:.3f}'} |"
+                if st
+                else "– | – |"
+            )
+        )
     return rows, figs
 
 
-HEADER = ("| method | median CPU ms/scan | p95 CPU ms | median wall ms | load | ATE trans RMSE m | "
-          "ATE max m | ATE rot RMSE ° | max jump near the moved wall m | tracking/degraded/recovered/lost | "
-          "max error of `tracking` scans m |\n|---|---|---|---|---|---|---|---|---|---|---|\n")
+HEADER = (
+    "| method | median CPU ms/scan | p95 CPU ms | median wall ms | load | ATE trans RMSE m | "
+    "ATE max m | ATE rot RMSE ° | max jump near the moved wall m | tracking/degraded/recovered/lost | "
+    "max error of `tracking` scans m |\n|---|---|---|---|---|---|---|---|---|---|---|\n"
+)
 
 
 def _ours_line(name, ours, gap=None) -> str:
     dev = ", ".join(f"{e['name']} {e['offset_m']:.3f} m" for e in ours["deviating_elements"]) or "none"
-    surf = ", ".join(f"{s['kind']} at {s['z_m']:.3f} m ({s['height_from']}, from scan {s['first_scan']})"
-                     for s in ours["not_in_bim_surfaces"]) or "none"
-    loss = "; ".join(f"gap {lo['gap_s']:.1f} s → recovered at scan {lo['recovered_at']} by {lo['recovery']}, "
-                     f"lost scans {lo['lost_scans']}" for lo in ours["losses"]) or "no loss"
-    srch = (f"; search CPU per recovered scan: median {ours['search_cpu_ms_median']:.0f} ms, "
-            f"max {ours['search_cpu_ms_max']:.0f} ms" if ours["search_cpu_ms_max"] is not None else "")
+    surf = (
+        ", ".join(
+            f"{s['kind']} at {s['z_m']:.3f} m ({s['height_from']}, from scan {s['first_scan']})"
+            for s in ours["not_in_bim_surfaces"]
+        )
+        or "none"
+    )
+    loss = (
+        "; ".join(
+            f"gap {lo['gap_s']:.1f} s → recovered at scan {lo['recovered_at']} by {lo['recovery']}, "
+            f"lost scans {lo['lost_scans']}"
+            for lo in ours["losses"]
+        )
+        or "no loss"
+    )
+    srch = (
+        f"; search CPU per recovered scan: median {ours['search_cpu_ms_median']:.0f} ms, "
+        f"max {ours['search_cpu_ms_max']:.0f} ms"
+        if ours["search_cpu_ms_max"] is not None
+        else ""
+    )
     fd = ours.get("false_deviations")
-    return (f"- {name}: deviating elements reported: {dev}" + ("" if fd is None else f" (false: {len(fd)})") +
-            f"; not-in-BIM surfaces: {surf}; not-in-BIM clusters: {ours['not_in_bim_clusters']}; {loss}{srch}"
-            + ("" if gap is None else f"; 2 s gap variant: {gap}") + ".")
+    return (
+        f"- {name}: deviating elements reported: {dev}"
+        + ("" if fd is None else f" (false: {len(fd)})")
+        + f"; not-in-BIM surfaces: {surf}; not-in-BIM clusters: {ours['not_in_bim_clusters']}; {loss}{srch}"
+        + ("" if gap is None else f"; 2 s gap variant: {gap}")
+        + "."
+    )
 
 
 def _gap_figure(bim_map, gt_all_ts, gt_all, gap_scans, T0) -> str:
@@ -200,10 +256,13 @@ def _gap_figure(bim_map, gt_all_ts, gt_all, gap_scans, T0) -> str:
     lo = lo[0]
     first = int(np.searchsorted(ts, lo["from_t"] + lo["gap_s"] - 1e-6))
     err = np.linalg.norm(poses[:, :3, 3] - gt_all[idx][:, :3, 3], axis=1)
-    after = err[lo["recovered_at"]:] if lo["recovered_at"] is not None else np.array([np.nan])
-    return (f"gap {lo['gap_s']:.1f} s, recovered {'never' if lo['recovered_at'] is None else lo['recovered_at'] - first}"
-            f" scans after it by {lo['recovery']}, max error after {np.nanmax(after):.3f} m, search CPU "
-            f"{extra['search_cpu_ms_max'] or 0:.0f} ms")
+    after = err[lo["recovered_at"] :] if lo["recovered_at"] is not None else np.array([np.nan])
+    return (
+        f"gap {lo['gap_s']:.1f} s, recovered "
+        f"{'never' if lo['recovered_at'] is None else lo['recovered_at'] - first}"
+        f" scans after it by {lo['recovery']}, max error after {np.nanmax(after):.3f} m, search CPU "
+        f"{extra['search_cpu_ms_max'] or 0:.0f} ms"
+    )
 
 
 def main():
@@ -219,14 +278,23 @@ def main():
             gap_fig = f"not measured ({type(exc).__name__}: {exc})"
         pts = float(np.mean([len(x) for x in scans]))
         data["walks"][name] = {"n_scans": len(scans), "switches": sw, "methods": figs, "gap": gap_fig}
-        tables.append(f"**`synth --preset walk` through {name}** (as built: {', '.join(sw)}; {len(scans)} scans, "
-                      f"{pts:.0f} points each; map {len(map_.points)} points at 100/m²)\n\n" + HEADER + "\n".join(rows))
+        tables.append(
+            f"**`synth --preset walk` through {name}** (as built: {', '.join(sw)}; {len(scans)} scans, "
+            f"{pts:.0f} points each; map {len(map_.points)} points at 100/m²)\n\n" + HEADER + "\n".join(rows)
+        )
         lines.append(_ours_line(name, figs[OURS], gap_fig))
     n_cmp = 150 if quick else 300
-    walks = {f"office, moved-wall+furniture+people+missing-floor (first {n_cmp} scans)": (SWITCHES, None, "vlp16", True),
-             "office, + missing-ceiling": ((*SWITCHES, "missing-ceiling"), None, "vlp16", False),
-             "office, 2 s gap (t = 20–22 s)": (SWITCHES, (20.0, 22.0), "vlp16", False),
-             "office, Ouster-style 64 beams (first 60 scans)": (SWITCHES, None, "os64", False)}
+    walks = {
+        f"office, moved-wall+furniture+people+missing-floor (first {n_cmp} scans)": (
+            SWITCHES,
+            None,
+            "vlp16",
+            True,
+        ),
+        "office, + missing-ceiling": ((*SWITCHES, "missing-ceiling"), None, "vlp16", False),
+        "office, 2 s gap (t = 20–22 s)": (SWITCHES, (20.0, 22.0), "vlp16", False),
+        "office, Ouster-style 64 beams (first 60 scans)": (SWITCHES, None, "os64", False),
+    }
     if os.environ.get("BIMLOC_BENCH_NO_OFFICE"):
         walks = {}
     if quick:  # the long office walks (missing ceiling, the gap) only in a full run
@@ -240,21 +308,36 @@ def main():
         guids = [i.guid for i in bim_map.elements.values() if i.name == MOVED_WALL]
         rows, figs = _compare(bim_map, ts, gt, scans, None, MOVED_WALL_XY, guids, compare, name)
         pts = float(np.mean([len(x) for x in scans]))
-        data["walks"][name] = {"n_scans": len(scans), "points_per_scan": pts, "triangles": n_tri, "elements": n_el,
-                               "map_points": len(bim_map.points), "methods": figs}
-        tables.append(f"**{name}** ({len(scans)} scans, {pts:.0f} points each; map {len(bim_map.points)} points "
-                      f"from {n_tri} triangles, {n_el} elements)\n\n" + HEADER + "\n".join(rows))
+        data["walks"][name] = {
+            "n_scans": len(scans),
+            "points_per_scan": pts,
+            "triangles": n_tri,
+            "elements": n_el,
+            "map_points": len(bim_map.points),
+            "methods": figs,
+        }
+        tables.append(
+            f"**{name}** ({len(scans)} scans, {pts:.0f} points each; map {len(bim_map.points)} points "
+            f"from {n_tri} triangles, {n_el} elements)\n\n" + HEADER + "\n".join(rows)
+        )
         lines.append(_ours_line(name, figs[OURS]))
     cache = _cache_figures()
     data["map_cache"] = cache
-    md = ("\n\n".join(tables) + "\n\nOurs per walk:\n" + "\n".join(lines) +
-          f"\n\nMap cache (`lidar.map.map_from_model`, {cache['model']}, 100 points/m², {cache['points']} points): "
-          f"first run {cache['build_wall_s']:.1f} s wall / {cache['build_cpu_s']:.1f} s CPU (triangulate, sample, "
-          f"write), second run {cache['load_wall_s']:.2f} s wall / {cache['load_cpu_s']:.2f} s CPU to read it, "
-          f"+ {cache['tree_wall_s']:.2f} s wall / {cache['tree_cpu_s']:.2f} s CPU for the storey's k-d tree "
-          f"(load {cache['load']:.1f}).\n\n" + " ".join(NOTES.split()) + " " + " ".join(NOTES_WALK.split()))
-    write_section("lidar_walks", "LiDAR localization with an incomplete BIM (walks: real IFCs, office storey)",
-                  md, data)
+    md = (
+        "\n\n".join(tables)
+        + "\n\nOurs per walk:\n"
+        + "\n".join(lines)
+        + f"\n\nMap cache (`lidar.map.map_from_model`, {cache['model']}, 100 points/m², "
+        f"{cache['points']} points): "
+        f"first run {cache['build_wall_s']:.1f} s wall / {cache['build_cpu_s']:.1f} s CPU "
+        f"(triangulate, sample, "
+        f"write), second run {cache['load_wall_s']:.2f} s wall / {cache['load_cpu_s']:.2f} s CPU to read it, "
+        f"+ {cache['tree_wall_s']:.2f} s wall / {cache['tree_cpu_s']:.2f} s CPU for the storey's k-d tree "
+        f"(load {cache['load']:.1f}).\n\n" + " ".join(NOTES.split()) + " " + " ".join(NOTES_WALK.split())
+    )
+    write_section(
+        "lidar_walks", "LiDAR localization with an incomplete BIM (walks: real IFCs, office storey)", md, data
+    )
     print(md)
 
 

@@ -147,11 +147,13 @@ class BIMLOC_OT_localize_lidar(bpy.types.Operator):
         dev = result.deviations or {}
         set_step_state(context.scene, "lidar", "done",
                        {"scans localized": f"{s['n_localized']}/{s['n_scans']}", "lost": s["n_lost"],
-                        "degraded": s["n_degraded"], "recovered": s["n_recovered"], "median ms per scan": round(s["median_time_ms"], 1),
+                        "degraded": s["n_degraded"], "recovered": s["n_recovered"],
+                        "median ms per scan": round(s["median_time_ms"], 1),
                         "deviating elements": len(dev.get("elements", [])),
                         "not-in-BIM clusters": len(dev.get("not_in_bim", []))})
         self.report({"INFO"}, f"{s['n_localized']}/{s['n_scans']} scans localized ({s['n_lost']} lost, "
-                              f"{s['n_degraded']} degraded, {s['n_recovered']} recovered); {len(dev.get('elements', []))} deviating "
+                              f"{s['n_degraded']} degraded, {s['n_recovered']} recovered); "
+                              f"{len(dev.get('elements', []))} deviating "
                               f"elements, {len(dev.get('not_in_bim', []))} not-in-BIM clusters")
         return {"FINISHED"}
 

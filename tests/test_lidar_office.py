@@ -21,7 +21,9 @@ def office_map(switches):
 
 
 def rough(T):
-    return T @ make_pose(rotvec_to_matrix([0.0, 0.0, np.deg2rad(2.0)]), [0.15, -0.13, 0.0])  # 0.2 m / 2 deg off
+    return T @ make_pose(
+        rotvec_to_matrix([0.0, 0.0, np.deg2rad(2.0)]), [0.15, -0.13, 0.0]
+    )  # 0.2 m / 2 deg off
 
 
 @pytest.fixture(scope="module")
@@ -42,7 +44,7 @@ def test_incomplete_bim_no_silent_drift_floor_learned_no_false_deviation(bim_map
     tracked = states[ok] == "tracking"
     assert tracked.sum() >= N_SCANS // 2
     assert err[tracked].max() < 0.1  # a scan reported tracking is right
-    assert np.sqrt(np.mean(err ** 2)) < 0.03
+    assert np.sqrt(np.mean(err**2)) < 0.03
     # the floor the BIM lacks joins the tracker's map at the storey's elevation, reported as not in the BIM
     floors = [s for s in res.surfaces if s["kind"] == "floor"]
     assert len(floors) == 1 and floors[0]["z_m"] == 0.0 and floors[0]["in_bim"] is False
@@ -114,8 +116,18 @@ def test_walk_through_duplex_with_missing_floor(shared_data, tmp_path):
     from bimloc_addon.synth.walk_preset import write_walk
 
     sw = ["moved-wall", "furniture", "people", "missing-floor"]
-    write_walk(shared_data / "ifc" / "duplex.ifc", tmp_path, seed=0, small=True, engine="workbench",
-               keyframes=1, degenerate=False, as_built=sw, scans=60, gap_s=None)
+    write_walk(
+        shared_data / "ifc" / "duplex.ifc",
+        tmp_path,
+        seed=0,
+        small=True,
+        engine="workbench",
+        keyframes=1,
+        degenerate=False,
+        as_built=sw,
+        scans=60,
+        gap_s=None,
+    )
     manifest = json.loads((tmp_path / "manifest.json").read_text())
     assert "missing-floor" not in manifest["as_built"]["skipped"]
     bim_map = map_from_model(tmp_path / "model.ifc", density_pts_m2=100.0)

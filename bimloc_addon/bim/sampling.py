@@ -199,7 +199,8 @@ def build_map(model: BimModel, storey: str | None = None,
                   np.vstack(verts), np.vstack(faces), np.concatenate(face_el), float(density_pts_per_m2),
                   storey, str(model.path),
                   {"storeys": [s for s in groups if s is not None], "points_dropped_hidden": n_dropped,
-                   "storey_elevations": {n: float(z) for n, z in model.storeys if n in groups and z is not None},
+                   "storey_elevations": {n: float(z) for n, z in model.storeys
+                                         if n in groups and z is not None},
                    "excluded_classes": sorted(exclude), "seed": seed})
 
 

@@ -215,7 +215,8 @@ class DeviationCollector:
             if other == e or info is None or info.ifc_class not in self.config.structure_classes:
                 continue
             swept_lo, swept_hi = np.minimum(lo, lo + t), np.maximum(hi, hi + t)  # on its way there too
-            if _boxes_overlap(swept_lo, swept_hi, olo, ohi, margin) and not _boxes_overlap(lo, hi, olo, ohi, margin):
+            if (_boxes_overlap(swept_lo, swept_hi, olo, ohi, margin)
+                    and not _boxes_overlap(lo, hi, olo, ohi, margin)):
                 return True
         return False
 

@@ -104,7 +104,8 @@ def _pairs(points_w, sensor, tree, map_points, map_normals, radius, check_normal
         p = points_w[cand]
         r = p @ planes.normals.T - planes.offsets  # (m, k) signed distance
         b = planes.boxes
-        inside = ((p[:, :1] >= b[:, 0]) & (p[:, :1] <= b[:, 2]) & (p[:, 1:2] >= b[:, 1]) & (p[:, 1:2] <= b[:, 3]))
+        inside = ((p[:, :1] >= b[:, 0]) & (p[:, :1] <= b[:, 2])
+                  & (p[:, 1:2] >= b[:, 1]) & (p[:, 1:2] <= b[:, 3]))
         facing = (planes.normals @ sensor - planes.offsets) > 0.0
         r = np.where(inside & facing[None, :], np.abs(r), np.inf)
         k = np.argmin(r, axis=1) if r.shape[1] else np.zeros(len(cand), int)

@@ -173,7 +173,8 @@ def map_cache_path(path, density_pts_m2: float, storey: str | None = None, cache
     with open(path, "rb") as fh:
         for block in iter(lambda: fh.read(1 << 20), b""):
             h.update(block)
-    opts = f"d{density_pts_m2:g}-s{hashlib.sha256(str(storey).encode()).hexdigest()[:8]}-seed0-v{MAP_CACHE_VERSION}"
+    storey_key = hashlib.sha256(str(storey).encode()).hexdigest()[:8]
+    opts = f"d{density_pts_m2:g}-s{storey_key}-seed0-v{MAP_CACHE_VERSION}"
     name = f"map-{h.hexdigest()[:20]}-{opts}.ply"
     if cache_dir is None:
         beside = path.parent / f"{path.name}.bimloc-cache"

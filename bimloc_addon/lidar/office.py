@@ -30,28 +30,45 @@ def cylinder_mesh(cx: float, cy: float, r: float, z0: float, z1: float, segments
     """A closed vertical cylinder (outward triangles): ``4 * segments`` triangles."""
     a = 2 * np.pi * np.arange(segments) / segments
     ring = np.column_stack([cx + r * np.cos(a), cy + r * np.sin(a)])
-    v = np.vstack([np.column_stack([ring, np.full(segments, z0)]), np.column_stack([ring, np.full(segments, z1)]),
-                   [[cx, cy, z0], [cx, cy, z1]]])
+    v = np.vstack(
+        [
+            np.column_stack([ring, np.full(segments, z0)]),
+            np.column_stack([ring, np.full(segments, z1)]),
+            [[cx, cy, z0], [cx, cy, z1]],
+        ]
+    )
     i = np.arange(segments)
     j = (i + 1) % segments
     b, t = 2 * segments, 2 * segments + 1
-    f = np.vstack([np.column_stack([i, j, j + segments]), np.column_stack([i, j + segments, i + segments]),
-                   np.column_stack([np.full(segments, b), j, i]),
-                   np.column_stack([np.full(segments, t), i + segments, j + segments])])
+    f = np.vstack(
+        [
+            np.column_stack([i, j, j + segments]),
+            np.column_stack([i, j + segments, i + segments]),
+            np.column_stack([np.full(segments, b), j, i]),
+            np.column_stack([np.full(segments, t), i + segments, j + segments]),
+        ]
+    )
     return v, f.astype(np.int32)
 
 
 def _chair(x, y):
-    parts = [box_mesh((x - 0.22, y - 0.22, 0.42), (x + 0.22, y + 0.22, 0.47)),
-             box_mesh((x - 0.22, y + 0.18, 0.47), (x + 0.22, y + 0.22, 0.9))]
-    parts += [cylinder_mesh(x + dx, y + dy, 0.015, 0.0, 0.42, 16) for dx in (-0.19, 0.19) for dy in (-0.19, 0.19)]
+    parts = [
+        box_mesh((x - 0.22, y - 0.22, 0.42), (x + 0.22, y + 0.22, 0.47)),
+        box_mesh((x - 0.22, y + 0.18, 0.47), (x + 0.22, y + 0.22, 0.9)),
+    ]
+    parts += [
+        cylinder_mesh(x + dx, y + dy, 0.015, 0.0, 0.42, 16) for dx in (-0.19, 0.19) for dy in (-0.19, 0.19)
+    ]
     return _merge(parts)
 
 
 def _desk(x0, y0, x1, y1):
     parts = [box_mesh((x0, y0, 0.72), (x1, y1, 0.75))]
-    parts += [box_mesh((x - 0.025, y - 0.025, 0.0), (x + 0.025, y + 0.025, 0.72))
-              for x in (x0 + 0.05, x1 - 0.05) for y in (y0 + 0.05, y1 - 0.05)]
+    parts += [
+        box_mesh((x - 0.025, y - 0.025, 0.0), (x + 0.025, y + 0.025, 0.72))
+        for x in (x0 + 0.05, x1 - 0.05)
+        for y in (y0 + 0.05, y1 - 0.05)
+    ]
     return _merge(parts)
 
 
@@ -72,20 +89,34 @@ def _parts(switches: frozenset[str], as_built: bool):
     def add(name, cls, mesh, bim=True, world=True):
         out.append((name, cls, mesh, bim, world))
 
-    add("Floor slab", "IfcSlab", box_mesh((-0.2, -6.4, -0.3), (LENGTH_X + 0.2, 8.6, 0.0)),
-        bim="missing-floor" not in switches)
-    add("Ceiling slab", "IfcSlab", box_mesh((-0.2, -6.4, HEIGHT), (LENGTH_X + 0.2, 8.6, HEIGHT + 0.3)),
-        bim="missing-ceiling" not in switches)
+    add(
+        "Floor slab",
+        "IfcSlab",
+        box_mesh((-0.2, -6.4, -0.3), (LENGTH_X + 0.2, 8.6, 0.0)),
+        bim="missing-floor" not in switches,
+    )
+    add(
+        "Ceiling slab",
+        "IfcSlab",
+        box_mesh((-0.2, -6.4, HEIGHT), (LENGTH_X + 0.2, 8.6, HEIGHT + 0.3)),
+        bim="missing-ceiling" not in switches,
+    )
     add("Wall west", "IfcWall", box_mesh((-0.2, -6.4, 0), (0.0, 8.6, HEIGHT)))
     add("Wall east", "IfcWall", box_mesh((LENGTH_X, -6.4, 0), (LENGTH_X + 0.2, 8.6, HEIGHT)))
     add("Facade south", "IfcWall", box_mesh((0.0, -6.4, 0), (ROOMS_END_X, -6.2, HEIGHT)))
     add("Facade north", "IfcWall", box_mesh((0.0, 8.4, 0), (ROOMS_END_X, 8.6, HEIGHT)))
     add("Corridor wall south east", "IfcWall", box_mesh((ROOMS_END_X, -0.2, 0), (LENGTH_X, 0.0, HEIGHT)))
     add("Corridor wall north east", "IfcWall", box_mesh((ROOMS_END_X, 2.0, 0), (LENGTH_X, 2.2, HEIGHT)))
-    add("Room block end south", "IfcWall", box_mesh((ROOMS_END_X - 0.06, -6.2, 0), (ROOMS_END_X, -0.2, HEIGHT)))
+    add(
+        "Room block end south",
+        "IfcWall",
+        box_mesh((ROOMS_END_X - 0.06, -6.2, 0), (ROOMS_END_X, -0.2, HEIGHT)),
+    )
     add("Room block end north", "IfcWall", box_mesh((ROOMS_END_X - 0.06, 2.2, 0), (ROOMS_END_X, 8.4, HEIGHT)))
-    for side, (wy0, wy1), (ry0, ry1), sgn in (("S", (-0.2, 0.0), (-6.2, -0.2), -1),
-                                               ("N", (2.0, 2.2), (2.2, 8.4), 1)):
+    for side, (wy0, wy1), (ry0, ry1), sgn in (
+        ("S", (-0.2, 0.0), (-6.2, -0.2), -1),
+        ("N", (2.0, 2.2), (2.2, 8.4), 1),
+    ):
         for k in range(N_ROOMS):
             x0 = k * ROOM_W
             d0, d1 = x0 + 1.0, x0 + 1.9  # the door
@@ -96,10 +127,16 @@ def _parts(switches: frozenset[str], as_built: bool):
             leaf_y = (wy0 - 0.9, wy0) if sgn < 0 else (wy1, wy1 + 0.9)
             add(f"Door {side}{k}", "IfcDoor", box_mesh((d0 - 0.05, leaf_y[0], 0.0), (d0, leaf_y[1], 2.1)))
             if k > 0:
-                dx = MOVED_WALL_OFFSET if (f"Partition {side}{k}" == MOVED_WALL and "moved-wall" in switches and as_built) \
+                dx = (
+                    MOVED_WALL_OFFSET
+                    if (f"Partition {side}{k}" == MOVED_WALL and "moved-wall" in switches and as_built)
                     else np.zeros(3)
-                add(f"Partition {side}{k}", "IfcWall",
-                    box_mesh(np.array((x0 - 0.06, ry0, 0)) + dx, np.array((x0 + 0.06, ry1, HEIGHT)) + dx))
+                )
+                add(
+                    f"Partition {side}{k}",
+                    "IfcWall",
+                    box_mesh(np.array((x0 - 0.06, ry0, 0)) + dx, np.array((x0 + 0.06, ry1, HEIGHT)) + dx),
+                )
             far = ry0 if sgn < 0 else ry1  # the facade side of the room
             yd = far - sgn * 0.8  # desks along the facade
             ylo, yhi = sorted((far, yd))
@@ -110,12 +147,23 @@ def _parts(switches: frozenset[str], as_built: bool):
             cy = 0.5 * (ry0 + ry1)
             add(f"Column {side}{k}", "IfcColumn", cylinder_mesh(x0 + 2.4, cy, 0.2, 0.0, HEIGHT, 96))
             cab_y = (wy0 - 0.5, wy0) if sgn < 0 else (wy1, wy1 + 0.5)
-            add(f"Cabinet {side}{k}", "IfcFurniture", box_mesh((x0 + 2.1, cab_y[0], 0.0), (x0 + 2.9, cab_y[1], 1.9)))
+            add(
+                f"Cabinet {side}{k}",
+                "IfcFurniture",
+                box_mesh((x0 + 2.1, cab_y[0], 0.0), (x0 + 2.9, cab_y[1], 1.9)),
+            )
             for j, lx in enumerate((x0 + 0.9, x0 + 2.1)):
-                add(f"Lamp {side}{k} {j}", "IfcLightFixture",
-                    box_mesh((lx - 0.6, cy - 0.15, HEIGHT - 0.06), (lx + 0.6, cy + 0.15, HEIGHT)))
+                add(
+                    f"Lamp {side}{k} {j}",
+                    "IfcLightFixture",
+                    box_mesh((lx - 0.6, cy - 0.15, HEIGHT - 0.06), (lx + 0.6, cy + 0.15, HEIGHT)),
+                )
             sill = (far, far + 0.15) if sgn < 0 else (far - 0.15, far)
-            add(f"Window {side}{k}", "IfcWindow", box_mesh((x0 + 0.5, sill[0], 0.85), (x0 + 2.5, sill[1], 0.9)))
+            add(
+                f"Window {side}{k}",
+                "IfcWindow",
+                box_mesh((x0 + 0.5, sill[0], 0.85), (x0 + 2.5, sill[1], 0.9)),
+            )
     if "furniture" in switches:
         add("crate corridor", None, box_mesh((14.0, 0.25, 0.0), (14.8, 0.85, 1.0)), bim=False)
         add("crate corridor 2", None, box_mesh((30.0, 1.3, 0.0), (30.6, 1.9, 0.8)), bim=False)
@@ -173,9 +221,18 @@ def office_walk(rate_hz: float = 10.0, speed_m_s: float = 1.2, height_m: float =
     for t, (x, y), h in zip(ts, xy, yaw, strict=True):
         sway = 0.05 * np.sin(1.1 * t + ph[0])
         R = rotvec_to_matrix([0, 0, h + 0.05 * np.sin(0.7 * t + ph[1])]) @ rotvec_to_matrix(
-            [0.02 * np.sin(1.9 * t + ph[2]), 0.015 * np.sin(1.3 * t + ph[3]), 0.0])
-        poses.append(make_pose(R, [x - sway * np.sin(h), y + sway * np.cos(h),
-                                   ELEVATION + height_m + 0.02 * np.sin(2 * np.pi * 1.8 * t)]))
+            [0.02 * np.sin(1.9 * t + ph[2]), 0.015 * np.sin(1.3 * t + ph[3]), 0.0]
+        )
+        poses.append(
+            make_pose(
+                R,
+                [
+                    x - sway * np.sin(h),
+                    y + sway * np.cos(h),
+                    ELEVATION + height_m + 0.02 * np.sin(2 * np.pi * 1.8 * t),
+                ],
+            )
+        )
     return ts, np.array(poses)
 
 
@@ -202,8 +259,14 @@ class _WorldWithPeople:
         return np.where(nearer, tp, t), np.where(nearer, -2, face)
 
 
-def simulate_office(switches=("moved-wall", "furniture", "people", "missing-floor"), gap=None,
-                    n_scans: int | None = None, seed: int = 0, beams: str = "vlp16", every: int = 1):
+def simulate_office(
+    switches=("moved-wall", "furniture", "people", "missing-floor"),
+    gap=None,
+    n_scans: int | None = None,
+    seed: int = 0,
+    beams: str = "vlp16",
+    every: int = 1,
+):
     """(timestamps, true poses, scans) of ``office_walk`` in the as-built world. ``gap`` (t0, t1) s drops
     the scans in that window; ``n_scans`` keeps the first ones; ``every`` keeps every n-th pose;
     ``beams`` 'vlp16' (28.8 k rays) or 'os64' (an Ouster-style 64-beam pattern, 131 k rays)."""

@@ -149,7 +149,8 @@ def localize(bim_map: BimMap, scans, init_path=None, pairs_path=None, global_ini
                                             cancelled, total, return_tracker=True)
     if not len(stamps):
         raise ConvergenceError(f"no scan could be localized (first scan {first.source}, "
-                               f"{reports[0].n_matched} BIM matches: {reports[0].reason}); check the initial pose")
+                               f"{reports[0].n_matched} BIM matches: {reports[0].reason}); "
+                               "check the initial pose")
     surfaces = tracker.surfaces.surfaces
     dev = collector.result(surfaces) if collector is not None else None
     if dev is not None:

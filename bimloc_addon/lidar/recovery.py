@@ -36,7 +36,9 @@ class RecoveryConfig:
 class PlanField:
     """Truncated distance field (m) of the map's vertical faces in a height band, over the map's footprint."""
 
-    def __init__(self, points: np.ndarray, normals: np.ndarray, z_lo: float, z_hi: float, cfg: RecoveryConfig):
+    def __init__(
+        self, points: np.ndarray, normals: np.ndarray, z_lo: float, z_hi: float, cfg: RecoveryConfig
+    ):
         import cv2
 
         sel = (np.abs(normals[:, 2]) < 0.5) & (points[:, 2] >= z_lo) & (points[:, 2] <= z_hi)
@@ -83,14 +85,24 @@ def _score(field: PlanField, xy_local: np.ndarray, positions: np.ndarray, yaws: 
     return out
 
 
-def plan_search(pts: np.ndarray, T_pred: np.ndarray, radius_m: float, field: PlanField, cfg: RecoveryConfig,
-                rng: np.random.Generator, yaw_range_deg: float = 180.0) -> list[tuple[float, np.ndarray]]:
+def plan_search(
+    pts: np.ndarray,
+    T_pred: np.ndarray,
+    radius_m: float,
+    field: PlanField,
+    cfg: RecoveryConfig,
+    rng: np.random.Generator,
+    yaw_range_deg: float = 180.0,
+) -> list[tuple[float, np.ndarray]]:
     """Candidate poses (score m^2, 4x4) for sensor-frame points ``pts`` within ``radius_m`` of the
     predicted position and ``yaw_range_deg`` of its heading, best first (at most ``cfg.n_icp``)."""
     R_level, yaw0 = level_rotation(T_pred[:3, :3])
     lev = pts @ R_level.T  # levelled sensor frame, heading 0
-    band = ((lev[:, 2] > -cfg.band_below_m) & (lev[:, 2] < cfg.band_above_m)
-            & (np.linalg.norm(lev[:, :2], axis=1) < cfg.max_range_m))
+    band = (
+        (lev[:, 2] > -cfg.band_below_m)
+        & (lev[:, 2] < cfg.band_above_m)
+        & (np.linalg.norm(lev[:, :2], axis=1) < cfg.max_range_m)
+    )
     xy = lev[band, :2]
     if len(xy) < 20:
         return []
@@ -123,8 +135,10 @@ def plan_search(pts: np.ndarray, T_pred: np.ndarray, radius_m: float, field: Pla
     fine.sort(key=lambda c: c[0])
     out: list[tuple[float, np.ndarray]] = []
     for best, p, a in fine:  # distinct: 0.3 m or 5 deg apart
-        if any(np.linalg.norm(p - q[:2, 3]) < 0.3 and abs(_wrap(a - np.arctan2(q[1, 0], q[0, 0]))) < 0.09
-               for _, q in out):
+        if any(
+            np.linalg.norm(p - q[:2, 3]) < 0.3 and abs(_wrap(a - np.arctan2(q[1, 0], q[0, 0]))) < 0.09
+            for _, q in out
+        ):
             continue
         R = rotvec_to_matrix([0.0, 0.0, a]) @ R_level
         out.append((best, make_pose(R, [p[0], p[1], T_pred[2, 3]])))

@@ -3,7 +3,8 @@
 After a well-constrained scan, its points without a map counterpart are split into those below the
 sensor and those above it (world frame, metres). A horizontal plane among them (a peak of the height
 histogram holding ``min_points``) is a candidate; one seen in ``min_scans`` scans at the same height
-(within ``tol_m``; one scan for a floor at the storey's elevation) joins the tracker's map as an infinite plane over the storey's footprint, marked
+(within ``tol_m``; one scan for a floor at the storey's elevation) joins the tracker's map as an
+infinite plane over the storey's footprint, marked
 not-in-BIM. A floor within ``snap_m`` of the storey's elevation is put at the elevation (the BIM's own
 figure; the scans only say that a floor is there).
 """
@@ -38,9 +39,16 @@ class LearnedSurface:
     n_points: int = 0
 
     def to_dict(self) -> dict:
-        return {"kind": self.kind, "storey": self.storey, "z_m": self.z_m, "height_from": self.source,
-                "first_scan": self.first_scan, "n_scans": self.n_scans, "n_points": self.n_points,
-                "in_bim": False}
+        return {
+            "kind": self.kind,
+            "storey": self.storey,
+            "z_m": self.z_m,
+            "height_from": self.source,
+            "first_scan": self.first_scan,
+            "n_scans": self.n_scans,
+            "n_points": self.n_points,
+            "in_bim": False,
+        }
 
 
 @dataclass
@@ -61,8 +69,10 @@ class SurfaceLearner:
         """Unmatched world points of a well-localized scan; may add a surface."""
         cfg = self.config
         have = {s.kind for s in self.surfaces if s.storey == storey}
-        for kind, sel in (("floor", points_w[:, 2] < sensor[2] - cfg.min_clearance_m),
-                          ("ceiling", points_w[:, 2] > sensor[2] + cfg.min_clearance_m)):
+        for kind, sel in (
+            ("floor", points_w[:, 2] < sensor[2] - cfg.min_clearance_m),
+            ("ceiling", points_w[:, 2] > sensor[2] + cfg.min_clearance_m),
+        ):
             if kind in have:
                 for s in self.surfaces:
                     if s.storey == storey and s.kind == kind:
@@ -106,5 +116,6 @@ class SurfaceLearner:
         n = np.array([0.0, 0.0, 1.0 if kind == "floor" else -1.0])
         d = z if kind == "floor" else -z
         old = self._planes.get(storey) or Planes()
-        self._planes[storey] = Planes(np.vstack([old.normals, n]), np.r_[old.offsets, d],
-                                      np.vstack([old.boxes, box]))
+        self._planes[storey] = Planes(
+            np.vstack([old.normals, n]), np.r_[old.offsets, d], np.vstack([old.boxes, box])
+        )

@@ -29,7 +29,7 @@ import numpy as np
 from ..errors import ConvergenceError
 from ..progress import CancelFn, ProgressFn, check_cancel, no_progress
 from ..transforms import invert, make_pose, matrix_to_rotvec, rotvec_to_matrix
-from .icp import AXES, IcpConfig, IcpResult, evaluate_pose, pose_delta, register
+from .icp import AXES, IcpConfig, IcpResult, pose_delta, register
 from .map import BimMap
 from .recovery import PlanField, RecoveryConfig, level_rotation, plan_search
 from .surfaces import SurfaceConfig, SurfaceLearner
@@ -156,7 +156,8 @@ def held_by_prediction(res: IcpResult, info_pred: np.ndarray) -> list[str]:
     S_inv = np.diag([1 / res.scale] * 3 + [1.0] * 3)
     prior = S_inv @ info_pred @ S_inv  # the 6-vector coordinates of the data information
     evals, evecs = np.linalg.eigh(res.info)
-    held = [AXES[int(np.argmax(np.abs(u)))] for lam, u in zip(evals, evecs.T, strict=True) if lam < u @ prior @ u]
+    held = [AXES[int(np.argmax(np.abs(u)))] for lam, u in zip(evals, evecs.T, strict=True)
+            if lam < u @ prior @ u]
     return sorted(set(held), key=AXES.index)
 
 
@@ -207,7 +208,8 @@ class Tracker:
         T = T1 @ self._relative_motion(t)
         if self.odometry is None:
             T[2, 3] = T1[2, 3]
-            T[:3, :3] = rotvec_to_matrix([0.0, 0.0, level_rotation(T[:3, :3])[1]]) @ level_rotation(T1[:3, :3])[0]
+            heading = rotvec_to_matrix([0.0, 0.0, level_rotation(T[:3, :3])[1]])
+            T[:3, :3] = heading @ level_rotation(T1[:3, :3])[0]
         return T
 
     def predicted_covariance(self, t: float) -> np.ndarray:
@@ -242,7 +244,8 @@ class Tracker:
         planes = self.surfaces.planes(storey)
         first = self.last is None
         lost_gap = gap is not None and gap > cfg.gap_s
-        res = register(pts, T_pred, tree, mp, mn, cfg.icp, corr_start_m=2.0 * cfg.icp.corr_start_m if first else None,
+        res = register(pts, T_pred, tree, mp, mn, cfg.icp,
+                       corr_start_m=2.0 * cfg.icp.corr_start_m if first else None,
                        planes=planes, T_prior=T_pred, prior_info_phys=info_pred)
         for _ in range(cfg.deskew_iterations if skewed else 0):
             # the sweep's motion from the registered pose, not only the prediction (the velocity of
@@ -255,7 +258,8 @@ class Tracker:
                                cfg.recovery_max_radius_m))
         reach = radius + 0.5  # no result may move farther than this from the prediction
         why = self._why_not(res, T_pred, reach, pts)
-        jump = not why and not first and not lost_gap and self._innovation(res, T_pred, info_pred) > cfg.max_innovation
+        jump = (not why and not first and not lost_gap
+                and self._innovation(res, T_pred, info_pred) > cfg.max_innovation)
         state, how = TRACKING, None
         if first and not why and not jump:
             how = "prediction"
@@ -268,7 +272,8 @@ class Tracker:
             yaw_range = min(180.0, 3.0 * np.degrees(np.sqrt(P_pred[2, 2])) + 10.0)
             cand = self._search(pts, T_seed, P_pred, radius, storey, tree, mp, mn, planes, yaw_range)
             cwhy = self._why_not(cand, T_pred, reach, pts, recovery=True)
-            if cand is not None and not cwhy and (why or jump or cand.n_matched > res.n_matched + 0.02 * len(pts)
+            better = cand is not None and cand.n_matched > res.n_matched + 0.02 * len(pts)
+            if cand is not None and not cwhy and (why or jump or better
                                                   or lost_gap):
                 res, why, how = cand, "", "search"
                 recovered = True
@@ -285,7 +290,8 @@ class Tracker:
         if state == LOST:
             P_post = P_pred
         elif how == "search":
-            P_post = np.linalg.inv(res.info_phys + np.diag([1 / np.deg2rad(2.0) ** 2] * 3 + [1 / 0.3 ** 2] * 3))
+            reset = np.diag([1 / np.deg2rad(2.0) ** 2] * 3 + [1 / 0.3 ** 2] * 3)  # a search forgets the past
+            P_post = np.linalg.inv(res.info_phys + reset)
         else:
             P_post = np.linalg.inv(res.info_phys + info_pred)
         sig_m, sig_deg = _sigmas(P_post)
@@ -363,7 +369,8 @@ class Tracker:
             self.fields[key] = PlanField(mp, mn, zc - rc.band_below_m, zc + rc.band_above_m, rc)
         return self.fields[key]
 
-    def _search(self, pts, T_pred, P_pred, radius, storey, tree, mp, mn, planes, yaw_range_deg: float = 180.0):
+    def _search(self, pts, T_pred, P_pred, radius, storey, tree, mp, mn, planes,
+                yaw_range_deg: float = 180.0):
         """Plan correlation within ``radius`` of the prediction, the best candidates refined by ICP; the
         refined candidate with the most BIM matches (None when there is none)."""
         field_ = self._field(storey, T_pred[2, 3], mp, mn)
