@@ -3,7 +3,8 @@
 After a well-constrained scan, its points without a map counterpart are split into those below the
 sensor and those above it (world frame, metres). A horizontal plane among them (a peak of the height
 histogram holding ``min_points``) is a candidate; one seen in ``min_scans`` scans at the same height
-(within ``tol_m``) joins the tracker's map as an infinite plane over the storey's footprint, marked
+(within ``tol_m``; one scan for a floor at the storey's elevation) joins the tracker's map as an
+infinite plane over the storey's footprint, marked
 not-in-BIM. A floor within ``snap_m`` of the storey's elevation is put at the elevation (the BIM's own
 figure; the scans only say that a floor is there).
 """
@@ -38,9 +39,16 @@ class LearnedSurface:
     n_points: int = 0
 
     def to_dict(self) -> dict:
-        return {"kind": self.kind, "storey": self.storey, "z_m": self.z_m, "height_from": self.source,
-                "first_scan": self.first_scan, "n_scans": self.n_scans, "n_points": self.n_points,
-                "in_bim": False}
+        return {
+            "kind": self.kind,
+            "storey": self.storey,
+            "z_m": self.z_m,
+            "height_from": self.source,
+            "first_scan": self.first_scan,
+            "n_scans": self.n_scans,
+            "n_points": self.n_points,
+            "in_bim": False,
+        }
 
 
 @dataclass
@@ -61,8 +69,10 @@ class SurfaceLearner:
         """Unmatched world points of a well-localized scan; may add a surface."""
         cfg = self.config
         have = {s.kind for s in self.surfaces if s.storey == storey}
-        for kind, sel in (("floor", points_w[:, 2] < sensor[2] - cfg.min_clearance_m),
-                          ("ceiling", points_w[:, 2] > sensor[2] + cfg.min_clearance_m)):
+        for kind, sel in (
+            ("floor", points_w[:, 2] < sensor[2] - cfg.min_clearance_m),
+            ("ceiling", points_w[:, 2] > sensor[2] + cfg.min_clearance_m),
+        ):
             if kind in have:
                 for s in self.surfaces:
                     if s.storey == storey and s.kind == kind:
@@ -84,13 +94,19 @@ class SurfaceLearner:
             cands = self._candidates.setdefault((storey, kind), [])
             cands.append((scan_index, zc, int(near.sum())))
             agree = [c for c in cands if abs(c[1] - zc) < cfg.tol_m]
-            if len(agree) >= cfg.min_scans:
+            elev = self._elevation(storey)
+            at_elevation = kind == "floor" and elev is not None and abs(zc - elev) <= cfg.snap_m
+            if len(agree) >= (1 if at_elevation else cfg.min_scans):  # the BIM's elevation confirms a floor
                 self._add(kind, storey, float(np.median([c[1] for c in agree])), agree)
 
-    def _add(self, kind, storey, z, agree):
+    def _elevation(self, storey) -> float | None:
         elev = self.elevations.get(storey)
         if elev is None and storey is None and len(self.elevations) == 1:  # a one-storey map
             elev = next(iter(self.elevations.values()))
+        return elev
+
+    def _add(self, kind, storey, z, agree):
+        elev = self._elevation(storey)
         source = "scans"
         if kind == "floor" and elev is not None and abs(z - elev) <= self.config.snap_m:
             z, source = float(elev), "storey elevation"
@@ -100,5 +116,6 @@ class SurfaceLearner:
         n = np.array([0.0, 0.0, 1.0 if kind == "floor" else -1.0])
         d = z if kind == "floor" else -z
         old = self._planes.get(storey) or Planes()
-        self._planes[storey] = Planes(np.vstack([old.normals, n]), np.r_[old.offsets, d],
-                                      np.vstack([old.boxes, box]))
+        self._planes[storey] = Planes(
+            np.vstack([old.normals, n]), np.r_[old.offsets, d], np.vstack([old.boxes, box])
+        )

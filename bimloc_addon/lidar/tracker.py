@@ -29,7 +29,7 @@ import numpy as np
 from ..errors import ConvergenceError
 from ..progress import CancelFn, ProgressFn, check_cancel, no_progress
 from ..transforms import invert, make_pose, matrix_to_rotvec, rotvec_to_matrix
-from .icp import AXES, IcpConfig, IcpResult, evaluate_pose, pose_delta, register
+from .icp import AXES, IcpConfig, IcpResult, pose_delta, register
 from .map import BimMap
 from .recovery import PlanField, RecoveryConfig, level_rotation, plan_search
 from .surfaces import SurfaceConfig, SurfaceLearner
@@ -41,6 +41,7 @@ TRACKING, DEGRADED, RECOVERED, LOST = "tracking", "degraded", "recovered", "lost
 class TrackerConfig:
     voxel_m: float = 0.3  # subsampling grid
     max_points: int = 1500  # random cap after the grid
+    min_points: int = 600  # fewer after the grid: subsample again on half the grid
     icp: IcpConfig = field(default_factory=IcpConfig)
     min_matched: int = 60  # scan points with an inlier on a BIM surface, at least
     min_matched_share: float = 0.1  # ... and this share of the used points
@@ -55,11 +56,16 @@ class TrackerConfig:
     recovery_yaw_step_deg: float = 15.0
     # prediction noise (random walk of the constant-velocity model, per second): a person walking
     sigma_trans_m_s: float = 0.5  # m / sqrt(s): weak, so that it only decides what the scan leaves open
-    sigma_rot_deg_s: float = 15.0  # deg / sqrt(s)
+    sigma_rot_deg_s: float = 15.0  # deg / sqrt(s), heading
+    sigma_tilt_deg_s: float = 5.0  # roll and pitch: a carried sensor stays about level
+    sigma_z_m_s: float = 0.1  # height: a carried sensor stays at about its height over the floor
     odometry_noise: float = 0.2  # factor on the two above with an odometry prior
-    tracking_sigma_m: float = 0.03  # position sigma (largest axis) above: degraded
+    tracking_sigma_m: float = 0.025  # position sigma (largest axis) above: degraded (the sigma is
+    # optimistic where the map is thin, neighbouring residuals are correlated: 0.025 m kept every
+    # tracked scan within 0.1 m on the sequences measured)
     tracking_sigma_deg: float = 1.0
     lost_sigma_m: float = 1.0  # above: lost (the prediction has nothing left to say)
+    min_share_drop: float = 0.5  # a scan matching under this part of the recent share is searched again
     recovery_share: float = 0.8  # a search result matches this part of the recent tracked scans' share
     max_innovation: float = 25.0  # Mahalanobis^2 of the registered pose from the prediction above: a jump
     learn_surfaces: bool = True
@@ -150,7 +156,8 @@ def held_by_prediction(res: IcpResult, info_pred: np.ndarray) -> list[str]:
     S_inv = np.diag([1 / res.scale] * 3 + [1.0] * 3)
     prior = S_inv @ info_pred @ S_inv  # the 6-vector coordinates of the data information
     evals, evecs = np.linalg.eigh(res.info)
-    held = [AXES[int(np.argmax(np.abs(u)))] for lam, u in zip(evals, evecs.T, strict=True) if lam < u @ prior @ u]
+    held = [AXES[int(np.argmax(np.abs(u)))] for lam, u in zip(evals, evecs.T, strict=True)
+            if lam < u @ prior @ u]
     return sorted(set(held), key=AXES.index)
 
 
@@ -191,17 +198,28 @@ class Tracker:
         return scale_motion(invert(T0) @ T1, (t - t1) / (t1 - t0))
 
     def predict(self, t: float) -> np.ndarray:
+        """The pose at ``t``. Without odometry, constant velocity in the horizontal position and the
+        heading only: height, roll and pitch stay at the last pose's (a carried sensor bobs about a
+        level pose; extrapolating the bob is drift where the scan does not constrain it, a small room
+        with no floor in view)."""
         if self.last is None:
             return self.T_init.copy()
-        D = self._relative_motion(t)
-        return self.last[1] @ D
+        T1 = self.last[1]
+        T = T1 @ self._relative_motion(t)
+        if self.odometry is None:
+            T[2, 3] = T1[2, 3]
+            heading = rotvec_to_matrix([0.0, 0.0, level_rotation(T[:3, :3])[1]])
+            T[:3, :3] = heading @ level_rotation(T1[:3, :3])[0]
+        return T
 
     def predicted_covariance(self, t: float) -> np.ndarray:
         if self.last is None:
             return self.P.copy()
         dt = max(t - self.last[0], 1e-3)
         k = self.cfg.odometry_noise if self.odometry is not None else 1.0
-        q = np.r_[[np.deg2rad(k * self.cfg.sigma_rot_deg_s) ** 2] * 3, [(k * self.cfg.sigma_trans_m_s) ** 2] * 3]
+        c = self.cfg
+        q = np.r_[[np.deg2rad(k * c.sigma_tilt_deg_s) ** 2] * 2, np.deg2rad(k * c.sigma_rot_deg_s) ** 2,
+                  [(k * c.sigma_trans_m_s) ** 2] * 2, (k * c.sigma_z_m_s) ** 2]
         return self.P + np.diag(q * dt)
 
     # --- one scan ---------------------------------------------------------------------------------
@@ -213,6 +231,8 @@ class Tracker:
         P_pred = self.predicted_covariance(scan.timestamp)
         info_pred = np.linalg.inv(P_pred)
         sel = subsample(scan.points, cfg.voxel_m, cfg.max_points, self.rng)
+        if len(sel) < cfg.min_points:  # a small room: a finer grid (a few hundred points pin nothing)
+            sel = subsample(scan.points, 0.5 * cfg.voxel_m, cfg.max_points, self.rng)
         raw = pts = scan.points[sel]
         span = float(np.ptp(scan.times)) if scan.times is not None else 0.0
         skewed = cfg.deskew and span > 0 and gap is not None and 0 < gap <= cfg.gap_s
@@ -224,7 +244,8 @@ class Tracker:
         planes = self.surfaces.planes(storey)
         first = self.last is None
         lost_gap = gap is not None and gap > cfg.gap_s
-        res = register(pts, T_pred, tree, mp, mn, cfg.icp, corr_start_m=2.0 * cfg.icp.corr_start_m if first else None,
+        res = register(pts, T_pred, tree, mp, mn, cfg.icp,
+                       corr_start_m=2.0 * cfg.icp.corr_start_m if first else None,
                        planes=planes, T_prior=T_pred, prior_info_phys=info_pred)
         for _ in range(cfg.deskew_iterations if skewed else 0):
             # the sweep's motion from the registered pose, not only the prediction (the velocity of
@@ -237,7 +258,8 @@ class Tracker:
                                cfg.recovery_max_radius_m))
         reach = radius + 0.5  # no result may move farther than this from the prediction
         why = self._why_not(res, T_pred, reach, pts)
-        jump = not why and not first and not lost_gap and self._innovation(res, T_pred, info_pred) > cfg.max_innovation
+        jump = (not why and not first and not lost_gap
+                and self._innovation(res, T_pred, info_pred) > cfg.max_innovation)
         state, how = TRACKING, None
         if first and not why and not jump:
             how = "prediction"
@@ -250,7 +272,8 @@ class Tracker:
             yaw_range = min(180.0, 3.0 * np.degrees(np.sqrt(P_pred[2, 2])) + 10.0)
             cand = self._search(pts, T_seed, P_pred, radius, storey, tree, mp, mn, planes, yaw_range)
             cwhy = self._why_not(cand, T_pred, reach, pts, recovery=True)
-            if cand is not None and not cwhy and (why or jump or cand.n_matched > res.n_matched + 0.02 * len(pts)
+            better = cand is not None and cand.n_matched > res.n_matched + 0.02 * len(pts)
+            if cand is not None and not cwhy and (why or jump or better
                                                   or lost_gap):
                 res, why, how = cand, "", "search"
                 recovered = True
@@ -267,11 +290,12 @@ class Tracker:
         if state == LOST:
             P_post = P_pred
         elif how == "search":
-            P_post = np.linalg.inv(res.info_phys + np.diag([1 / np.deg2rad(2.0) ** 2] * 3 + [1 / 0.3 ** 2] * 3))
+            reset = np.diag([1 / np.deg2rad(2.0) ** 2] * 3 + [1 / 0.3 ** 2] * 3)  # a search forgets the past
+            P_post = np.linalg.inv(res.info_phys + reset)
         else:
             P_post = np.linalg.inv(res.info_phys + info_pred)
         sig_m, sig_deg = _sigmas(P_post)
-        held = held_by_prediction(res, info_pred) if state != LOST else list(AXES)
+        held = list(res.degenerate) if state != LOST else list(AXES)
         if state == TRACKING:
             if held or sig_m > cfg.tracking_sigma_m or sig_deg > cfg.tracking_sigma_deg:
                 state = DEGRADED
@@ -297,7 +321,7 @@ class Tracker:
                 self.surfaces.footprints[storey] = (*mp[:, :2].min(axis=0), *mp[:, :2].max(axis=0))
             pw = pts[res.unmatched] @ res.T[:3, :3].T + res.T[:3, 3]
             self.surfaces.observe(report.index, storey, pw, res.T[:3, 3], len(pts))
-        if state == TRACKING:
+        if state in (TRACKING, DEGRADED, RECOVERED):
             self.shares = (self.shares + [res.n_matched / max(len(pts), 1)])[-20:]
         if self.last is not None and not lost_gap and how != "search":
             self.prev = self.last
@@ -323,6 +347,9 @@ class Tracker:
             return f"{res.n_matched} points matched on BIM surfaces (< {need:.0f})"
         if res.rmse_m > cfg.max_rmse_m:
             return f"inlier RMSE {res.rmse_m:.3f} m (> {cfg.max_rmse_m})"
+        if self.shares and res.n_matched < cfg.min_share_drop * float(np.median(self.shares)) * len(pts):
+            return (f"{res.n_matched} points matched on BIM surfaces, under {cfg.min_share_drop:.0%} of the "
+                    f"recent scans' share")
         if np.linalg.norm(res.T[:3, 3] - T_pred[:3, 3]) > reach:
             return f"registered {np.linalg.norm(res.T[:3, 3] - T_pred[:3, 3]):.2f} m from the prediction"
         return ""
@@ -342,7 +369,8 @@ class Tracker:
             self.fields[key] = PlanField(mp, mn, zc - rc.band_below_m, zc + rc.band_above_m, rc)
         return self.fields[key]
 
-    def _search(self, pts, T_pred, P_pred, radius, storey, tree, mp, mn, planes, yaw_range_deg: float = 180.0):
+    def _search(self, pts, T_pred, P_pred, radius, storey, tree, mp, mn, planes,
+                yaw_range_deg: float = 180.0):
         """Plan correlation within ``radius`` of the prediction, the best candidates refined by ICP; the
         refined candidate with the most BIM matches (None when there is none)."""
         field_ = self._field(storey, T_pred[2, 3], mp, mn)
