@@ -204,6 +204,12 @@ def load_project(path) -> Project:
 def _check_outputs(project: Project) -> None:
     """Every step's outputs stay inside the out folder, and no two steps (or options) write one path."""
     seen: dict[Path, str] = {}
+    if project.blend:
+        blend = (project.out / project.blend).resolve()
+        if not blend.is_relative_to(project.out) or blend == project.out:
+            raise InputError(f"{project.path}: project.blend = {project.blend!r}: outputs must stay inside the "
+                             f"project's out folder {project.out}")
+        seen[blend] = "project.blend"
     for step in project.steps:
         for dest, value in step.options.items():
             if not _is_output(dest) or not isinstance(value, str) or not value:
