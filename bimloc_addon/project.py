@@ -207,8 +207,8 @@ def _check_outputs(project: Project) -> None:
     if project.blend:
         blend = (project.out / project.blend).resolve()
         if not blend.is_relative_to(project.out) or blend == project.out:
-            raise InputError(f"{project.path}: project.blend = {project.blend!r}: outputs must stay inside the "
-                             f"project's out folder {project.out}")
+            raise InputError(f"{project.path}: project.blend = {project.blend!r}: outputs must stay inside "
+                             f"the project's out folder {project.out}")
         seen[blend] = "project.blend"
     for step in project.steps:
         for dest, value in step.options.items():

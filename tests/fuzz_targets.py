@@ -101,6 +101,49 @@ def _mesh_ply(p):
     write_mesh_ply(p, v, np.array([[0, 1, 2], [1, 3, 2]]), np.array([0, 1]))
 
 
+MAP_ELEMENTS = {
+    "format": "bimloc-map/1",
+    "source": "fuzz",
+    "storey": None,
+    "density_pts_per_m2": 10.0,
+    "info": {},
+    "elements": [
+        {"index": k, "guid": f"g{k}", "ifc_class": "IfcWall", "name": f"w{k}", "storey": "L0"}
+        for k in range(3)
+    ],
+}
+
+
+def _map_elements(p):
+    p.write_text(json.dumps(MAP_ELEMENTS, indent=1))
+
+
+def _read_map_with(fuzzed: str):
+    """read_map on a map whose ``fuzzed`` file ('points' or 'elements') is the case, the others valid."""
+
+    def read(p):
+        from bimloc_addon.bim.mapfile import read_map, write_points_ply
+
+        stem = p.with_suffix("")
+        if fuzzed == "points":
+            p.replace(stem.with_suffix(".ply")) if p.suffix != ".ply" else None
+        else:
+            c = _cloud(10)
+            write_points_ply(stem.with_suffix(".ply"), c.points, c.normals, np.arange(10) % 3)
+            p.replace(f"{stem}.elements.json")
+        if fuzzed == "points":
+            _map_elements(Path(f"{stem}.elements.json"))
+        _mesh_ply(Path(f"{stem}.mesh.ply"))
+        try:
+            return read_map(stem.with_suffix(".ply"))
+        finally:
+            for q in (f"{stem}.elements.json", f"{stem}.mesh.ply", stem.with_suffix(".ply")):
+                Path(q).unlink(missing_ok=True)
+            p.touch()  # the caller removes the case file
+
+    return read
+
+
 def _coco(p):
     p.write_text(
         json.dumps(

@@ -50,13 +50,37 @@ def test_reader_survives_fuzz(target, tmp_path_factory):
     fuzz()
 
 
-CASES = sorted(p for p in CORPUS.glob("*/*") if p.is_file()) if CORPUS.is_dir() else []
+def _corpus() -> list:
+    if not CORPUS.is_dir():
+        return []
+    return sorted(
+        p
+        for p in CORPUS.glob("*/*")
+        if p.name != "README.txt" and p.parent.name in BY_NAME and p.suffix == BY_NAME[p.parent.name].suffix
+    )
 
 
-@pytest.mark.parametrize("case", CASES, ids=lambda p: f"{p.parent.name}/{p.name}")
+def _notes(folder) -> dict[str, str]:
+    readme = folder / "README.txt"
+    lines = readme.read_text().splitlines() if readme.is_file() else []
+    return dict(line.split(": ", 1) for line in lines if ": " in line)
+
+
+@pytest.mark.parametrize("case", _corpus(), ids=lambda p: f"{p.parent.name}/{p.name}")
 def test_fuzz_corpus_replays_cleanly(case, tmp_path):
-    """Files that once crashed a reader (kept by ``make fuzz``) now give a result or a BimlocError."""
+    """Files that once crashed a reader or were read as something they are not (kept by ``make fuzz`` or
+    from issue 14, README.txt says what they did) now give a result or a BimlocError; the issue's broken
+    inputs must give the error."""
     target = BY_NAME[case.parent.name]
     path = tmp_path / f"case{target.suffix}"
     path.write_bytes(case.read_bytes())
-    assert run_target(target, path) in ("ok", "error")
+    outcome = run_target(target, path)
+    assert (
+        outcome == "error"
+        if "before issue 14" in _notes(case.parent).get(case.name, "")
+        else outcome
+        in (
+            "ok",
+            "error",
+        )
+    )

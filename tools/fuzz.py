@@ -70,7 +70,8 @@ def keep(corpus: Path, name: str, data: bytes, suffix: str, why: str) -> Path:
     out.mkdir(parents=True, exist_ok=True)
     path = out / f"{hashlib.sha1(data).hexdigest()[:12]}{suffix}"
     path.write_bytes(data)
-    (corpus / name / "README.txt").open("a").write(f"{path.name}: {why}\n")
+    with (corpus / name / "README.txt").open("a") as fh:
+        fh.write(f"{path.name}: {why}\n")
     return path
 
 

@@ -20,7 +20,6 @@ open3d reads MAP.ply's positions and normals (it ignores ``element``); ``read_ma
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
@@ -133,25 +132,50 @@ def write_map(map_path, bim_map: BimMap) -> tuple[Path, Path, Path]:
     return ply, elements, mesh
 
 
+def _fields(path, arrays: dict, element: str, names: tuple[str, ...]) -> np.ndarray:
+    arr = arrays.get(element)
+    missing = [n for n in names if arr is None or n not in arr.dtype.names]
+    if missing:
+        raise InputError(f"{path}: not a BIMLoc map file: element {element!r} needs the properties "
+                         f"{', '.join(names)} (missing {', '.join(missing)})")
+    return arr
+
+
 def read_map(map_path) -> BimMap:
-    """Read the three files written by ``write_map``."""
+    """Read the three files written by ``write_map``; every array checked (finite coordinates, element
+    indices into MAP.elements.json, face indices into the mesh's vertices)."""
     ply, elements_path, mesh_path = sidecar_paths(map_path)
-    pts = read_ply(ply).get("vertex")
-    if pts is None or "element" not in pts.dtype.names:
-        raise InputError(f"{ply}: not a BIMLoc map (no vertex element with an 'element' property)")
+    pts = _fields(ply, read_ply(ply), "vertex", ("x", "y", "z", "nx", "ny", "nz", "element"))
     mesh = read_ply(mesh_path)
-    try:
-        meta = load_json(elements_path)
-    except FileNotFoundError:
-        raise InputError(f"{elements_path}: file does not exist (written beside {ply.name})") from None
-    except json.JSONDecodeError as exc:
-        raise InputError(f"{elements_path}:{exc.lineno}: not JSON ({exc.msg})") from None
-    v = mesh["vertex"]
-    f = mesh["face"]
-    return BimMap(np.column_stack([pts["x"], pts["y"], pts["z"]]).astype(np.float64),
-                  np.column_stack([pts["nx"], pts["ny"], pts["nz"]]).astype(np.float64),
-                  pts["element"].astype(np.int32), meta["elements"],
-                  np.column_stack([v["x"], v["y"], v["z"]]).astype(np.float64),
-                  f["vertex_indices"].astype(np.int32), f["element"].astype(np.int32),
-                  float(meta.get("density_pts_per_m2", 0.0)), meta.get("storey"), meta.get("source", ""),
-                  meta.get("info", {}))
+    v = _fields(mesh_path, mesh, "vertex", ("x", "y", "z"))
+    f = _fields(mesh_path, mesh, "face", ("vertex_indices", "element"))
+    if not elements_path.is_file():
+        raise InputError(f"{elements_path}: file does not exist (written beside {ply.name})")
+    meta = load_json(elements_path, "map elements file")
+    elements = meta.get("elements") if isinstance(meta, dict) else None
+    if not isinstance(elements, list) or not all(isinstance(e, dict) for e in elements):
+        raise InputError(f"{elements_path}: expected {{\"format\": \"{FORMAT}\", \"elements\": [{{\"index\", "
+                         "\"guid\", ...}}, ...]}")
+    for k, e in enumerate(elements):
+        if e.get("index") != k:
+            raise InputError(f"{elements_path}: elements[{k}] has index {e.get('index')!r}, expected {k}")
+    points = np.column_stack([pts["x"], pts["y"], pts["z"]]).astype(np.float64)
+    normals = np.column_stack([pts["nx"], pts["ny"], pts["nz"]]).astype(np.float64)
+    vertices = np.column_stack([v["x"], v["y"], v["z"]]).astype(np.float64)
+    for path, name, a in ((ply, "point", points), (ply, "normal", normals), (mesh_path, "vertex", vertices)):
+        if not np.isfinite(a).all():
+            k = int(np.argmin(np.isfinite(a).all(axis=1)))
+            raise InputError(f"{path}: {name} {k} is not finite ({a[k].tolist()})")
+    for path, name, idx, n in ((ply, "point element", pts["element"], len(elements)),
+                               (mesh_path, "face element", f["element"], len(elements)),
+                               (mesh_path, "face vertex", f["vertex_indices"], len(vertices))):
+        if idx.size and (idx.min() < 0 or idx.max() >= n):
+            raise InputError(f"{path}: {name} indices must be in 0..{n - 1}, "
+                             f"got {int(idx.min())}..{int(idx.max())}")
+    density = meta.get("density_pts_per_m2", 0.0)
+    if isinstance(density, bool) or not isinstance(density, int | float) or not np.isfinite(density):
+        raise InputError(f"{elements_path}: density_pts_per_m2 must be a finite number, got {density!r}")
+    info = meta.get("info", {})
+    return BimMap(points, normals, pts["element"].astype(np.int32), elements, vertices,
+                  f["vertex_indices"].astype(np.int32), f["element"].astype(np.int32), float(density),
+                  meta.get("storey"), str(meta.get("source", "")), info if isinstance(info, dict) else {})

@@ -1,0 +1,2 @@
+camera_matrix: [1, 2
+foo: : :
