@@ -41,7 +41,7 @@ def _usage() -> str:
             f"commands:\n{rows}\n\nRun '<command> --help' for its options.")
 
 
-# Options that name files a command writes: ``out``, ``*_out`` and these (as project.py's OUTPUT_OPTIONS).
+# Options that name files a command writes: ``out``, ``*_out`` and these (projects use the same rule).
 OUTPUT_OPTIONS = {"out", "report", "deviations", "bcf", "colmap", "blend"}
 
 
@@ -66,8 +66,7 @@ def check_outputs(args: argparse.Namespace) -> None:
                                   f": refusing to overwrite an input")
         if real in seen:
             raise OutputError(f"--{dest.replace('_', '-')} and --{seen[real].replace('_', '-')} name the "
-                              "same "
-                              f"file {value}")
+                              f"same file {value}")
         seen[real] = dest
 
 
@@ -115,7 +114,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"bimloc: unknown command {name!r}\n\n{_usage()}", file=sys.stderr)
         return 2
     module_name, help_ = COMMANDS[name]
-    module = importlib.import_module(module_name, __package__)
+    try:
+        module = importlib.import_module(module_name, __package__)
+    except ImportError as exc:  # a dependency missing from this Python
+        print(f"bimloc {name}: error: cannot load the command ({exc})", file=sys.stderr)
+        return 1
     parser = argparse.ArgumentParser(prog=f"bimloc {name}", description=help_)
     module.add_arguments(parser)
     args = parser.parse_args(rest)

@@ -345,6 +345,8 @@ def _check_pcd_body(path: Path, h: PcdHeader) -> None:
             raise InputError(
                 f"{path}: truncated: binary_compressed data of {packed} bytes, the body has {body - 8}"
             )
+        if unpacked > 90 * packed:  # LZF cannot expand more than 264 bytes from 3
+            raise InputError(f"{path}: binary_compressed data of {packed} bytes cannot unpack to {unpacked}")
     if h.data == "ascii":
         if 2 * h.points * len(h.fields) > body:
             raise InputError(f"{path}: truncated: {h.points} points announced, the body has {body} bytes")
