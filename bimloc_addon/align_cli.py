@@ -14,6 +14,7 @@ import numpy as np
 
 from . import align
 from .errors import InputError
+from .fileio import finite_or_null
 from .formats.clouds import SUFFIXES, read_cloud, write_cloud
 from .formats.trajectory import read_trajectory, write_tum
 from .progress import ProgressLine
@@ -95,7 +96,7 @@ def run(args) -> int:
             raise InputError("--trajectory needs --trajectory-out")
         write_tum(args.trajectory_out, read_trajectory(args.trajectory).transformed(world=result.matrix),
                   header=f"aligned with {args.out} ({result.method})")
-    print(json.dumps({"method": result.method, "scale": result.scale, "rmse_m": result.rmse_m,
-                      "fitness": result.fitness,
-                      "translation_m": np.round(result.matrix[:3, 3], 6).tolist()}))
+    summary = {"method": result.method, "scale": result.scale, "rmse_m": result.rmse_m, "fitness": result.fitness,
+               "translation_m": np.round(result.matrix[:3, 3], 6).tolist()}
+    print(json.dumps(finite_or_null(summary)))
     return 0

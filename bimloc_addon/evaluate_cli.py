@@ -6,7 +6,7 @@ import json
 import math
 
 from .errors import InputError
-from .fileio import write_json
+from .fileio import finite_or_null, write_json
 from .formats.trajectory import detect_format, read_euroc, read_kitti, read_trajectory, stamp_order
 from .metrics import ALIGN_MODES, evaluate
 
@@ -56,5 +56,5 @@ def run(args) -> int:
                           "timestamps": order, **result})
     summary = {k: {"rmse": result[k]["rmse"], "max": result[k]["max"]}
                for k in ("ate_trans_m", "ate_rot_deg", "rpe_trans_m", "rpe_rot_deg")}
-    print(json.dumps({"pairs": result["pairs"], **summary, "scale": result["align"]["scale"]}))
+    print(json.dumps(finite_or_null({"pairs": result["pairs"], **summary, "scale": result["align"]["scale"]})))
     return 0
