@@ -96,7 +96,7 @@ def run(args) -> int:
             raise InputError("--trajectory needs --trajectory-out")
         write_tum(args.trajectory_out, read_trajectory(args.trajectory).transformed(world=result.matrix),
                   header=f"aligned with {args.out} ({result.method})")
-    summary = {"method": result.method, "scale": result.scale, "rmse_m": result.rmse_m, "fitness": result.fitness,
-               "translation_m": np.round(result.matrix[:3, 3], 6).tolist()}
+    summary = {"method": result.method, "scale": result.scale, "rmse_m": result.rmse_m,
+               "fitness": result.fitness, "translation_m": np.round(result.matrix[:3, 3], 6).tolist()}
     print(json.dumps(finite_or_null(summary)))
     return 0

@@ -56,5 +56,6 @@ def run(args) -> int:
                           "timestamps": order, **result})
     summary = {k: {"rmse": result[k]["rmse"], "max": result[k]["max"]}
                for k in ("ate_trans_m", "ate_rot_deg", "rpe_trans_m", "rpe_rot_deg")}
-    print(json.dumps(finite_or_null({"pairs": result["pairs"], **summary, "scale": result["align"]["scale"]})))
+    summary = {"pairs": result["pairs"], **summary, "scale": result["align"]["scale"]}
+    print(json.dumps(finite_or_null(summary)))
     return 0
