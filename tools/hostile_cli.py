@@ -254,6 +254,99 @@ def build(d: Path) -> list[tuple[str, list[str], str]]:
     )
     cases.append(("bim-map-out-pcd", ["bim-map", str(ifc), "--out", str(d / "map.pcd")], "error"))
     cases.append(("bim-map-out-is-input", ["bim-map", str(ifc), "--out", str(ifc)], "error"))
+    # --- more commands: outputs onto inputs, bad numbers, bad intrinsics ---
+    cases.append(
+        (
+            "refine-out-is-poses",
+            [
+                "refine",
+                "--model",
+                str(ifc),
+                "--frames",
+                str(d),
+                "--poses",
+                str(d / "ref.txt"),
+                "--intrinsics",
+                k,
+                "--out",
+                str(d / "ref.txt"),
+            ],
+            "error",
+        )
+    )
+    cases.append(
+        (
+            "render-keyframes-bad-yaml",
+            [
+                "render-keyframes",
+                "--model",
+                str(ifc),
+                "--poses",
+                str(d / "ref.txt"),
+                "--intrinsics",
+                str(d / "bad.yaml"),
+                "--out",
+                str(d / "kf"),
+            ],
+            "error",
+        )
+    )
+    cases.append(
+        (
+            "localize-lidar-bad-map",
+            [
+                "localize-lidar",
+                "--map",
+                str(d / "repeat_prop.ply"),
+                "--scans",
+                str(d),
+                "--global-init",
+                "--out",
+                str(d / "L.txt"),
+            ],
+            "error",
+        )
+    )
+    cases.append(
+        (
+            "align-trajectory-out-is-trajectory",
+            [
+                "align",
+                "--source",
+                src,
+                "--target",
+                src,
+                "--icp",
+                "--trajectory",
+                str(d / "est.txt"),
+                "--trajectory-out",
+                str(d / "est.txt"),
+                "--out",
+                str(d / "T2.json"),
+            ],
+            "error",
+        )
+    )
+    cases.append(
+        (
+            "evaluate-delta-nan",
+            [
+                "evaluate",
+                "--ref",
+                str(d / "ref.txt"),
+                "--est",
+                str(d / "est.txt"),
+                "--delta",
+                "nan",
+                "--out",
+                str(d / "R2.json"),
+            ],
+            "error",
+        )
+    )
+    cases.append(
+        ("bim-map-density-zero", ["bim-map", str(ifc), "--density", "0", "--out", str(d / "m3.ply")], "error")
+    )
     # --- project ---
     proj = w(
         "p.toml",
