@@ -241,3 +241,28 @@ def test_clouds_that_crashed_open3d_are_refused_in_a_subprocess(tmp_path):
     lines = out.stdout.strip().splitlines()
     assert len(lines) == 6 and all(ln.startswith("error") for ln in lines), lines
     assert "end_header" in lines[0] and "normal_y without normal_x" in lines[2] and "truncated" in lines[4]
+
+
+def test_rtabmap_db_blob_cannot_allocate_beyond_its_nodes(tmp_path):
+    import sqlite3
+    import struct
+    import zlib
+
+    from bimloc_addon.formats.trajectory import read_rtabmap_db, write_rtabmap_db
+
+    db = tmp_path / "map.db"
+    write_rtabmap_db(db, _traj(), optimized=_traj())
+    bomb = zlib.compress(b"\0" * 50_000_000) + struct.pack("<3i", 1, 12, 5)  # 48 kB unpacking to 50 MB
+    con = sqlite3.connect(db)
+    con.execute("UPDATE Admin SET opt_poses = ?", (bomb,))
+    con.execute("UPDATE Node SET stamp = 'noon' WHERE id = 3")
+    con.commit()
+    con.close()
+    with pytest.raises(InputError, match="Node 3: stamp must be a finite number"):
+        read_rtabmap_db(db)
+    con = sqlite3.connect(db)
+    con.execute("UPDATE Node SET stamp = 1.2 WHERE id = 3")
+    con.commit()
+    con.close()
+    with pytest.raises(InputError, match="opt_poses unpacks to more than the 384 bytes its nodes need"):
+        read_rtabmap_db(db)

@@ -108,6 +108,8 @@ def _pose_from_quat(path, lineno, xyz, q_xyzw) -> np.ndarray:
 
 
 def _pose_from_12(path, lineno, vals) -> np.ndarray:
+    if not np.isfinite(vals).all():
+        raise InputError(f"{path}:{lineno}: the pose holds NaN or infinite values")
     T = np.eye(4)
     T[:3, :] = vals.reshape(3, 4)
     if abs(np.linalg.det(T[:3, :3]) - 1.0) > 0.05:
@@ -295,12 +297,19 @@ def write_rtabmap_poses(path, traj: Trajectory, format_id: int = 10, ids=None) -
     write_text(path, "\n".join(lines) + "\n")
 
 
-def _cv_mat_blob(blob: bytes, path, what: str) -> bytes:
-    """RTAB-Map's compressData2: zlib data followed by int32 rows, cols, type."""
+def _cv_mat_blob(blob: bytes, path, what: str, max_bytes: int) -> bytes:
+    """RTAB-Map's compressData2: zlib data followed by int32 rows, cols, type. At most ``max_bytes`` are
+    unpacked (what the Node table can justify), so a small blob cannot allocate gigabytes."""
+    if not isinstance(blob, bytes) or len(blob) < 12:
+        raise InputError(f"{path}: Admin.{what} is not a compressed matrix (a blob of at least 12 bytes)")
     try:
-        return zlib.decompress(blob[:-12])
+        z = zlib.decompressobj()
+        out = z.decompress(blob[:-12], max_bytes + 1)
     except zlib.error:
         raise InputError(f"{path}: Admin.{what} is not a zlib-compressed matrix") from None
+    if len(out) > max_bytes:
+        raise InputError(f"{path}: Admin.{what} unpacks to more than the {max_bytes} bytes its nodes need")
+    return out
 
 
 def read_rtabmap_db(path, optimized: bool = True) -> Trajectory:
@@ -328,10 +337,17 @@ def read_rtabmap_db(path, optimized: bool = True) -> Trajectory:
         if blob is None or len(blob) != 48:
             raise InputError(f"{path}: Node {node_id}: pose blob must be 12 float32 (48 bytes)")
         pose_of[node_id] = np.array(struct.unpack("<12f", blob), dtype=np.float64)
+        if isinstance(stamp, bool) or not isinstance(stamp, int | float) or not np.isfinite(stamp):
+            raise InputError(f"{path}: Node {node_id}: stamp must be a finite number, got {stamp!r}")
         stamp_of[node_id] = float(stamp)
     if opt is not None:
-        ids = np.frombuffer(_cv_mat_blob(opt[0], path, "opt_ids"), dtype="<i4")
-        vals = np.frombuffer(_cv_mat_blob(opt[1], path, "opt_poses"), dtype="<f4").astype(np.float64)
+        n = len(nodes)
+        ids_raw = _cv_mat_blob(opt[0], path, "opt_ids", 4 * n)
+        vals_raw = _cv_mat_blob(opt[1], path, "opt_poses", 48 * n)
+        if len(ids_raw) % 4 or len(vals_raw) % 4:
+            raise InputError(f"{path}: Admin.opt_ids/opt_poses are not whole int32/float32 arrays")
+        ids = np.frombuffer(ids_raw, dtype="<i4")
+        vals = np.frombuffer(vals_raw, dtype="<f4").astype(np.float64)
         if len(vals) != 12 * len(ids):
             raise InputError(f"{path}: Admin.opt_poses holds {len(vals)} values for {len(ids)} ids")
         missing = [int(i) for i in ids if int(i) not in stamp_of]
