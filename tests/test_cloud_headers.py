@@ -107,3 +107,19 @@ def test_ascii_ply_with_faces_and_padding_fields(tmp_path):
         pcd("x y z _ _", "4 4 4 4 4", "F F F U U", "1 1 1 1 1") + b"1 2 3 0 0\n4 5 6 0 0\n"
     )
     assert read_cloud(tmp_path / "pad.pcd").points.tolist() == [[1, 2, 3], [4, 5, 6]]
+
+
+def test_las_point_count_is_checked_against_the_file(tmp_path):
+    import struct
+
+    write_cloud(tmp_path / "a.las", PointCloud(np.random.default_rng(0).random((10, 3))))
+    raw = bytearray((tmp_path / "a.las").read_bytes())
+    assert len(read_cloud(tmp_path / "a.las")) == 10
+    for count in (400_000_000, 11):  # laspy allocated 10 GB for the first and read it as 'ok'
+        raw[107:111] = struct.pack("<I", count)
+        (tmp_path / "h.las").write_bytes(bytes(raw))
+        with pytest.raises(InputError, match=f"the header announces {count} points of 28 bytes"):
+            read_cloud(tmp_path / "h.las")
+    (tmp_path / "x.las").write_bytes(b"LASX" + bytes(raw[4:]))
+    with pytest.raises(InputError, match="not a LAS file"):
+        read_cloud(tmp_path / "x.las")

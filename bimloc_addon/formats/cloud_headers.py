@@ -382,3 +382,42 @@ def check_ascii_rows(path: Path, body_start: int, skip: int, rows: int, columns:
                             f"{path}:{lineno}: not a number: {t[:40].decode('latin-1')!r}"
                         ) from None
             k += 1
+
+
+# --- LAS / LAZ --------------------------------------------------------------------------------------------
+MAX_LAZ_RATIO = 64  # LAZ packs points 5-15 times in practice; a header claiming more is not believed
+
+
+def check_las_header(path) -> int:
+    """The LAS public header block: magic, version 1.0-1.4, offsets and the point count against the file's
+    size (before laspy allocates the count it reads). Returns the point count."""
+    path = Path(path)
+    size = path.stat().st_size
+    with path.open("rb") as fh:
+        head = fh.read(375)
+    if len(head) < 227 or head[:4] != b"LASF":
+        raise InputError(f"{path}: not a LAS file (it must start with 'LASF' and hold a 227-byte header)")
+    major, minor = head[24], head[25]
+    if major != 1 or minor > 4:
+        raise InputError(f"{path}: LAS version {major}.{minor} is not supported (1.0 to 1.4)")
+    header_size = int.from_bytes(head[94:96], "little")
+    offset = int.from_bytes(head[96:100], "little")
+    record = int.from_bytes(head[105:107], "little")
+    count = int.from_bytes(head[107:111], "little")
+    if minor == 4 and len(head) >= 255 and count == 0:
+        count = int.from_bytes(head[247:255], "little")
+    if header_size < 227 or offset < header_size or offset > size:
+        raise InputError(
+            f"{path}: LAS header size {header_size} / point data offset {offset} do not fit the "
+            f"file ({size} bytes)"
+        )
+    if record == 0:
+        raise InputError(f"{path}: LAS point record length is 0")
+    compressed = bool(head[104] & 0x80) or path.suffix.lower() == ".laz"
+    room = (size - offset) * (MAX_LAZ_RATIO if compressed else 1)
+    if count * record > room:
+        raise InputError(
+            f"{path}: truncated: the header announces {count} points of {record} bytes, the file "
+            f"holds {size - offset} bytes of point data"
+        )
+    return count

@@ -18,7 +18,7 @@ import numpy as np
 from ..errors import InputError
 from ..fileio import atomic_path
 from ..transforms import make_pose, matrix_to_quat, quat_to_matrix
-from .cloud_headers import check_ply_cloud, parse_pcd_header
+from .cloud_headers import check_las_header, check_ply_cloud, parse_pcd_header
 from .values import read_text
 
 OPEN3D_SUFFIXES = (".ply", ".pcd")
@@ -200,11 +200,14 @@ def _laz_backend(laspy, path: Path) -> None:
 def _read_las(path: Path) -> PointCloud:
     laspy = require_extra("laspy", path.suffix.lower())
     _laz_backend(laspy, path)
+    count = check_las_header(path)
     try:
         las = laspy.read(str(path))
     except Exception as exc:  # laspy raises its own errors for malformed files
         raise InputError(f"{path}: cannot be read as LAS/LAZ ({type(exc).__name__}: {exc})") from None
     pts = np.column_stack([np.asarray(las.x), np.asarray(las.y), np.asarray(las.z)])
+    if len(pts) != count:
+        raise InputError(f"{path}: the header announces {count} points, laspy read {len(pts)}")
     colors = None
     if "red" in las.point_format.dimension_names:
         rgb = np.column_stack([las.red, las.green, las.blue]).astype(np.float64)
@@ -243,6 +246,9 @@ def _read_e57(path: Path) -> PointCloud:
         for i in range(e57.scan_count):
             h = e57.get_header(i)
             n = h.point_count
+            if not 0 <= n <= 8 * path.stat().st_size:  # E57 packs a point in well over 1/8 byte
+                raise InputError(f"{path}: scan {i} announces {n} points, more than a "
+                                 f"{path.stat().st_size}-byte file can hold")
             if "cartesianX" not in h.point_fields:
                 raise InputError(f"{path}: scan {i}: only Cartesian E57 scans are supported")
             data, buffers = {}, libe57.VectorSourceDestBuffer()
