@@ -483,12 +483,38 @@ def inputs(seed: bytes):
     )
 
 
+def result_bytes(obj, depth: int = 0) -> int:
+    """Bytes held by the numpy arrays of a reader's result (dataclass fields, dicts, lists; 3 levels)."""
+    import dataclasses
+
+    if isinstance(obj, np.ndarray):
+        return obj.nbytes
+    if depth > 3:
+        return 0
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        return sum(result_bytes(getattr(obj, f.name), depth + 1) for f in dataclasses.fields(obj))
+    if isinstance(obj, dict):
+        return sum(result_bytes(v, depth + 1) for v in obj.values())
+    if isinstance(obj, list | tuple):
+        return sum(result_bytes(v, depth + 1) for v in obj[:10000])
+    return 0
+
+
+class Overallocation(AssertionError):
+    """A reader returned far more data than its file holds."""
+
+
 def run_target(target: Target, path: Path):
-    """Call the reader; returns 'ok' or 'error' (BimlocError); anything else propagates."""
+    """Call the reader; returns 'ok' or 'error' (BimlocError); anything else propagates, and so does a
+    result holding more than 64 times the file's bytes (plus 1 MB), which no valid file can justify."""
     from bimloc_addon.errors import BimlocError
 
     try:
-        target.read(path)
+        result = target.read(path)
     except BimlocError:
         return "error"
+    size = path.stat().st_size if path.exists() else 0
+    held = result_bytes(result)
+    if held > 64 * size + (1 << 20):
+        raise Overallocation(f"{target.name}: a {size}-byte file gave {held} bytes of arrays")
     return "ok"
