@@ -132,12 +132,15 @@ class BIMLOC_OT_localize_lidar(bpy.types.Operator):
                                          ab(self.bag_path) if self.bag_path else None, self.topic or None)
             result = localize(bim_map, scans, init_path=ab(self.init_path) if self.init_path else None,
                               global_init=self.global_init, preview_points=self.preview_points, total=total)
-            if self.trajectory_out:
-                write_tum(ab(self.trajectory_out), result.trajectory)
-            if self.bcf_out:
-                from ..bimloc_addon.lidar.bcf import write_bcf
+            from ..bimloc_addon.fileio import output_transaction
 
-                write_bcf(ab(self.bcf_out), result.deviations, bim_map, result.trajectory)
+            with output_transaction():  # the trajectory and the BCF file: both replaced or neither
+                if self.trajectory_out:
+                    write_tum(ab(self.trajectory_out), result.trajectory)
+                if self.bcf_out:
+                    from ..bimloc_addon.lidar.bcf import write_bcf
+
+                    write_bcf(ab(self.bcf_out), result.deviations, bim_map, result.trajectory)
         except BimlocError as exc:
             self.report({"ERROR"}, str(exc))
             set_step_state(context.scene, "lidar", "failed", message=str(exc))
