@@ -48,8 +48,11 @@ class RefineJob:
     def finish(self) -> tuple[int, int]:
         """Write the outputs and build and link the collections; returns (refined, flagged)."""
         self.out.mkdir(parents=True, exist_ok=True)
-        _, report = write_outputs(self.run, self.out / "refined.txt", self.out / "report.json",
-                                  self.out / "colmap")
+        from ..bimloc_addon.fileio import output_transaction
+
+        with output_transaction():  # refined.txt, report.json, colmap/: all replaced or none
+            _, report = write_outputs(self.run, self.out / "refined.txt", self.out / "report.json",
+                                      self.out / "colmap")
         intr = self.run.refiner.intr
         pin = intr.pinhole()
         rough = bpy.data.collections.get(ROUGH)
