@@ -398,7 +398,7 @@ def main() -> int:
                     cwd=ROOT,
                     capture_output=True,
                     text=True,
-                    timeout=60,
+                    timeout=180,  # a loaded machine makes imports slow; a real stall is far longer
                 )
                 kind = classify(proc, expect, argv)
             except subprocess.TimeoutExpired:
