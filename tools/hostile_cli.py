@@ -1,6 +1,8 @@
 """Hostile command-line cases (issue 14): every case runs ``python -m bimloc_addon …`` in a subprocess and
-is classified as ok (exit 0), clean (non-zero, one ``bimloc <command>: error:`` line), traceback, or
-signal (segfault / killed). ``--json`` prints the counts; exit 1 when any case is a traceback or signal.
+is classified as ok (exit 0), clean (non-zero, one ``bimloc <command>: error:`` line), traceback, signal
+(segfault / killed), timeout, lie (exit 0 where an error was due, or NaN in a JSON output), lost (an input
+file was overwritten or removed; it is restored for the next case) or refused (an error where a result was
+due). The last line is the counts as JSON; exit 1 when any case is neither ok nor clean.
 
 Usage: .venv/bin/python tools/hostile_cli.py [--only SUBSTRING] [--verbose]
 """
@@ -391,6 +393,7 @@ def main() -> int:
     counts: dict[str, int] = {}
     with tempfile.TemporaryDirectory() as tmp:
         cases = [c for c in build(Path(tmp)) if a.only in c[0]]
+        inputs = {p: p.read_bytes() for p in Path(tmp).rglob("*") if p.is_file()}
         for name, argv, expect in cases:
             try:
                 proc = subprocess.run(
@@ -403,6 +406,11 @@ def main() -> int:
                 kind = classify(proc, expect, argv)
             except subprocess.TimeoutExpired:
                 proc, kind = None, "timeout"
+            changed = [p for p, data in inputs.items() if not p.is_file() or p.read_bytes() != data]
+            if changed and kind not in ("signal", "traceback"):
+                kind = "lost"  # an input file was overwritten or removed
+            for p in changed:  # restored, so that the next cases start from the same files
+                p.write_bytes(inputs[p])
             counts[kind] = counts.get(kind, 0) + 1
             tail = "" if proc is None else (proc.stderr.strip().splitlines() or [""])[-1][:200]
             print(
@@ -414,7 +422,7 @@ def main() -> int:
     print(json.dumps({"cases": sum(counts.values()), **counts}))
     return (
         1
-        if any(counts.get(k) for k in ("traceback", "signal", "timeout", "lie", "unclear", "refused"))
+        if any(counts.get(k) for k in ("traceback", "signal", "timeout", "lie", "lost", "unclear", "refused"))
         else 0
     )
 
