@@ -253,6 +253,8 @@ TARGETS = [
     Target(
         "map-points-ply", ".ply", _written(_map_ply, ".ply"), _reader("bimloc_addon.bim.mapfile", "read_ply")
     ),
+    Target("map-files-points", ".ply", _written(_map_ply, ".ply"), _read_map_with("points")),
+    Target("map-files-elements", ".json", _written(_map_elements, ".json"), _read_map_with("elements")),
     Target(
         "map-mesh-ply", ".ply", _written(_mesh_ply, ".ply"), _reader("bimloc_addon.bim.mapfile", "read_ply")
     ),
