@@ -201,6 +201,8 @@ def _read_las(path: Path) -> PointCloud:
     laspy = require_extra("laspy", path.suffix.lower())
     _laz_backend(laspy, path)
     count = check_las_header(path)
+    if count == 0:
+        raise InputError(f"{path}: the cloud has no points")
     try:
         las = laspy.read(str(path))
     except Exception as exc:  # laspy raises its own errors for malformed files
