@@ -27,7 +27,7 @@ import numpy as np
 from ..errors import InputError
 from ..fileio import atomic_path, write_json
 from ..formats.cloud_headers import parse_ply_header
-from ..formats.values import load_json
+from ..formats.values import load_json, number
 from .sampling import BimMap
 
 FORMAT = "bimloc-map/1"
@@ -172,9 +172,7 @@ def read_map(map_path) -> BimMap:
         if idx.size and (idx.min() < 0 or idx.max() >= n):
             raise InputError(f"{path}: {name} indices must be in 0..{n - 1}, "
                              f"got {int(idx.min())}..{int(idx.max())}")
-    density = meta.get("density_pts_per_m2", 0.0)
-    if isinstance(density, bool) or not isinstance(density, int | float) or not np.isfinite(density):
-        raise InputError(f"{elements_path}: density_pts_per_m2 must be a finite number, got {density!r}")
+    density = number(meta.get("density_pts_per_m2", 0.0), str(elements_path), "density_pts_per_m2")
     info = meta.get("info", {})
     return BimMap(points, normals, pts["element"].astype(np.int32), elements, vertices,
                   f["vertex_indices"].astype(np.int32), f["element"].astype(np.int32), float(density),
