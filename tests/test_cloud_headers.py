@@ -123,3 +123,12 @@ def test_las_point_count_is_checked_against_the_file(tmp_path):
     (tmp_path / "x.las").write_bytes(b"LASX" + bytes(raw[4:]))
     with pytest.raises(InputError, match="not a LAS file"):
         read_cloud(tmp_path / "x.las")
+
+
+def test_pcd_header_entries_in_pcl_order(tmp_path):
+    """POINTS before WIDTH/HEIGHT made open3d throw std::bad_alloc (found by make fuzz)."""
+    data = pcd().replace(b"WIDTH 2\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS 2\n",
+                         b"POINTS 2\nWIDTH 2\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\n")
+    (tmp_path / "order.pcd").write_bytes(data + XYZ2)
+    with pytest.raises(InputError, match=":7: WIDTH after POINTS"):
+        read_cloud(tmp_path / "order.pcd")

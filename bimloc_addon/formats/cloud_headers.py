@@ -266,6 +266,10 @@ def parse_pcd_header(path) -> PcdHeader:
             raise InputError(f"{path}:{lineno}: unexpected PCD header line {line.strip()!r}")
         if key in values:
             raise InputError(f"{path}:{lineno}: {key} is given twice")
+        last = max((_PCD_KEYS.index(k) for k in values), default=-1)
+        if _PCD_KEYS.index(key) < last:  # PCL's rule; open3d misreads some other orders (std::bad_alloc)
+            raise InputError(f"{path}:{lineno}: {key} after {_PCD_KEYS[last]}: PCD header entries go in the "
+                             f"order {' '.join(_PCD_KEYS)}")
         values[key] = (lineno, tok[1:])
     for key in ("FIELDS", "SIZE", "TYPE", "POINTS", "DATA"):
         if key not in values:
