@@ -245,8 +245,13 @@ def read_transform(path) -> AlignResult:
         raise InputError(f"{path}: expected JSON with a 4x4 'matrix' (row-major)") from None
     if M.shape != (4, 4) or not np.isfinite(M).all():
         raise InputError(f"{path}: 'matrix' must be 4x4 finite numbers, got shape {M.shape}")
-    return AlignResult(M, str(data.get("method", "file")), float(data.get("rmse_m") or 0.0),
-                       data.get("fitness"), list(data.get("residuals_m") or []))
+    try:
+        rmse = float(data.get("rmse_m") or 0.0)
+        fitness = None if data.get("fitness") is None else float(data["fitness"])
+        residuals = [float(r) for r in data.get("residuals_m") or []]
+    except (TypeError, ValueError):
+        raise InputError(f"{path}: 'rmse_m', 'fitness' and 'residuals_m' must be numbers") from None
+    return AlignResult(M, str(data.get("method", "file")), rmse, fitness, residuals)
 
 
 def sample_mesh(vertices: np.ndarray, faces: np.ndarray, spacing_m: float = 0.05, seed: int = 0):

@@ -330,7 +330,7 @@ def read_rtabmap_db(path, optimized: bool = True) -> Trajectory:
                                       "WHERE opt_poses IS NOT NULL").fetchone()
         finally:
             con.close()
-    except sqlite3.DatabaseError as exc:
+    except (sqlite3.DatabaseError, UnicodeDecodeError) as exc:  # text that is not UTF-8 fails on fetch
         raise InputError(f"{path}: not an RTAB-Map database ({exc})") from None
     stamp_of, pose_of = {}, {}
     for node_id, stamp, blob in nodes:
