@@ -14,6 +14,7 @@ import numpy as np
 
 from . import align
 from .errors import InputError
+from .fileio import finite_or_null
 from .formats.clouds import SUFFIXES, read_cloud, write_cloud
 from .formats.trajectory import read_trajectory, write_tum
 from .progress import ProgressLine
@@ -140,7 +141,7 @@ def run(args) -> int:
     if result.confidence is not None:
         summary.update(confidence=round(result.confidence, 4), ambiguous=result.ambiguous,
                        hypotheses=len(result.hypotheses))
-    print(json.dumps(summary))
+    print(json.dumps(finite_or_null(summary)))
     if result.ambiguous:
         print(f"AMBIGUOUS: {result.ambiguity}. {args.out} lists {len(result.hypotheses)} rival alignments "
               "under 'hypotheses' (best first); check the result, choose another (Align panel), or add a "

@@ -101,6 +101,49 @@ def _mesh_ply(p):
     write_mesh_ply(p, v, np.array([[0, 1, 2], [1, 3, 2]]), np.array([0, 1]))
 
 
+MAP_ELEMENTS = {
+    "format": "bimloc-map/1",
+    "source": "fuzz",
+    "storey": None,
+    "density_pts_per_m2": 10.0,
+    "info": {},
+    "elements": [
+        {"index": k, "guid": f"g{k}", "ifc_class": "IfcWall", "name": f"w{k}", "storey": "L0"}
+        for k in range(3)
+    ],
+}
+
+
+def _map_elements(p):
+    p.write_text(json.dumps(MAP_ELEMENTS, indent=1))
+
+
+def _read_map_with(fuzzed: str):
+    """read_map on a map whose ``fuzzed`` file ('points' or 'elements') is the case, the others valid."""
+
+    def read(p):
+        from bimloc_addon.bim.mapfile import read_map, write_points_ply
+
+        stem = p.with_suffix("")
+        if fuzzed == "points":
+            p.replace(stem.with_suffix(".ply")) if p.suffix != ".ply" else None
+        else:
+            c = _cloud(10)
+            write_points_ply(stem.with_suffix(".ply"), c.points, c.normals, np.arange(10) % 3)
+            p.replace(f"{stem}.elements.json")
+        if fuzzed == "points":
+            _map_elements(Path(f"{stem}.elements.json"))
+        _mesh_ply(Path(f"{stem}.mesh.ply"))
+        try:
+            return read_map(stem.with_suffix(".ply"))
+        finally:
+            for q in (f"{stem}.elements.json", f"{stem}.mesh.ply", stem.with_suffix(".ply")):
+                Path(q).unlink(missing_ok=True)
+            p.touch()  # the caller removes the case file
+
+    return read
+
+
 def _coco(p):
     p.write_text(
         json.dumps(
@@ -210,6 +253,8 @@ TARGETS = [
     Target(
         "map-points-ply", ".ply", _written(_map_ply, ".ply"), _reader("bimloc_addon.bim.mapfile", "read_ply")
     ),
+    Target("map-files-points", ".ply", _written(_map_ply, ".ply"), _read_map_with("points")),
+    Target("map-files-elements", ".json", _written(_map_elements, ".json"), _read_map_with("elements")),
     Target(
         "map-mesh-ply", ".ply", _written(_mesh_ply, ".ply"), _reader("bimloc_addon.bim.mapfile", "read_ply")
     ),
@@ -440,12 +485,38 @@ def inputs(seed: bytes):
     )
 
 
+def result_bytes(obj, depth: int = 0) -> int:
+    """Bytes held by the numpy arrays of a reader's result (dataclass fields, dicts, lists; 3 levels)."""
+    import dataclasses
+
+    if isinstance(obj, np.ndarray):
+        return obj.nbytes
+    if depth > 3:
+        return 0
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        return sum(result_bytes(getattr(obj, f.name), depth + 1) for f in dataclasses.fields(obj))
+    if isinstance(obj, dict):
+        return sum(result_bytes(v, depth + 1) for v in obj.values())
+    if isinstance(obj, list | tuple):
+        return sum(result_bytes(v, depth + 1) for v in obj[:10000])
+    return 0
+
+
+class Overallocation(AssertionError):
+    """A reader returned far more data than its file holds."""
+
+
 def run_target(target: Target, path: Path):
-    """Call the reader; returns 'ok' or 'error' (BimlocError); anything else propagates."""
+    """Call the reader; returns 'ok' or 'error' (BimlocError); anything else propagates, and so does a
+    result holding more than 64 times the file's bytes (plus 1 MB), which no valid file can justify."""
     from bimloc_addon.errors import BimlocError
 
     try:
-        target.read(path)
+        result = target.read(path)
     except BimlocError:
         return "error"
+    size = path.stat().st_size if path.exists() else 0
+    held = result_bytes(result)
+    if held > 64 * size + (1 << 20):
+        raise Overallocation(f"{target.name}: a {size}-byte file gave {held} bytes of arrays")
     return "ok"

@@ -1,6 +1,8 @@
 """Hostile command-line cases (issue 14): every case runs ``python -m bimloc_addon …`` in a subprocess and
-is classified as ok (exit 0), clean (non-zero, one ``bimloc <command>: error:`` line), traceback, or
-signal (segfault / killed). ``--json`` prints the counts; exit 1 when any case is a traceback or signal.
+is classified as ok (exit 0), clean (non-zero, one ``bimloc <command>: error:`` line), traceback, signal
+(segfault / killed), timeout, lie (exit 0 where an error was due, or NaN in a JSON output), lost (an input
+file was overwritten or removed; it is restored for the next case) or refused (an error where a result was
+due). The last line is the counts as JSON; exit 1 when any case is neither ok nor clean.
 
 Usage: .venv/bin/python tools/hostile_cli.py [--only SUBSTRING] [--verbose]
 """
@@ -254,6 +256,99 @@ def build(d: Path) -> list[tuple[str, list[str], str]]:
     )
     cases.append(("bim-map-out-pcd", ["bim-map", str(ifc), "--out", str(d / "map.pcd")], "error"))
     cases.append(("bim-map-out-is-input", ["bim-map", str(ifc), "--out", str(ifc)], "error"))
+    # --- more commands: outputs onto inputs, bad numbers, bad intrinsics ---
+    cases.append(
+        (
+            "refine-out-is-poses",
+            [
+                "refine",
+                "--model",
+                str(ifc),
+                "--frames",
+                str(d),
+                "--poses",
+                str(d / "ref.txt"),
+                "--intrinsics",
+                k,
+                "--out",
+                str(d / "ref.txt"),
+            ],
+            "error",
+        )
+    )
+    cases.append(
+        (
+            "render-keyframes-bad-yaml",
+            [
+                "render-keyframes",
+                "--model",
+                str(ifc),
+                "--poses",
+                str(d / "ref.txt"),
+                "--intrinsics",
+                str(d / "bad.yaml"),
+                "--out",
+                str(d / "kf"),
+            ],
+            "error",
+        )
+    )
+    cases.append(
+        (
+            "localize-lidar-bad-map",
+            [
+                "localize-lidar",
+                "--map",
+                str(d / "repeat_prop.ply"),
+                "--scans",
+                str(d),
+                "--global-init",
+                "--out",
+                str(d / "L.txt"),
+            ],
+            "error",
+        )
+    )
+    cases.append(
+        (
+            "align-trajectory-out-is-trajectory",
+            [
+                "align",
+                "--source",
+                src,
+                "--target",
+                src,
+                "--icp",
+                "--trajectory",
+                str(d / "est.txt"),
+                "--trajectory-out",
+                str(d / "est.txt"),
+                "--out",
+                str(d / "T2.json"),
+            ],
+            "error",
+        )
+    )
+    cases.append(
+        (
+            "evaluate-delta-nan",
+            [
+                "evaluate",
+                "--ref",
+                str(d / "ref.txt"),
+                "--est",
+                str(d / "est.txt"),
+                "--delta",
+                "nan",
+                "--out",
+                str(d / "R2.json"),
+            ],
+            "error",
+        )
+    )
+    cases.append(
+        ("bim-map-density-zero", ["bim-map", str(ifc), "--density", "0", "--out", str(d / "m3.ply")], "error")
+    )
     # --- project ---
     proj = w(
         "p.toml",
@@ -298,6 +393,7 @@ def main() -> int:
     counts: dict[str, int] = {}
     with tempfile.TemporaryDirectory() as tmp:
         cases = [c for c in build(Path(tmp)) if a.only in c[0]]
+        inputs = {p: p.read_bytes() for p in Path(tmp).rglob("*") if p.is_file()}
         for name, argv, expect in cases:
             try:
                 proc = subprocess.run(
@@ -305,11 +401,16 @@ def main() -> int:
                     cwd=ROOT,
                     capture_output=True,
                     text=True,
-                    timeout=60,
+                    timeout=180,  # a loaded machine makes imports slow; a real stall is far longer
                 )
                 kind = classify(proc, expect, argv)
             except subprocess.TimeoutExpired:
                 proc, kind = None, "timeout"
+            changed = [p for p, data in inputs.items() if not p.is_file() or p.read_bytes() != data]
+            if changed and kind not in ("signal", "traceback"):
+                kind = "lost"  # an input file was overwritten or removed
+            for p in changed:  # restored, so that the next cases start from the same files
+                p.write_bytes(inputs[p])
             counts[kind] = counts.get(kind, 0) + 1
             tail = "" if proc is None else (proc.stderr.strip().splitlines() or [""])[-1][:200]
             print(
@@ -321,7 +422,7 @@ def main() -> int:
     print(json.dumps({"cases": sum(counts.values()), **counts}))
     return (
         1
-        if any(counts.get(k) for k in ("traceback", "signal", "timeout", "lie", "unclear", "refused"))
+        if any(counts.get(k) for k in ("traceback", "signal", "timeout", "lie", "lost", "unclear", "refused"))
         else 0
     )
 
