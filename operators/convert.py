@@ -279,8 +279,31 @@ def new_points_object(name: str, points: np.ndarray, colors: np.ndarray | None, 
     obj = bpy.data.objects.new(name, mesh)
     mod = obj.modifiers.new("BIMLoc points", "NODES")
     mod.node_group = _points_node_group(radius_m)
-    mod[mod.node_group.interface.items_tree["Radius"].identifier] = float(radius_m)
+    set_modifier_input(mod, "Radius", float(radius_m))
     return obj
+
+
+def _modifier_input_slot(mod, name: str):
+    """(holder, key) of a geometry-nodes modifier input named ``name``: ``mod.properties.inputs.<id>``'s
+    ``value`` in Blender 5.1+ (inputs are no longer ID properties there), ``mod[<id>]`` before."""
+    identifier = mod.node_group.interface.items_tree[name].identifier
+    inputs = getattr(getattr(mod, "properties", None), "inputs", None)
+    return (getattr(inputs, identifier), "value") if inputs is not None else (mod, identifier)
+
+
+def set_modifier_input(mod, name: str, value) -> None:
+    """Set a geometry-nodes modifier's input by its interface name (Blender 4.2-5.3)."""
+    holder, key = _modifier_input_slot(mod, name)
+    if key == "value":
+        holder.value = value
+    else:
+        holder[key] = value
+
+
+def modifier_input(mod, name: str):
+    """A geometry-nodes modifier's input value by its interface name (Blender 4.2-5.3)."""
+    holder, key = _modifier_input_slot(mod, name)
+    return holder.value if key == "value" else holder[key]
 
 
 def new_path_curve(name: str, positions: np.ndarray, scene):

@@ -10,7 +10,7 @@ from bimloc_addon.transforms import look_at
 pytestmark = pytest.mark.blender
 
 
-def test_import_cloud_decimates_and_references_file(bpy_scene, tmp_path):
+def test_import_cloud_decimates_and_references_file(bpy_scene, addon, tmp_path):
     import bpy
 
     rng = np.random.default_rng(0)
@@ -18,9 +18,12 @@ def test_import_cloud_decimates_and_references_file(bpy_scene, tmp_path):
     colors = np.zeros((20000, 3))
     colors[:, 0] = 1.0
     write_cloud(tmp_path / "room.ply", PointCloud(pts, colors))
-    rc = bpy.ops.bimloc.import_cloud(filepath=str(tmp_path / "room.ply"), max_display_points=5000)
+    rc = bpy.ops.bimloc.import_cloud(filepath=str(tmp_path / "room.ply"), max_display_points=5000,
+                                     point_radius=0.03)
     assert rc == {"FINISHED"}
     obj = bpy.data.objects["room"]
+    points_mod = next(m for m in obj.modifiers if m.type == "NODES")  # inputs moved in Blender 5.1
+    assert addon.operators.convert.modifier_input(points_mod, "Radius") == pytest.approx(0.03)
     assert obj["bimloc_points_total"] == 20000 and obj["bimloc_points_shown"] == 5000
     assert len(obj.data.vertices) == 5000
     assert obj["bimloc_cloud_path"] == str((tmp_path / "room.ply").resolve())
