@@ -36,5 +36,8 @@ def test_batch_form_runs_in_bpy_with_same_arguments(tmp_path):
             "--out", str(tmp_path / "k.json"))
     plain, batch = run_cli(*args), run_cli(*args, batch=True)
     assert plain.returncode == 0 and batch.returncode == 0, batch.stderr
-    assert json.loads(plain.stdout)["fx"] == json.loads(batch.stdout)["fx"]
+    # bpy 5.3 logs a colour-management line to stdout when it loads: the JSON starts at the first "{" line
+    out = batch.stdout
+    batch_json = out if out.startswith("{") else out[out.index("\n{") + 1:]
+    assert json.loads(plain.stdout)["fx"] == json.loads(batch_json)["fx"]
     assert json.loads((tmp_path / "k.json").read_text())["width"] == 1920
