@@ -56,7 +56,7 @@ demo: env
 	$(PY) -m bimloc_addon demo --out out/demo
 
 # Every CI run: the whole suite on both stacks, then the Blender-facing tests on bpy 4.2 LTS and bpy 5.2.
-# A failing part does not stop the others (-k); make still exits non-zero.
+# A failing part does not stop the others (-k); make still exits non-zero. Each Blender gets its own user folder.
 test:
 	@$(MAKE) --no-print-directory -k test-311 test-313 test-blender-lts test-blender-52
 
@@ -64,7 +64,7 @@ test-311: env
 	$(PY) -m pytest -q
 
 test-313: env-313
-	$(PY_313) -m pytest -q
+	BLENDER_USER_RESOURCES=$(BLENDER_USER_RESOURCES)-313 $(PY_313) -m pytest -q
 
 test-fast: env
 	$(PY) -m pytest -q -m "not slow and not blender"
@@ -74,14 +74,14 @@ test-blender-lts: sysdeps
 	@[ -x $(LTS_VENV)/bin/python ] || $(PYTHON_311) -m venv $(LTS_VENV)
 	@$(LTS_VENV)/bin/python -m pip install -q --disable-pip-version-check uv==$(UV_VERSION)
 	$(LTS_VENV)/bin/uv pip install -q --python $(LTS_VENV)/bin/python -r requirements/blender-lts.txt
-	$(LTS_VENV)/bin/python -m pytest -q -m blender
+	BLENDER_USER_RESOURCES=$(BLENDER_USER_RESOURCES)-lts $(LTS_VENV)/bin/python -m pytest -q -m blender
 
 # A Blender 5.1/5.2 release on stack 3.13: the Blender-facing tests against bpy 5.2.
 test-blender-52: env-313
 	@[ -x $(B52_VENV)/bin/python ] || $(PYTHON_313) -m venv $(B52_VENV)
 	@$(B52_VENV)/bin/python -m pip install -q --disable-pip-version-check uv==$(UV_VERSION)
 	$(B52_VENV)/bin/uv pip install -q --python $(B52_VENV)/bin/python -r requirements/blender-52.txt
-	$(B52_VENV)/bin/python -m pytest -q -m blender
+	BLENDER_USER_RESOURCES=$(BLENDER_USER_RESOURCES)-52 $(B52_VENV)/bin/python -m pytest -q -m blender
 
 # One extension zip per platform (Linux x86-64, Windows x64, macOS arm64) in dist/, wheels bundled.
 extension: env
