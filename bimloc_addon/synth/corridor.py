@@ -22,7 +22,14 @@ from ..render.raycast import MeshScene
 from ..transforms import axis_rotation, make_pose, rotation_error_rad
 from . import building, images, lidar
 from .ifc_write import MAP_CONVERSION, PROJECTED_CRS, write_ifc
-from .manifest import base_manifest, file_list, model_summary, prepare_out, write_manifest
+from .manifest import (
+    DEPTH_ENTRY,
+    base_manifest,
+    model_summary,
+    prepare_out,
+    rough_poses_entry,
+    write_keyframe_manifest,
+)
 from .scene import as_built, combined, planned_meshes
 from .walk import Walk, Waypoint, rough_poses
 
@@ -246,46 +253,14 @@ def write(
                     "lights": len(lights),
                 },
             },
-            "rough_poses": {
-                "file": "poses_rough.txt",
-                "angle_deg_range": [2.0, 5.0],
-                "offset_m_range": [0.1, 0.3],
-                "model": "T_rough = [R_err R_gt | t_gt + d]: error angle and offset drift smoothly (periods "
-                "20-60 s) with per-frame jitter, clamped to the ranges; mostly about the vertical",
-                "max_error_deg": float(errors[:, 0].max()),
-                "min_error_deg": float(errors[:, 0].min()),
-                "max_error_m": float(errors[:, 1].max()),
-                "min_error_m": float(errors[:, 1].min()),
-            },
-            "depth": {
-                "file": "depth.txt",
-                "dir": "depth",
-                "encoding": "16-bit PNG, millimetres, 0 = no measurement",
-                "scale": 1000.0,
-                "kind": "z-depth along the optical axis",
-                "aligned_to": "rgb (same intrinsics and distortion, pixel for pixel)",
-                "source": "open3d raycast of the as-built mesh",
-                "noise": "Gaussian, sigma = 0.0025 * z^2 m",
-                "range_m": [0.2, 8.0],
-            },
+            "rough_poses": rough_poses_entry(errors),
+            "depth": DEPTH_ENTRY,
             "lidar": scan_info,
             "keyframes": keyframes,
             "degenerate_frames": degenerate,
         }
     )
-    written = [
-        "model.ifc",
-        "intrinsics.json",
-        "poses_gt.txt",
-        "poses_rough.txt",
-        "rgb.txt",
-        "depth.txt",
-        *TEXT_SCAN_FILES,
-        *scan_files,
-    ]
-    written += [f"frames/{n}.png" for n in names] + [f"depth/{n}.png" for n in names]
-    manifest["files"] = file_list(out, written)
-    write_manifest(out, manifest)
+    write_keyframe_manifest(out, manifest, names, [*TEXT_SCAN_FILES, *scan_files])
     progress(6, 6, "done")
     return manifest
 

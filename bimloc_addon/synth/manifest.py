@@ -106,3 +106,42 @@ def model_summary(model, world) -> dict:
         "as_planned": "model.ifc triangulated with bimloc_addon.bim.model.load_model",
         "element_kinds": {p.guid: p.kind for p in world.parts},
     }
+
+
+# The depth images of the keyframe presets (corridor, walk).
+DEPTH_ENTRY = {
+    "file": "depth.txt",
+    "dir": "depth",
+    "encoding": "16-bit PNG, millimetres, 0 = no measurement",
+    "scale": 1000.0,
+    "kind": "z-depth along the optical axis",
+    "aligned_to": "rgb (same intrinsics and distortion, pixel for pixel)",
+    "source": "open3d raycast of the as-built mesh",
+    "noise": "Gaussian, sigma = 0.0025 * z^2 m",
+    "range_m": [0.2, 8.0],
+}
+
+
+def rough_poses_entry(errors) -> dict:
+    """The manifest's rough-pose entry; ``errors``: per keyframe (angle deg, offset m) of rough vs GT."""
+    return {
+        "file": "poses_rough.txt",
+        "angle_deg_range": [2.0, 5.0],
+        "offset_m_range": [0.1, 0.3],
+        "model": "T_rough = [R_err R_gt | t_gt + d]: error angle and offset drift smoothly (periods "
+        "20-60 s) with per-frame jitter, clamped to the ranges; mostly about the vertical",
+        "max_error_deg": float(errors[:, 0].max()),
+        "min_error_deg": float(errors[:, 0].min()),
+        "max_error_m": float(errors[:, 1].max()),
+        "min_error_m": float(errors[:, 1].min()),
+    }
+
+
+def write_keyframe_manifest(out: Path, manifest: dict, names, extra_files) -> None:
+    """List the keyframe presets' files (model, intrinsics, poses, frames, depth, ``extra_files``) in
+    ``manifest["files"]`` and write it."""
+    written = ["model.ifc", "intrinsics.json", "poses_gt.txt", "poses_rough.txt", "rgb.txt", "depth.txt",
+               *extra_files]
+    written += [f"frames/{n}.png" for n in names] + [f"depth/{n}.png" for n in names]
+    manifest["files"] = file_list(out, written)
+    write_manifest(out, manifest)

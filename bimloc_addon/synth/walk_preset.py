@@ -27,7 +27,13 @@ from ..render.raycast import MeshScene
 from ..transforms import axis_rotation, make_pose, rotation_error_rad
 from . import images, lidar
 from .floorplan import floor_plan, resolve_storey
-from .manifest import base_manifest, file_list, prepare_out, write_manifest
+from .manifest import (
+    DEPTH_ENTRY,
+    base_manifest,
+    prepare_out,
+    rough_poses_entry,
+    write_keyframe_manifest,
+)
 from .route import route
 from .scene import as_built, combined, planned_meshes
 from .walk import Walk, Waypoint, rough_poses
@@ -421,46 +427,14 @@ def _write(model_path, out, *, seed, small, engine, samples, look, switches, n_k
                     "lights": len(lights),
                 },
             },
-            "rough_poses": {
-                "file": "poses_rough.txt",
-                "angle_deg_range": [2.0, 5.0],
-                "offset_m_range": [0.1, 0.3],
-                "model": "T_rough = [R_err R_gt | t_gt + d]: error angle and offset drift smoothly (periods "
-                "20-60 s) with per-frame jitter, clamped to the ranges; mostly about the vertical",
-                "max_error_deg": float(errors[:, 0].max()),
-                "min_error_deg": float(errors[:, 0].min()),
-                "max_error_m": float(errors[:, 1].max()),
-                "min_error_m": float(errors[:, 1].min()),
-            },
-            "depth": {
-                "file": "depth.txt",
-                "dir": "depth",
-                "encoding": "16-bit PNG, millimetres, 0 = no measurement",
-                "scale": 1000.0,
-                "kind": "z-depth along the optical axis",
-                "aligned_to": "rgb (same intrinsics and distortion, pixel for pixel)",
-                "source": "open3d raycast of the as-built mesh",
-                "noise": "Gaussian, sigma = 0.0025 * z^2 m",
-                "range_m": [0.2, 8.0],
-            },
+            "rough_poses": rough_poses_entry(errors),
+            "depth": DEPTH_ENTRY,
             "lidar": scan_info,
             "keyframes": key_entries,
             "degenerate_frames": degenerate,
         }
     )
-    written = [
-        "model.ifc",
-        "intrinsics.json",
-        "poses_gt.txt",
-        "poses_rough.txt",
-        "rgb.txt",
-        "depth.txt",
-        *scan_text,
-        *scan_files,
-    ]
-    written += [f"frames/{n}.png" for n in names] + [f"depth/{n}.png" for n in names]
-    manifest["files"] = file_list(out, written)
-    write_manifest(out, manifest)
+    write_keyframe_manifest(out, manifest, names, [*scan_text, *scan_files])
     progress(steps, steps, "done")
     return manifest
 
