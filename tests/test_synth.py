@@ -48,7 +48,9 @@ def world_scene(synth_corridor_small):
 def test_layout_is_complete_and_consistent(synth_corridor_small):
     d = synth_corridor_small
     m = _manifest(d)
-    on_disk = sorted(p.relative_to(d).as_posix() for p in d.rglob("*") if p.is_file())
+    # (a LiDAR test sharing this scene may have cached its map beside model.ifc: not a scene file)
+    on_disk = sorted(p.relative_to(d).as_posix() for p in d.rglob("*")
+                     if p.is_file() and not p.parent.name.endswith(".bimloc-cache"))
     assert m["files"] == on_disk
     for name in TEXT_FILES:
         assert (d / name).is_file(), name
