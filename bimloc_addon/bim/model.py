@@ -541,6 +541,19 @@ class ModelLoader:
             self.model.materials.append({"name": name, "rgba": [*rgb, alpha], "style_id": style_id})
         return self._materials[key]
 
+    def _canonical_materials(self) -> dict[str, tuple]:
+        """Materials in style order (STEP id, then name), the geometries' face ids remapped to it: the
+        iterator's threads meet materials in a varying order, and material indices must not vary."""
+        mats = self.model.materials
+        order = sorted(range(len(mats)), key=lambda i: (mats[i]["style_id"] is None, mats[i]["style_id"] or 0,
+                                                        mats[i]["name"]))
+        new_index = np.empty(len(mats) + 1, dtype=np.int32)
+        new_index[order] = np.arange(len(mats), dtype=np.int32)
+        new_index[-1] = -1  # "no material" stays -1
+        self.model.materials[:] = [mats[i] for i in order]
+        self._materials = {k: int(new_index[v]) for k, v in self._materials.items()}
+        return {gid: (v, f, new_index[ids], rep) for gid, (v, f, ids, rep) in self._geometry.items()}
+
     def _geometry_arrays(self, g) -> tuple:
         verts = np.frombuffer(g.verts_buffer, dtype=np.float64).reshape(-1, 3)
         faces = np.frombuffer(g.faces_buffer, dtype=np.int32).reshape(-1, 3)
@@ -583,7 +596,7 @@ class ModelLoader:
         # Placements: 16 float64 per shape, column-major, so M[i] is the transpose of the 4x4 reshape.
         M = np.frombuffer(b"".join(s[3] for s in shapes), dtype=np.float64).reshape(-1, 4, 4)
         M = np.ascontiguousarray(M.transpose(0, 2, 1))
-        storey, container, geometry = self.storey, self.container, self._geometry
+        storey, container, geometry = self.storey, self.container, self._canonical_materials()
         meshes = self.model.meshes
         for i, (sid, guid, gid, _, ifc_class, name) in enumerate(shapes):
             verts, faces, mat_ids, rep = geometry[gid]
