@@ -27,7 +27,13 @@ def test_direct_refinement_on_a_walk_through_house(shared_data, tmp_path):
                  str(walk / "poses_rough.txt"), "--intrinsics", str(walk / "intrinsics.json"),
                  "--out", str(tmp_path / "refined.txt"), "--report", str(tmp_path / "report.json")]) == 0
     report = json.loads((tmp_path / "report.json").read_text())
-    degenerate = {round(k["timestamp"], 3): bool(k["degenerate"]) for k in manifest["keyframes"]}
+    stamps = np.array([k["timestamp"] for k in manifest["keyframes"]])
+
+    def degenerate(t):  # the manifest's keyframe at this time (within 1 ms: files round stamps)
+        i = int(np.argmin(np.abs(stamps - t)))
+        assert abs(stamps[i] - t) < 1e-3
+        return bool(manifest["keyframes"][i]["degenerate"])
+
     gt = read_tum(walk / "poses_gt.txt")
     rows = []
     for f in report["frames"]:
@@ -37,7 +43,7 @@ def test_direct_refinement_on_a_walk_through_house(shared_data, tmp_path):
             T = np.array(f[key])
             e += [np.degrees(rotation_error_rad(G[:3, :3], T[:3, :3])), np.linalg.norm(G[:3, 3] - T[:3, 3])]
         full = not f["flagged"] and not f["partial"]
-        rows.append((*e, full, degenerate[round(f["timestamp"], 3)]))
+        rows.append((*e, full, degenerate(f["timestamp"])))
     rows = np.array(rows, dtype=float)
     r0, t0, r1, t1, full, degen = rows.T
     assert len(rows) == 8
