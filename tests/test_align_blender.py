@@ -163,3 +163,23 @@ def test_align_without_picks_shows_rivals_and_one_click_chooses(bpy_scene, addon
     assert json.loads(bpy_scene["bimloc_alignment"])["chosen"] == good
     with pytest.raises(RuntimeError, match="no alignment #99"):
         bpy.ops.bimloc.align_hypothesis(index=98)
+
+
+def test_icp_with_a_broken_cloud_file_reports_and_changes_nothing(scene_with_cloud, tmp_path):
+    """The cloud file behind the active cloud was replaced by a PLY whose header claims 400 M points:
+    ICP reports the file and the header problem; the cloud's transform and the scene stay as they were."""
+    import bpy
+
+    scene, bim, cloud, root = scene_with_cloud
+    broken = tmp_path / "slam.ply"
+    broken.write_bytes(b"ply\nformat binary_little_endian 1.0\nelement vertex 400000000\n"
+                       b"property float x\nproperty float y\nproperty float z\nend_header\n" + b"\0" * 12)
+    bim.select_set(True)
+    bpy.context.view_layer.objects.active = cloud
+    before = list(cloud["bimloc_transform"])
+    names = sorted(o.name for o in bpy.data.objects)
+    with pytest.raises(RuntimeError, match=r"slam\.ply") as info:
+        bpy.ops.bimloc.align_icp(voxels="0.1,0.04")
+    assert "Traceback" not in str(info.value)
+    assert list(cloud["bimloc_transform"]) == before
+    assert sorted(o.name for o in bpy.data.objects) == names

@@ -169,3 +169,19 @@ def test_fixed_camera_pose_from_points_picked_in_the_bim(bpy_scene, addon, foota
     assert bpy.ops.bimloc.setup_fixed_camera() == {"FINISHED"}
     pose = addon.operators.convert.pose_from_blender_matrix(bpy_scene.camera.matrix_world, bpy_scene)
     assert np.abs(pose[:3, 3] - T[:3, 3]).max() < 1e-3
+
+
+def test_live_objects_with_broken_detections_reports_and_adds_nothing(bpy_scene, addon, footage):
+    """Detections that are not UTF-8 JSON: the live operator reports the file, starts no session and
+    adds nothing to the scene."""
+    import bpy
+
+    folder, _, _ = footage
+    (folder / "bad.json").write_bytes(b'{"images": [\xff\xfe]}')
+    _configure(bpy_scene, folder, detections=str(folder / "bad.json"))
+    n = len(bpy.data.objects)
+    with pytest.raises(RuntimeError, match=r"bad\.json") as info:
+        bpy.ops.bimloc.live_objects()
+    assert "Traceback" not in str(info.value)
+    assert len(bpy.data.objects) == n and "Detected Objects" not in bpy_scene.collection.children
+    assert addon.operators.live_objects.live_session(bpy_scene) is None
