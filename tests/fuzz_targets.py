@@ -182,6 +182,29 @@ def _rtab_db(p):
     write_rtabmap_db(p, _traj(), optimized=_traj())
 
 
+def _ros1_bag(p):
+    """A ROS1 bag of two small PointCloud2 scans (rosbags' writer), as the LiDAR bag reader gets them."""
+    from rosbags.rosbag1 import Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    from tests.test_lidar_scans import _pointcloud2
+
+    store, msgtype = get_typestore(Stores.ROS1_NOETIC), "sensor_msgs/msg/PointCloud2"
+    pts = _cloud(8).points
+    with Writer(p) as writer:
+        conn = writer.add_connection("/velodyne_points", msgtype, typestore=store)
+        for k in range(2):
+            stamp = 1_700_000_000_000_000_000 + k * 100_000_000
+            cloud = _pointcloud2(store, pts + k, np.linspace(0.0, 0.09, len(pts)), stamp)
+            writer.write(conn, stamp, store.serialize_ros1(cloud, msgtype))
+
+
+def _bag_scans(p):
+    from bimloc_addon.lidar.scans import iter_bag
+
+    return list(iter_bag(p))
+
+
 def _ifc(p):
     from bimloc_addon.bim.sample_ifc import write_sample_ifc
 
@@ -333,6 +356,7 @@ TARGETS = [
         _reader(F + "trajectory", "read_trajectory"),
     ),
     Target("rtabmap-db", ".db", _written(_rtab_db, ".db"), _reader(F + "trajectory", "read_rtabmap_db")),
+    Target("ros1-bag", ".bag", _written(_ros1_bag, ".bag"), _bag_scans),
     Target("times", ".txt", _text("0.0\n0.1\n0.2\n0.30000001\n"), _reader(F + "trajectory", "read_times")),
     Target(
         "pairs-json",

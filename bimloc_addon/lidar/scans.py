@@ -9,6 +9,7 @@ dropped and counted; a scan with no finite point is an error that names the file
 
 from __future__ import annotations
 
+import itertools
 import re
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -16,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import InputError
+from ..errors import BimlocError, InputError
 from ..formats.file_list import read_file_list
 
 SCAN_SUFFIXES = (".pcd", ".ply", ".bin")
@@ -236,11 +237,20 @@ def iter_bag(path, topic: str | None = None) -> Iterator[Scan]:
             raise InputError(f"{path}: no topic {topic!r} (PointCloud2 topics: {listed})")
         if conns[0].msgtype != POINTCLOUD2:
             raise InputError(f"{path}: topic {topic!r} is {conns[0].msgtype}, not {POINTCLOUD2}")
-        for i, (conn, _, raw) in enumerate(reader.messages(connections=conns)):
+        messages = reader.messages(connections=conns)
+        for i in itertools.count():
             source = f"{path}:{topic}#{i}"
-            msg = reader.deserialize(raw, conn.msgtype)
-            stamp = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
-            points, extra = pointcloud2_arrays(msg, source)
+            try:  # a damaged bag fails inside rosbags or numpy in many ways: say which message
+                conn, _, raw = next(messages)
+                msg = reader.deserialize(raw, conn.msgtype)
+                stamp = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+                points, extra = pointcloud2_arrays(msg, source)
+            except StopIteration:
+                return
+            except BimlocError:
+                raise
+            except Exception as exc:
+                raise InputError(f"{source}: damaged message ({type(exc).__name__}: {exc})") from None
             times = None
             for field in TIME_FIELDS:
                 if field in extra:
