@@ -63,6 +63,22 @@ def element_on_ray(context, origin, direction) -> dict:
     return element_at_face(obj, index)
 
 
+def _closest_face(mesh, local: np.ndarray):
+    """(closest point, face index) on a triangle mesh to a point in its local frame, by open3d (Object.
+    closest_point_on_mesh crashes bpy 5.3 on freshly built meshes); None for a mesh without triangles."""
+    from ..bimloc_addon.render.raycast import MeshScene
+
+    n = len(mesh.polygons)
+    if n == 0 or len(mesh.loops) != 3 * n:
+        return None
+    co = np.empty(3 * len(mesh.vertices), dtype=np.float32)
+    corner = np.empty(3 * n, dtype=np.int32)
+    mesh.vertices.foreach_get("co", co)
+    mesh.loops.foreach_get("vertex_index", corner)
+    points, faces = MeshScene(co.reshape(-1, 3), corner.reshape(-1, 3)).closest_faces(local[None])
+    return points[0], int(faces[0])
+
+
 def element_near(context, location, max_distance: float = NEAR_M) -> dict:
     """The element with the IFC face closest to ``location`` (Blender coordinates), within
     ``max_distance`` metres; only objects whose world box is that near are searched."""
@@ -75,11 +91,12 @@ def element_near(context, location, max_distance: float = NEAR_M) -> dict:
         box = np.array([tuple(c) for c in obj.bound_box], dtype=np.float64) @ M[:3, :3].T + M[:3, 3]
         if np.any(p < box.min(0) - max_distance) or np.any(p > box.max(0) + max_distance):
             continue
-        local = obj.matrix_world.inverted() @ Vector(p)
-        found, loc, _normal, index = obj.closest_point_on_mesh(local)
-        if not found or index < 0:
+        local = np.array(obj.matrix_world.inverted() @ Vector(p), dtype=np.float64)
+        found = _closest_face(obj.data, local)
+        if found is None:
             continue
-        d = float(np.linalg.norm(np.array(obj.matrix_world @ loc) - p))
+        loc, index = found
+        d = float(np.linalg.norm(M[:3, :3] @ loc + M[:3, 3] - p))
         if d <= max_distance and (best is None or d < best[0]):
             best = (d, obj, index)
     if best is None:

@@ -8,9 +8,11 @@ from __future__ import annotations
 import itertools
 
 import pytest
-from hypothesis import HealthCheck, given, settings
 
-from tests.fuzz_targets import BY_NAME, CORPUS, TARGETS, inputs, run_target
+pytest.importorskip("hypothesis", reason="the Blender-only venvs (4.2 LTS, 5.2) run -m blender, no fuzz")
+from hypothesis import HealthCheck, given, settings  # noqa: E402
+
+from tests.fuzz_targets import BY_NAME, CORPUS, TARGETS, inputs, run_target  # noqa: E402
 
 EXAMPLES = {"ifc": 6, "ifc-geometry": 3, "rtabmap-db": 8, "project-toml": 10, "cloud-e57": 8}
 _SEEDS: dict[str, bytes] = {}

@@ -87,15 +87,21 @@ class MeshScene:
         t, face = self._cast_local(rays)
         return t.astype(np.float64), face.astype(np.int64)
 
-    def closest_points(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Closest points on the triangles (N, 3 world) to N world points, and those faces' unit
-        normals (as triangulated, not turned)."""
+    def closest_faces(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Closest points on the triangles (N, 3 world) to N world points, and the index of each one's
+        triangle."""
         import open3d as o3d
 
         q = o3d.core.Tensor((np.asarray(points, dtype=np.float64) - self.origin).astype(np.float32))
         ans = self._scene.compute_closest_points(q)
         face = ans["primitive_ids"].numpy().astype(np.int64)
-        return ans["points"].numpy().astype(np.float64) + self.origin, self.face_normals[face]
+        return ans["points"].numpy().astype(np.float64) + self.origin, face
+
+    def closest_points(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Closest points on the triangles (N, 3 world) to N world points, and those faces' unit
+        normals (as triangulated, not turned)."""
+        closest, face = self.closest_faces(points)
+        return closest, self.face_normals[face]
 
     def _cast_local(self, rays: np.ndarray):
         import open3d as o3d
