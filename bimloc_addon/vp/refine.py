@@ -55,11 +55,16 @@ from .translation import (
 
 METHODS = ("direct", "seed")
 # segments -> BIM edge cost (px, truncated at 10, ``Refiner._bim_fit_cost``) at the corrected rotation.
-# Measured: correct rotations 1.0-5.6 px on fast-raycast keyframes in the five dev IFCs and on duplex walk
-# keyframes, 2.8-7.2 px on the synthetic corridor; rotations 4-14° off on walks 6.3-10 px.
-UNEXPLAINED_PX = 8.0  # above: the BIM explains ~none of the lines; the frame is flagged
-WEAKLY_EXPLAINED_PX = 6.0  # above: rotation kept only within GRAY_ZONE_CHANGE_DEG, translation not fitted
-GRAY_ZONE_CHANGE_DEG = 5.0  # the largest rough rotation error the correction is built for
+# Measured on walks through the five dev IFCs with clutter, people and a suspended ceiling: correct
+# rotations 1.7-10 px (the ceiling hides the BIM's wall tops, furniture adds lines the BIM lacks), so the
+# cost cannot tell right from wrong rotations on its own; what separates them is the size of the turn:
+# correct ones turned 0.9-5.1° from rough poses 2-5° off, wrong ones 6.2-11.8° (or stayed near the prior).
+UNEXPLAINED_PX = 8.0  # above: the BIM explains ~none of the lines; rotation only, translation not fitted
+WEAKLY_EXPLAINED_PX = 6.0  # a turn larger than ``expected_rotation_error_deg`` needs a fit below this
+WEAK_MAX_MOVE_M = 0.3  # above WEAKLY_EXPLAINED_PX a translation fit may move the camera this far at most
+# a translation fit must cut the two-way edge cost by a fifth: rough poses 0.1-0.3 m off cost 10-20 px,
+# right fits 0.35-0.78 of that on the walks; fits that kept 0.81 or more of it were 11-25 cm worse
+MIN_EDGE_GAIN = 0.8
 AMBIGUITY_RATIO = 1.13  # an edge fit whose rival (another translation) costs < 13% more is not trusted
 VERIFY_MOVE_M = 0.2  # a translation fit moving the camera further is checked with its own visibility
 
@@ -160,6 +165,9 @@ class Refiner:
         self.max_translation_change_m = max_translation_change_m  # larger moves are taken as mislocks
         self.measure_agreement = True  # Δd/Δθ against the rendered BIM view (measurement, not correction)
         self.edge_step_px = 4.0  # spacing of the BIM edge samples in the image
+        # the rough poses' rotation error the correction is built for (deg); a larger turn must be backed
+        # by the BIM's edges explaining the lines better than at the rough rotation
+        self.expected_rotation_error_deg = 6.0
 
     @classmethod
     def from_model(cls, model, intr: Intrinsics) -> Refiner:
@@ -239,34 +247,35 @@ class Refiner:
         # the corrections move it by decimetres; samples that leave the image are dropped when projected
         pe = self.visible_edges(T_rough)
         samples = segment_samples(segs, key.assignment)
-        bim1 = None
-        if cost1 <= cost0:
-            bim1 = self._bim_fit_cost(maps, samples, pe, make_pose(R_new, T_rough[:3, 3]))
-        weak = cost1 <= cost0 and WEAKLY_EXPLAINED_PX <= bim1 < UNEXPLAINED_PX
-        if weak and partial is None and (key.prior_change_deg or 0.0) > GRAY_ZONE_CHANGE_DEG:
-            bim1 = UNEXPLAINED_PX  # weakly explained and a larger turn than rough poses need: not trusted
-        if cost1 <= cost0 and bim1 < UNEXPLAINED_PX:
+        bim1 = self._bim_fit_cost(maps, samples, pe, make_pose(R_new, T_rough[:3, 3])) if cost1 <= cost0 else None
+        turn = key.prior_change_deg or 0.0
+        suspicious = False
+        if bim1 is not None and partial is None and turn > self.expected_rotation_error_deg:
+            bim0 = self._bim_fit_cost(maps, samples, pe, T_rough)
+            suspicious = bim1 >= WEAKLY_EXPLAINED_PX or bim1 >= bim0
+        if bim1 is not None and not suspicious:
             T = make_pose(R_new, T_rough[:3, 3])
-            if weak and partial is None:
+            if bim1 >= UNEXPLAINED_PX and partial is None:
                 partial = R_cmn  # rotation only: the lines are not the BIM's enough to place the camera
                 res.partial = True
-                res.reason = (f"partial: the BIM explains the lines weakly (segments -> BIM edges {bim1:.2f} "
-                              f"px >= {WEAKLY_EXPLAINED_PX}); rotation corrected, translation kept")
+                res.reason = (f"partial: the BIM's edges explain few of the lines (segments -> BIM edges "
+                              f"{bim1:.2f} px >= {UNEXPLAINED_PX}); rotation corrected, translation kept")
             res.stages["rotation"] = {"accepted": True, "cost_before": cost0, "cost_after": cost1,
-                                      "bim_cost_after_px": bim1,
-                                      "why": f"segment cost {cost0:.3f} -> {cost1:.3f}, segments -> BIM "
-                                             f"edges {bim1:.2f} px"}
-        elif cost1 <= cost0:
-            # the segments prefer the new rotation but the BIM's edges explain almost none of them there:
-            # the lines come from things the BIM does not have (furniture, people), not its structure
+                                      "bim_cost_after_px": bim1, "turn_deg": turn,
+                                      "why": f"segment cost {cost0:.3f} -> {cost1:.3f}, turn {turn:.2f}°, "
+                                             f"segments -> BIM edges {bim1:.2f} px"}
+        elif bim1 is not None:
+            # a larger turn than rough poses need, and the BIM's edges do not back it: the segments locked
+            # onto things the BIM does not have (furniture, people) or onto the wrong structure
             res.stages["rotation"] = {"accepted": False, "cost_before": cost0, "cost_after": cost1,
-                                      "bim_cost_after_px": bim1,
-                                      "why": f"the BIM does not explain the lines at the new rotation "
-                                             f"(segments -> BIM edges {bim1:.2f} px >= {UNEXPLAINED_PX} px)"}
+                                      "bim_cost_after_px": bim1, "bim_cost_before_px": bim0, "turn_deg": turn,
+                                      "why": f"turn {turn:.2f}° > {self.expected_rotation_error_deg:.1f}° "
+                                             f"not backed by the BIM (segments -> BIM edges {bim0:.2f} -> "
+                                             f"{bim1:.2f} px)"}
             res.flagged, res.partial = True, False
-            res.reason = ("segments do not match the BIM: at the rotation they give, the BIM's edges explain "
-                          f"almost none of them, or weakly with a turn over {GRAY_ZONE_CHANGE_DEG:.0f}° "
-                          "(clutter, people or as-built changes)")
+            res.reason = (f"rotation not trusted: a {turn:.1f}° turn (rough poses are expected within "
+                          f"{self.expected_rotation_error_deg:.0f}°) that the BIM's edges do not explain "
+                          "better (clutter, people or as-built changes)")
             res.ms["rotation"] = 1e3 * (time.perf_counter() - t0)
             res.ms["rotation_cpu"] = 1e3 * (time.process_time() - c0)
             res.agreement_after = res.agreement_before
@@ -278,7 +287,10 @@ class Refiner:
         res.ms["rotation_cpu"] = 1e3 * (time.process_time() - c0)
         # (2) translation, rotation held: from the edges and, with depth, by ICP; judged by both cues
         if partial is None:
-            T = self._translation(segs, key, T, res, depth, depth_scale, maps, pe)
+            max_move = self.max_translation_change_m
+            if bim1 is not None and bim1 >= WEAKLY_EXPLAINED_PX:
+                max_move = min(max_move, WEAK_MAX_MOVE_M)  # few lines are the BIM's: trust small moves only
+            T = self._translation(segs, key, T, res, depth, depth_scale, maps, pe, max_move)
         res.T_refined = T
         res.agreement_after = self.measure(key, T, res)
         return res
@@ -327,16 +339,17 @@ class Refiner:
             best = min(best, reverse_cost(samples, self.edge_axes, pe, self.pin, C))
         return best
 
-    def _translation(self, segs, key, T, res, depth, depth_scale, maps=None, pe=None):
+    def _translation(self, segs, key, T, res, depth, depth_scale, maps=None, pe=None, max_move_m=None):
         """Candidates: the rough translation, the edge fit, the depth fit and the edge fit started from the
         depth fit. The BIM edges ``pe`` visible at the rough pose (ONE visibility pass per keyframe: rough
         poses are off by decimetres, which changes little of what is seen) are scored two-way
         (``two_way_cost``: BIM edges -> segments and segments -> BIM edges). A candidate is kept only when
         it raises neither residual (two-way edge cost; depth RMS) above the rough translation's, keeps
         half the matched BIM samples, has no rival fit within ``AMBIGUITY_RATIO`` of its cost elsewhere
-        and moves the camera by at most ``max_translation_change_m``; among those the lowest sum of the
+        and moves the camera by at most ``max_move_m`` (default ``max_translation_change_m``); among those the lowest sum of the
         relative residuals wins. Without depth only the edges decide."""
         t0, c0 = time.perf_counter(), time.process_time()
+        max_move_m = self.max_translation_change_m if max_move_m is None else max_move_m
         maps = line_maps(segs, key.assignment) if maps is None else maps
         samples = segment_samples(segs, key.assignment)
         pe = self.visible_edges(T) if pe is None else pe
@@ -376,10 +389,10 @@ class Refiner:
             scores[name]["moved_m"] = float(np.linalg.norm(C[:3, 3] - T[:3, 3]))
         best, best_score = "rough", 2.0 if pts is not None else 1.0
         for name, sc in scores.items():
-            worse_edges = (sc["edge_cost_px"] >= base["edge_cost_px"]
+            worse_edges = (sc["edge_cost_px"] > MIN_EDGE_GAIN * base["edge_cost_px"]
                            or sc["n_matched"] < 0.5 * base["n_matched"])
             if (name == "rough" or worse_edges or name in ambiguous
-                    or sc["moved_m"] > self.max_translation_change_m):
+                    or sc["moved_m"] > max_move_m):
                 continue
             total = sc["edge_cost_px"] / max(base["edge_cost_px"], 1e-9)
             if pts is not None:
