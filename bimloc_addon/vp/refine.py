@@ -1,9 +1,10 @@
 """Correct rough camera poses against a BIM from one keyframe each: ``direct`` (default) and ``seed``.
 
 ``direct``: (1) rotation from the keyframe's segments and the BIM's dominant directions (the detector's
-robust SO(3) refinement seeded with the rough rotation), kept only when the BIM's edges explain the
-keyframe's lines at it (``UNEXPLAINED_PX``; else the frame is flagged: its lines are clutter, people or
-as-built changes); (2) translation, rotation held, by
+robust SO(3) refinement seeded with the rough rotation), kept when its turn from the rough rotation is
+within the rough poses' expected error, or when the BIM's edges explain the keyframe's lines better at it
+than at the rough rotation (else the frame is flagged: its lines are clutter, people or as-built changes);
+(2) translation, rotation held, unless the BIM explains almost none of the lines (``UNEXPLAINED_PX``), by
 point-to-plane ICP of the depth image against the mesh when depth is given, then by matching the BIM's
 projected feature edges to the keyframe's segments of the same Manhattan direction, scored two-way
 (BIM edges -> segments and segments -> BIM edges) with the edges visible from the rough pose (one
