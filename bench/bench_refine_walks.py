@@ -34,7 +34,7 @@ def walk(name: str, look: str) -> Path:
     return out
 
 
-def run_walk(folder: Path, refiner=None):
+def run_walk(folder: Path, refiner=None, depth: bool = False):
     from bimloc_addon.bim.model import load_model
     from bimloc_addon.formats.intrinsics import read_intrinsics
     from bimloc_addon.formats.trajectory import read_tum
@@ -52,7 +52,7 @@ def run_walk(folder: Path, refiner=None):
     degenerate = {round(k["timestamp"], 3): k.get("degenerate") for k in manifest["keyframes"]}
     gt = read_tum(folder / "poses_gt.txt")
     run = prepare(folder / "model.ifc", folder, folder / "poses_rough.txt", folder / "intrinsics.json",
-                  refiner=refiner)
+                  depth_dir=folder if depth else None, refiner=refiner)
     rows = []
     for _ in range(run.total):
         c0, w0 = time.process_time(), time.perf_counter()

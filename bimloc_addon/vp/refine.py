@@ -5,7 +5,8 @@ robust SO(3) refinement seeded with the rough rotation), kept when its turn from
 within the rough poses' expected error, or when the BIM's edges explain the keyframe's lines better at it
 than at the rough rotation (else the frame is flagged: its lines are clutter, people or as-built changes);
 (2) translation, rotation held, unless the BIM explains almost none of the lines (``UNEXPLAINED_PX``), by
-point-to-plane ICP of the depth image against the mesh when depth is given, then by matching the BIM's
+point-to-plane ICP of the depth image against the mesh and by per-direction plane offsets
+(``depth_planes``) when depth is given, and by matching the BIM's
 projected feature edges to the keyframe's segments of the same Manhattan direction, scored two-way
 (BIM edges -> segments and segments -> BIM edges) with the edges visible from the rough pose (one
 visibility pass per keyframe, edges culled to the view). Each stage is
@@ -33,6 +34,7 @@ from ..render.raycast import MeshScene
 from ..render.shade import shaded_image
 from ..transforms import make_pose, rotvec_to_matrix
 from .bim_directions import dominant_directions
+from .depth_planes import align_planes, depth_points_normals
 from .manhattan import (
     ManhattanResult,
     Thresholds,
@@ -66,6 +68,8 @@ WEAK_MAX_MOVE_M = 0.3  # above WEAKLY_EXPLAINED_PX a translation fit may move th
 # a translation fit must cut the two-way edge cost by a fifth: rough poses 0.1-0.3 m off cost 10-20 px,
 # right fits 0.35-0.78 of that on the walks; fits that kept 0.81 or more of it were 11-25 cm worse
 MIN_EDGE_GAIN = 0.8
+DEPTH_TRUNCATE_M = 0.03  # depth residuals are truncated here when candidates are compared: points on
+# things the BIM lacks (furniture, people, a suspended ceiling) then cost the same at every candidate
 AMBIGUITY_RATIO = 1.13  # an edge fit whose rival (another translation) costs < 13% more is not trusted
 VERIFY_MOVE_M = 0.2  # a translation fit moving the camera further is checked with its own visibility
 
@@ -248,7 +252,9 @@ class Refiner:
         # the corrections move it by decimetres; samples that leave the image are dropped when projected
         pe = self.visible_edges(T_rough)
         samples = segment_samples(segs, key.assignment)
-        bim1 = self._bim_fit_cost(maps, samples, pe, make_pose(R_new, T_rough[:3, 3])) if cost1 <= cost0 else None
+        bim1 = None
+        if cost1 <= cost0:
+            bim1 = self._bim_fit_cost(maps, samples, pe, make_pose(R_new, T_rough[:3, 3]))
         turn = key.prior_change_deg or 0.0
         suspicious = False
         if bim1 is not None and partial is None and turn > self.expected_rotation_error_deg:
@@ -341,14 +347,16 @@ class Refiner:
         return best
 
     def _translation(self, segs, key, T, res, depth, depth_scale, maps=None, pe=None, max_move_m=None):
-        """Candidates: the rough translation, the edge fit, the depth fit and the edge fit started from the
-        depth fit. The BIM edges ``pe`` visible at the rough pose (ONE visibility pass per keyframe: rough
-        poses are off by decimetres, which changes little of what is seen) are scored two-way
-        (``two_way_cost``: BIM edges -> segments and segments -> BIM edges). A candidate is kept only when
-        it raises neither residual (two-way edge cost; depth RMS) above the rough translation's, keeps
-        half the matched BIM samples, has no rival fit within ``AMBIGUITY_RATIO`` of its cost elsewhere
-        and moves the camera by at most ``max_move_m`` (default ``max_translation_change_m``); among those the lowest sum of the
-        relative residuals wins. Without depth only the edges decide."""
+        """Candidates: the rough translation, the edge fit and, with depth, the depth ICP fit, the edge fit
+        started from it and the Manhattan plane-offset fit (``depth_planes.align_planes``). The BIM edges
+        ``pe`` visible at the rough pose (ONE visibility pass per keyframe: rough poses are off by
+        decimetres, which changes little of what is seen) are scored two-way (``two_way_cost``: BIM edges
+        -> segments and segments -> BIM edges). A candidate is kept only when it cuts the two-way edge
+        cost to ``MIN_EDGE_GAIN`` of the rough translation's, does not raise the depth residual (truncated
+        at ``DEPTH_TRUNCATE_M``), keeps half the matched BIM samples, has no rival fit within
+        ``AMBIGUITY_RATIO`` of its cost elsewhere and moves the camera by at most ``max_move_m`` (default
+        ``max_translation_change_m``); among those the lowest sum of the relative residuals wins. Without
+        depth only the edges decide."""
         t0, c0 = time.perf_counter(), time.process_time()
         max_move_m = self.max_translation_change_m if max_move_m is None else max_move_m
         maps = line_maps(segs, key.assignment) if maps is None else maps
@@ -375,19 +383,24 @@ class Refiner:
         cands["edges"] = edge_fit.T_wc
         pts = None
         if depth is not None:
-            pts = depth_points(depth, self.intr, depth_scale)
+            pts = depth_points(depth, self.intr, depth_scale, step=12)
             fit = align_depth(self.scene, pts, T)
             cands["depth_icp"] = fit.T_wc
             cands["depth_icp+edges"] = align_edges(maps, self.edge_axes, pe, self.pin, fit.T_wc,
                                                    score=score).T_wc
+            planes = align_planes(self.scene, self.M, *depth_points_normals(depth, self.intr, depth_scale), T,
+                                  self.pin.scaled(0.25))
+            cands["depth_planes"] = planes.T_wc
+            res.stages["depth_planes"] = {"axes": planes.axes}
         scores = {}
         for name, C in cands.items():
             e, n = two_way(C)
-            scores[name] = {"edge_cost_px": e, "n_matched": n,
-                            "depth_rms_m": depth_rms(self.scene, pts, C) if pts is not None else None}
+            rms = depth_rms(self.scene, pts, C, DEPTH_TRUNCATE_M) if pts is not None else None
+            scores[name] = {"edge_cost_px": e, "n_matched": n, "depth_rms_m": rms}
         base = scores["rough"]
         for name, C in cands.items():  # rough poses are off by decimetres: a metre means other structure
             scores[name]["moved_m"] = float(np.linalg.norm(C[:3, 3] - T[:3, 3]))
+            scores[name]["t_m"] = C[:3, 3].tolist()
         best, best_score = "rough", 2.0 if pts is not None else 1.0
         for name, sc in scores.items():
             worse_edges = (sc["edge_cost_px"] > MIN_EDGE_GAIN * base["edge_cost_px"]
