@@ -1,6 +1,6 @@
-"""Pose refinement (``direct``, no depth) on ``synth --preset walk`` sequences through the five real dev
-IFCs (Blender renders, as-built switches on, the manifest's degenerate keyframes): accuracy against
-poses_gt.txt over the non-degenerate keyframes, flags vs the manifest's degenerate ones, share of the
+"""Pose refinement (``direct``, without and with depth) on ``synth --preset walk`` sequences through the
+five real dev IFCs (Blender renders, as-built switches on, the manifest's degenerate keyframes): accuracy
+against poses_gt.txt over the non-degenerate keyframes, flags vs the manifest's degenerate ones, share of the
 visible BIM edges covered by a detected segment, and the marginal time per keyframe, wall and CPU, per
 stage (model loading and the Refiner's per-model set-up excluded).
 
@@ -72,43 +72,44 @@ def run_walk(folder: Path, refiner=None, depth: bool = False):
             "storey": manifest["storey"]["name"], "look": manifest["camera"]["rendering"]["look"]}
 
 
+def _row(name, look, depth, triangles, s) -> str:
+    return (f"| {name} | {look} | {depth} | {triangles} | {s['n']} | {s['n_degenerate']} / "
+            f"{s['n_flagged']} / {s['n_partial']} | {s['full_pct']:.0f}% | "
+            f"{s['rot_med']:.3f} / {s['rot_p90']:.3f} | "
+            f"{100 * s['tr_med']:.1f} / {100 * s['tr_p90']:.1f} | {s['n_worse']} | "
+            f"{100 * s['coverage_med']:.0f}% | {s['lines_ms']:.0f} / {s['vps_ms']:.0f} / "
+            f"{s['rotation_ms']:.1f} / {s['translation_ms']:.0f} | {s['wall_ms']:.0f} / {s['cpu_ms']:.0f} |")
+
+
 def main(models=MODELS, looks=LOOKS):
     load = os.getloadavg()
-    lines = ["| model | look | triangles | keyframes | manifest degenerate / flagged / partial "
+    lines = ["| model | look | depth | triangles | keyframes | manifest degenerate / flagged / partial "
              "| fully refined (non-degen.) | rot. median / p90 (°) | transl. median / p90 (cm) "
              "| worse than rough | edges covered | CPU ms lines / VPs / rot. / transl. "
              "| ms per keyframe wall / CPU |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
-    stats, all_rows = {}, []
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    stats, all_rows = {}, {False: [], True: []}
     for name in models:
         for lk in looks:
-            res = run_walk(walk(name, lk))
-            rows = res["rows"]
-            all_rows += rows
-            s = summarise(rows)
-            stats[f"{name}/{lk}"] = {**s, "triangles": res["triangles"], "setup_ms": res["setup_ms"]}
-            lines.append(
-                f"| {name} | {lk} | {res['triangles']} | {s['n']} | {s['n_degenerate']} / {s['n_flagged']} / "
-                f"{s['n_partial']} | {s['full_pct']:.0f}% | {s['rot_med']:.3f} / {s['rot_p90']:.3f} | "
-                f"{100 * s['tr_med']:.1f} / {100 * s['tr_p90']:.1f} | {s['n_worse']} | "
-                f"{100 * s['coverage_med']:.0f}% | {s['lines_ms']:.0f} / {s['vps_ms']:.0f} / "
-                f"{s['rotation_ms']:.1f} / {s['translation_ms']:.0f} | {s['wall_ms']:.0f} / "
-                f"{s['cpu_ms']:.0f} |",
-            )
-            print(lines[-1], flush=True)
-    s = summarise(all_rows)
-    stats["all"] = s
-    lines.append(
-        f"| **all** | | | {s['n']} | {s['n_degenerate']} / {s['n_flagged']} / {s['n_partial']} | "
-        f"{s['full_pct']:.0f}% | {s['rot_med']:.3f} / {s['rot_p90']:.3f} | {100 * s['tr_med']:.1f} / "
-        f"{100 * s['tr_p90']:.1f} | {s['n_worse']} | {100 * s['coverage_med']:.0f}% | {s['lines_ms']:.0f} / "
-        f"{s['vps_ms']:.0f} / {s['rotation_ms']:.1f} / {s['translation_ms']:.0f} | {s['wall_ms']:.0f} / "
-        f"{s['cpu_ms']:.0f} |")
+            for depth in (False, True):
+                res = run_walk(walk(name, lk), depth=depth)
+                all_rows[depth] += res["rows"]
+                s = summarise(res["rows"])
+                stats[f"{name}/{lk}/{'depth' if depth else 'no depth'}"] = {
+                    **s, "triangles": res["triangles"], "setup_ms": res["setup_ms"]}
+                lines.append(_row(name, lk, "yes" if depth else "no", res["triangles"], s))
+                print(lines[-1], flush=True)
+    for depth in (False, True):
+        s = summarise(all_rows[depth])
+        stats["all/" + ("depth" if depth else "no depth")] = s
+        lines.append(_row("**all**", "", "yes" if depth else "no", "", s))
     load_end = os.getloadavg()
     text = "\n".join(lines) + (
         "\n\nWalks: `synth --preset walk --engine workbench --keyframes 12 --scans 0 --as-built "
         + ",".join(AS_BUILT) + "` seed 0 on each dev IFC (the walk preset's default storey), 640x480 with "
-        "OpenCV distortion; rough poses 2–5° / 0.1–0.3 m off. Accuracy over the keyframes the manifest does "
+        "OpenCV distortion; rough poses 2–5° / 0.1–0.3 m off. Each walk is refined twice: from the "
+        "keyframes alone (depth no) and with the walk's depth images (depth yes: `refine --depth`). "
+        "Accuracy over the keyframes the manifest does "
         "not list as degenerate (median / p90 of all of them, flagged ones at their rough error); 'fully "
         "refined' = neither flagged nor partial; 'worse than rough' = > 0.05° or > 1 cm worse, any frame. "
         "'Edges covered': median share of the BIM feature-edge samples visible at the true pose within "
@@ -119,7 +120,8 @@ def main(models=MODELS, looks=LOOKS):
         "which CPU time counts twice)."
     )
     write_section("refine_walks", "Refine on real models (walks through the dev IFCs)", text,
-                  {"stats": stats, "load_average": [load, load_end], "frames": all_rows})
+                  {"stats": stats, "load_average": [load, load_end],
+                   "frames": {"no depth": all_rows[False], "depth": all_rows[True]}})
     print(text)
     return stats
 
