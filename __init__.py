@@ -55,3 +55,10 @@ def unregister():
             mod.unregister_props()
         for cls in reversed(getattr(mod, "classes", ())):
             bpy.utils.unregister_class(cls)
+
+
+def engine_tools():
+    """What the engine's front door (``blender_bridge``) hands the engine: see ``operators.engine_tools``."""
+    from .operators import engine_tools as tools
+
+    return tools()

@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from bench.common import write_section
+from bimloc_addon.blender_bridge import blender_tools
 from bimloc_addon.formats.detections import FrameDetections
 from bimloc_addon.mapping.evaluate import evaluate_scene, table_markdown
 from bimloc_addon.mapping.pipeline import ObjectPlacer
@@ -38,7 +39,7 @@ def make_scene(out: Path) -> str:
 
         write_geometric_cctv(out)
         return "geometric CCTV scene (the synth cctv preset is not available yet)"
-    generate("cctv", out, seed=0, small=False, engine="workbench")
+    generate("cctv", out, seed=0, small=False, engine="workbench", render_views=blender_tools().render_views)
     return "synth --preset cctv --seed 0"
 
 

@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from bench.common import ROOT, write_section
+from bimloc_addon.blender_bridge import blender_tools
 
 SEEDS = (0, 1, 2)
 CACHE = ROOT / "out" / "bench_refine"
@@ -33,7 +34,9 @@ from bimloc_addon.render.keyframes import render_keyframes
 model = load_model(sys.argv[2])
 intr = read_intrinsics(sys.argv[3])
 T = np.array(json.loads(sys.argv[4]))
-render_keyframes(model, intr.pinhole(), [0.0], [T], sys.argv[5], engine="workbench")
+from bimloc_addon.blender_bridge import blender_tools
+render_keyframes(model, intr.pinhole(), [0.0], [T], sys.argv[5], engine="workbench",
+                 render_views=blender_tools().render_views)
 """
 
 
@@ -43,7 +46,7 @@ def sequence(seed: int) -> Path:
     if not (out / "manifest.json").is_file():
         from bimloc_addon.synth.cli import generate
 
-        generate("corridor", out, seed=seed, small=True)
+        generate("corridor", out, seed=seed, small=True, render_views=blender_tools().render_views)
     return out
 
 

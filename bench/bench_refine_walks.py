@@ -17,6 +17,7 @@ from pathlib import Path
 
 from bench.bench_refine_models import MODELS, edge_coverage, errors, summarise
 from bench.common import ROOT, write_section
+from bimloc_addon.blender_bridge import blender_tools
 
 DATA = ROOT.parent / "shared" / "data" / "ifc"
 WALKS = ROOT / "out" / "walks"
@@ -30,7 +31,7 @@ def walk(name: str, look: str) -> Path:
         from bimloc_addon.synth.walk_preset import write_walk
 
         write_walk(DATA / f"{name}.ifc", out, seed=0, engine="workbench", look=look, as_built=AS_BUILT,
-                   keyframes=12, scans=0, gap_s=None)
+                   keyframes=12, scans=0, gap_s=None, render_views=blender_tools().render_views)
     return out
 
 

@@ -1,4 +1,11 @@
-"""The one place where engine-side code (the CLI, synth rendering) reaches the Blender layer, lazily.
+"""The front door's way into the Blender layer: the one place outside ``operators/`` and ``panels/`` that
+loads them, used only by the front doors (``cli.main``, ``batch.py``, a Dask worker's task entry).
+
+``BlenderTools`` is what the engine asks of Blender, handed to engine functions as arguments (a renderer,
+an IFC-to-.blend import, a .blend writer): the engine never reaches up. ``blender_tools()`` gives the front
+door such tools that load the Blender layer on first use, once per process, so a command that needs
+Blender only sometimes (``render-keyframes --engine fast``) never loads bpy. The add-on builds them
+(its ``engine_tools()``); inside Blender the operators hand those to the engine themselves.
 
 ``blender_layer()`` imports bpy and enables this checkout's add-on in the running process (real Blender
 or the bpy module), reusing an already enabled copy. The add-on's own ``bimloc_addon`` subpackage is
@@ -8,6 +15,8 @@ aliased to the engine already imported here, so there is one engine (one set of 
 from __future__ import annotations
 
 import atexit
+import dataclasses
+import functools
 import importlib
 import importlib.abc
 import importlib.util
@@ -15,6 +24,7 @@ import os
 import shutil
 import sys
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -86,3 +96,36 @@ def blender_layer():
 
 def _raise(exc):
     raise exc
+
+
+@dataclasses.dataclass(frozen=True)
+class BlenderTools:
+    """What the engine asks of the Blender layer; each a plain function of engine data.
+
+    ``render_views(meshes, intrinsics, poses, out_paths, engine=, samples=, …)``: Workbench/Cycles views
+    (``operators/blender_render.py``); ``import_to_blend(ifc, blend, skip_classes, storeys,
+    merge_per_storey, progress=)``: the IFC import written to a .blend, returns its report
+    (``operators/import_ifc.py``); ``save_project_blend(path, summary, workflow_step)``: a project's
+    .blend with the sidebar's step states (``operators/report.py``)."""
+
+    render_views: Callable
+    import_to_blend: Callable
+    save_project_blend: Callable
+
+
+@functools.cache
+def _loaded_tools() -> BlenderTools:
+    return blender_layer().engine_tools()
+
+
+def _on_first_use(name: str) -> Callable:
+    def call(*args, **kwargs):
+        return getattr(_loaded_tools(), name)(*args, **kwargs)
+
+    call.__name__ = call.__qualname__ = name
+    return call
+
+
+def blender_tools() -> BlenderTools:
+    """The front door's tools: each loads the Blender layer on its first call (once per process)."""
+    return BlenderTools(**{f.name: _on_first_use(f.name) for f in dataclasses.fields(BlenderTools)})

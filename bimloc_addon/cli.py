@@ -2,6 +2,10 @@
 
 Each command lives in its own module with ``add_arguments(parser)`` and ``run(args) -> int``; modules are
 imported only when their command runs, so ``--help`` is instant and plain commands never load bpy.
+
+This is the front door to Blender: a command marked ``blender`` in ``COMMANDS`` is run as
+``run(args, blender)`` with ``blender_bridge.blender_tools()`` (the Blender layer, loaded on first use,
+once); the engine below gets from it only the functions it needs, as arguments.
 """
 
 from __future__ import annotations
@@ -12,30 +16,44 @@ import math
 import os
 import sys
 import traceback
+from typing import NamedTuple
 
 from .errors import OutputError, describe
 
-# name -> (module relative to this package, one-line help)
-COMMANDS: dict[str, tuple[str, str]] = {
-    "demo": (".demo", "run the whole pipeline on the built-in synthetic scene"),
-    "run": (".project_cli", "run a batch project (TOML: inputs and steps); steps that are fresh are skipped"),
-    "synth": (".synth.cli", "write a synthetic scene with ground truth (presets: corridor, cctv, large)"),
-    "camera-info": (".camera_cli", "read intrinsics (JSON, OpenCV/ROS YAML, FOVs) and print them as JSON"),
-    "import-ifc": (".bim.import_cli", "IFC into a .blend: an object per product, collections by storey"),
-    "bim-map": (".bim.map_cli", "sample an IFC into a localization map (points, normals, element per point)"),
-    "evaluate": (".evaluate_cli", "ATE/RPE of a trajectory against a reference, as evo computes them"),
-    "align": (".align_cli", "align a cloud to a BIM map: point pairs, ICP, global registration"),
-    "detect-vps": (".vp.detect_cli", "line segments and the three Manhattan vanishing points of an image"),
-    "place-objects": (".mapping.cli", "place a fixed camera's detections on the BIM floor (OBJECTS.csv)"),
-    "localize-lidar": (".lidar.cli", "track LiDAR scans in the BIM map; deviations per element, BCF topics"),
-    "render-keyframes": (".render.keyframes", "BIM views at poses: raycast (depth, normals, ids, edges)"),
-    "refine": (".vp.refine_cli", "correct rough camera poses against the BIM from their keyframes"),
+
+class Command(NamedTuple):
+    module: str  # relative to this package
+    help: str  # one line
+    blender: bool = False  # run(args, blender): handed the Blender layer's tools (blender_bridge)
+
+
+_C = Command
+COMMANDS: dict[str, Command] = {
+    "demo": _C(".demo", "run the whole pipeline on the built-in synthetic scene", blender=True),
+    "run": _C(".project_cli",
+              "run a batch project (TOML: inputs and steps); steps that are fresh are skipped", blender=True),
+    "synth": _C(".synth.cli", "write a synthetic scene with ground truth (presets: corridor, cctv, large)",
+                blender=True),
+    "camera-info": _C(".camera_cli", "read intrinsics (JSON, OpenCV/ROS YAML, FOVs) and print them as JSON"),
+    "import-ifc": _C(".bim.import_cli", "IFC into a .blend: an object per product, collections by storey",
+                     blender=True),
+    "bim-map": _C(".bim.map_cli",
+                  "sample an IFC into a localization map (points, normals, element per point)"),
+    "evaluate": _C(".evaluate_cli", "ATE/RPE of a trajectory against a reference, as evo computes them"),
+    "align": _C(".align_cli", "align a cloud to a BIM map: point pairs, ICP, global registration"),
+    "detect-vps": _C(".vp.detect_cli", "line segments and the three Manhattan vanishing points of an image"),
+    "place-objects": _C(".mapping.cli", "place a fixed camera's detections on the BIM floor (OBJECTS.csv)"),
+    "localize-lidar": _C(".lidar.cli",
+                         "track LiDAR scans in the BIM map; deviations per element, BCF topics"),
+    "render-keyframes": _C(".render.keyframes", "BIM views at poses: raycast (depth, normals, ids, edges)",
+                           blender=True),
+    "refine": _C(".vp.refine_cli", "correct rough camera poses against the BIM from their keyframes"),
 }
 
 
 def _usage() -> str:
     width = max(map(len, COMMANDS))
-    rows = "\n".join(f"  {name.ljust(width)}  {help_}" for name, (_, help_) in COMMANDS.items())
+    rows = "\n".join(f"  {name.ljust(width)}  {c.help}" for name, c in COMMANDS.items())
     return ("usage: python -m bimloc_addon <command> [options]\n"
             "       blender -b --python bimloc_addon/batch.py -- <command> [options]\n\n"
             f"commands:\n{rows}\n\nRun '<command> --help' for its options.")
@@ -86,18 +104,23 @@ def check_numbers(args: argparse.Namespace) -> None:
             raise InputError(f"--{dest.replace('_', '-')} must be > 0, got {value}")
 
 
-def run_command(module, args: argparse.Namespace) -> int:
+def run_command(module, args: argparse.Namespace, blender=None) -> int:
     """A command's ``run`` with its outputs checked first and written as one transaction (all replaced at
     the end, or none). Commands that read back what they wrote (``run``, ``demo``, ``synth``) set
-    ``OUTPUT_TRANSACTION = False``: their own steps are atomic file by file (``run``: step by step)."""
+    ``OUTPUT_TRANSACTION = False``: their own steps are atomic file by file (``run``: step by step).
+    ``blender``: the Blender layer's tools, for a command marked ``blender`` (``run(args, blender)``)."""
     from .fileio import output_transaction
 
     check_numbers(args)
     check_outputs(args)
+
+    def call() -> int:
+        return int((module.run(args) if blender is None else module.run(args, blender)) or 0)
+
     if not getattr(module, "OUTPUT_TRANSACTION", True):
-        return int(module.run(args) or 0)
+        return call()
     with output_transaction():
-        return int(module.run(args) or 0)
+        return call()
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -113,17 +136,17 @@ def main(argv: list[str] | None = None) -> int:
     if name not in COMMANDS:
         print(f"bimloc: unknown command {name!r}\n\n{_usage()}", file=sys.stderr)
         return 2
-    module_name, help_ = COMMANDS[name]
+    command = COMMANDS[name]
     try:
-        module = importlib.import_module(module_name, __package__)
+        module = importlib.import_module(command.module, __package__)
     except ImportError as exc:  # a dependency missing from this Python
         print(f"bimloc {name}: error: cannot load the command ({exc})", file=sys.stderr)
         return 1
-    parser = argparse.ArgumentParser(prog=f"bimloc {name}", description=help_)
+    parser = argparse.ArgumentParser(prog=f"bimloc {name}", description=command.help)
     module.add_arguments(parser)
     args = parser.parse_args(rest)
     try:
-        return run_command(module, args)
+        return run_command(module, args, blender_tools() if command.blender else None)
     except KeyboardInterrupt:
         print(f"bimloc {name}: interrupted", file=sys.stderr)
         return 130
@@ -132,3 +155,18 @@ def main(argv: list[str] | None = None) -> int:
             traceback.print_exc()
         print(f"bimloc {name}: error: {describe(exc)}", file=sys.stderr)
         return 1
+
+
+def blender_tools():
+    """The Blender layer's tools for a command marked ``blender`` (the layer loads on first use)."""
+    from .blender_bridge import blender_tools as tools
+
+    return tools()
+
+
+def worker_task(function_name: str, *args):
+    """A Dask worker's front door: ``project_batch.<function_name>(*args, blender)``, the worker's own
+    Blender tools (loaded there on first use)."""
+    from . import project_batch
+
+    return getattr(project_batch, function_name)(*args, blender_tools())

@@ -1,7 +1,8 @@
 """``demo``: the whole pipeline on the built-in synthetic scene, ending with a table of what it measured.
 
 Each step is a function ``step(ctx) -> dict`` of figures (name -> value); steps run in order, and a step
-that raises stops the demo with its error. ``ctx`` carries the output folder and what earlier steps made.
+that raises stops the demo with its error. ``ctx`` carries the output folder, the Blender layer's tools
+(``ctx["blender"]``, from the front door) and what earlier steps made.
 """
 
 from __future__ import annotations
@@ -88,12 +89,12 @@ STEPS = [
 ]
 
 
-def run(args) -> int:
+def run(args, blender) -> int:
     from .progress import ProgressLine
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    ctx = {"out": out, "seed": args.seed, "progress": ProgressLine()}
+    ctx = {"out": out, "seed": args.seed, "progress": ProgressLine(), "blender": blender}
     rows = []
     for name, step in STEPS:
         t0 = time.perf_counter()

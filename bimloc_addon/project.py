@@ -102,9 +102,9 @@ def _commands() -> dict:
 
 
 def _parser_for(command: str) -> argparse.ArgumentParser:
-    module_name, help_ = _commands()[command]
-    module = importlib.import_module(module_name, __package__)
-    parser = argparse.ArgumentParser(prog=f"bimloc {command}", description=help_, exit_on_error=False)
+    spec = _commands()[command]
+    module = importlib.import_module(spec.module, __package__)
+    parser = argparse.ArgumentParser(prog=f"bimloc {command}", description=spec.help, exit_on_error=False)
     module.add_arguments(parser)
     return parser
 
@@ -403,9 +403,11 @@ class _Tee(io.TextIOBase):
             s.flush()
 
 
-def _run_command(step: Step, log_path: Path) -> int:
-    module_name, _help = _commands()[step.command]
-    module = importlib.import_module(module_name, __package__)
+def _run_command(step: Step, log_path: Path, blender=None) -> int:
+    spec = _commands()[step.command]
+    module = importlib.import_module(spec.module, __package__)
+    if spec.blender and blender is None:
+        raise InputError(f"step[{step.index}] ({step.command}) needs Blender: no Blender layer was given")
     parser = _parser_for(step.command)
     try:
         args = parser.parse_args(step.argv)
@@ -421,7 +423,7 @@ def _run_command(step: Step, log_path: Path) -> int:
             contextlib.redirect_stderr(_Tee(sys.stderr, log)),
         ):
             try:
-                return run_command(module, args)
+                return run_command(module, args, blender if spec.blender else None)
             except BimlocError as exc:
                 raise type(exc)(f"step[{step.index}] ({step.command}): {exc}") from None
 
@@ -431,12 +433,13 @@ class ProjectRun:
     PROJECT.json entry, None when all are done; ``finish()`` writes the .blend and the report.
 
     The CLI loops over it (``run_project``); the sidebar's modal operator calls one step per timer tick
-    so it can show progress and stop between steps on Esc.
+    so it can show progress and stop between steps on Esc. ``blender``: the Blender layer's tools
+    (``blender_bridge.BlenderTools``) for the steps and the .blend that need them.
     """
 
-    def __init__(self, path, force: bool = False, only: list[str] | None = None, echo=print):
+    def __init__(self, path, force: bool = False, only: list[str] | None = None, echo=print, blender=None):
         self.project = load_project(path)
-        self.force, self.only, self.echo = force, only, echo
+        self.force, self.only, self.echo, self.blender = force, only, echo, blender
         self.project.out.mkdir(parents=True, exist_ok=True)
         self.state_path = self.project.out / STATE_FILE
         self.previous = {}
@@ -494,7 +497,7 @@ class ProjectRun:
             self.echo(f"== {step.label}: up to date, skipped")
             return entry
         self.echo(f"== {step.label}: bimloc {step.command} {' '.join(step.argv)}")
-        entry.update(run_prepared_step(step, Path(entry["log"])))
+        entry.update(run_prepared_step(step, Path(entry["log"]), self.blender))
         self.record(step, entry)
         if entry["status"] == "failed":
             raise InputError(entry["error"])
@@ -502,14 +505,14 @@ class ProjectRun:
 
     def finish(self) -> dict:
         """After the last step: PROJECT.json, the .blend and the report; returns the summary."""
-        return finish_project(self.project, self.summary, self.echo)
+        return finish_project(self.project, self.summary, self.echo, self.blender)
 
 
-def run_prepared_step(step: Step, log_path: Path) -> dict:
+def run_prepared_step(step: Step, log_path: Path, blender=None) -> dict:
     """Run a prepared step here; the PROJECT.json fields it adds (status, seconds, error …)."""
     t0 = time.perf_counter()
     try:
-        rc = _run_command(step, log_path)
+        rc = _run_command(step, log_path, blender)
     except BimlocError as exc:
         return {"status": "failed", "seconds": time.perf_counter() - t0, "error": str(exc)}
     result = {"status": "ran" if rc == 0 else "failed", "seconds": time.perf_counter() - t0,
@@ -519,12 +522,17 @@ def run_prepared_step(step: Step, log_path: Path) -> dict:
     return result
 
 
-def finish_project(project: Project, summary: dict, echo=print) -> dict:
-    """PROJECT.json, then the .blend and the report the project asks for; returns the summary."""
+def finish_project(project: Project, summary: dict, echo=print, blender=None) -> dict:
+    """PROJECT.json, then the .blend (``blender.save_project_blend``) and the report the project asks for;
+    returns the summary."""
     summary["finished_at"] = time.time()
     write_json(project.out / STATE_FILE, summary)
     if project.blend:
-        summary["blend"] = str(write_blend(project, summary))
+        if blender is None:
+            raise InputError(f"{project.path}: project.blend = {project.blend!r} needs Blender: no Blender "
+                             "layer was given")
+        blend = blender.save_project_blend(project.out / project.blend, summary, WORKFLOW_STEP)
+        summary["blend"] = str(blend)
         echo(f"== blend: {summary['blend']}")
     if project.report:
         from .report import write_report
@@ -535,23 +543,14 @@ def finish_project(project: Project, summary: dict, echo=print) -> dict:
     return summary
 
 
-def run_project(path, force: bool = False, only: list[str] | None = None, echo=print) -> dict:
+def run_project(path, force: bool = False, only: list[str] | None = None, echo=print, blender=None) -> dict:
     """Run the project's steps in order (skipping fresh ones), then the .blend and the report.
 
     Returns the PROJECT.json summary. A step that fails stops the run; the summary records it and the
-    error is raised again (InputError etc. with its message).
+    error is raised again (InputError etc. with its message). ``blender``: see ``ProjectRun``.
     """
-    run = ProjectRun(path, force, only, echo)
+    run = ProjectRun(path, force, only, echo, blender)
     while run.next_step() is not None:
         pass
     return run.finish()
 
-
-def write_blend(project: Project, summary: dict) -> Path:
-    """Save a .blend recording each step's state in the sidebar (needs bpy; the Blender layer does it)."""
-    from .blender_bridge import blender_layer
-
-    layer = blender_layer()
-    return importlib.import_module(layer.__name__ + ".operators.report").save_project_blend(
-        project.out / project.blend, summary, WORKFLOW_STEP
-    )

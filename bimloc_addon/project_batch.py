@@ -78,33 +78,35 @@ class _ProjectTasks:
         return blocked
 
 
-def run_step_task(project_path: str, label: str, force: bool) -> dict:
-    """On a worker: resolve and run one step of a project; the PROJECT.json fields it adds."""
+def run_step_task(project_path: str, label: str, force: bool, blender) -> dict:
+    """On a worker: resolve and run one step of a project; the PROJECT.json fields it adds. Called through
+    ``cli.worker_task``, the worker's front door, which hands in its ``blender`` tools."""
     from .project import load_project, prepare, run_prepared_step
 
     project = load_project(project_path)
     step = next(s for s in project.steps if s.label == label)
     prepare(project, step)
-    return run_prepared_step(step, project.out / "logs" / f"{step.label}.log")
+    return run_prepared_step(step, project.out / "logs" / f"{step.label}.log", blender)
 
 
-def finish_task(project_path: str, summary: dict) -> dict:
+def finish_task(project_path: str, summary: dict, blender) -> dict:
     """On a worker: the project's .blend and report (the Blender layer is loaded where the steps ran)."""
     from .project import load_project
 
-    return finish_project(load_project(project_path), summary, echo=lambda _text: None)
+    return finish_project(load_project(project_path), summary, echo=lambda _text: None, blender=blender)
 
 
 def _remote(function_name: str):
-    """A function pickled by value that calls ``bimloc_addon.project_batch.<function_name>`` on the
-    worker: inside Blender this package is ``bl_ext.<repo>.bimloc.bimloc_addon``, a name workers that
-    have the engine as plain ``bimloc_addon`` could not import."""
+    """A function pickled by value that calls ``bimloc_addon.cli.worker_task(<function_name>, …)`` on the
+    worker (the worker's front door: it hands the task its Blender tools): inside Blender this package is
+    ``bl_ext.<repo>.bimloc.bimloc_addon``, a name workers that have the engine as plain ``bimloc_addon``
+    could not import."""
     namespace = {"__name__": "bimloc_remote"}
     exec(
         "def call(*args):\n"
         "    import importlib\n"
-        "    module = importlib.import_module('bimloc_addon.project_batch')\n"
-        f"    return getattr(module, {function_name!r})(*args)\n",
+        "    module = importlib.import_module('bimloc_addon.cli')\n"
+        f"    return module.worker_task({function_name!r}, *args)\n",
         namespace,
     )
     return namespace["call"]

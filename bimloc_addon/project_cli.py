@@ -38,7 +38,7 @@ def _print_summary(summary: dict) -> None:
             print(f"  {key}: {summary[key]}")
 
 
-def run(args) -> int:
+def run(args, blender) -> int:
     from .errors import InputError
 
     if args.workers is None and args.scheduler is None:
@@ -46,7 +46,7 @@ def run(args) -> int:
 
         if len(args.project) > 1:
             raise InputError("several projects run on Dask workers: add --workers N or --scheduler ADDRESS")
-        _print_summary(run_project(args.project[0], force=args.force, only=args.only))
+        _print_summary(run_project(args.project[0], force=args.force, only=args.only, blender=blender))
         return 0
     if args.workers is not None and args.workers < 1:
         raise InputError(f"--workers {args.workers}: expected 1 or more")

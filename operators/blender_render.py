@@ -1,6 +1,6 @@
 """Render views of engine meshes with Blender (Cycles on CPU or Workbench), batched in one process.
 
-Plain functions for the engine (reached through ``blender_bridge.blender_layer()``) and for operators.
+Plain functions for operators and, handed over as ``BlenderTools.render_views``, for the engine.
 Everything is built in a private scene that is removed afterwards, with every datablock it created, so
 this can run inside the user's Blender. In background mode the render result has no pixels, so each
 view is written to its output file (PNG, 8-bit RGB, ``Standard`` view transform) for the caller to read.

@@ -15,6 +15,7 @@ from ..bimloc_addon.formats.intrinsics import read_intrinsics
 from ..bimloc_addon.formats.trajectory import read_tum
 from ..bimloc_addon.render.keyframes import render_keyframes
 from ..panels.state import set_step_state
+from .blender_render import render_views
 
 
 class BIMLOC_OT_render_keyframes(bpy.types.Operator):
@@ -46,7 +47,8 @@ class BIMLOC_OT_render_keyframes(bpy.types.Operator):
             wm.progress_begin(0, len(traj))
             with output_transaction():  # the images and keyframes.json: all replaced or none
                 records = render_keyframes(model, intr, traj.timestamps, traj.poses, out, self.engine,
-                                           self.samples, progress=lambda done, *_: wm.progress_update(done))
+                                           self.samples, progress=lambda done, *_: wm.progress_update(done),
+                                           render_views=render_views)
                 write_json(f"{out}/keyframes.json", {"engine": self.engine, "frames": records})
         except BimlocError as exc:
             self.report({"ERROR"}, str(exc))

@@ -189,6 +189,7 @@ class BIMLOC_OT_run_project(bpy.types.Operator):
     def _start(self, context):
         from ..bimloc_addon.project import ProjectRun
         from ..panels.preferences import preferences
+        from . import engine_tools
 
         path = context.scene.bimloc.project_path
         if not path:
@@ -196,7 +197,7 @@ class BIMLOC_OT_run_project(bpy.types.Operator):
         self._path = bpy.path.abspath(path)
         prefs = preferences(context)
         self._scheduler = prefs.scheduler_address.strip() if prefs is not None else ""
-        self._run = None if self._scheduler else ProjectRun(self._path, self.force)
+        self._run = None if self._scheduler else ProjectRun(self._path, self.force, blender=engine_tools())
 
     def _remote_finished(self, context, summaries) -> set:
         from ..bimloc_addon.project import WORKFLOW_STEP

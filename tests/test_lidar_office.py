@@ -5,6 +5,7 @@ and a shelf not in the BIM and people walking; the map is the planned storey at 
 import numpy as np
 import pytest
 
+from bimloc_addon.blender_bridge import blender_tools
 from bimloc_addon.lidar.map import ElementInfo, map_from_mesh
 from bimloc_addon.lidar.office import MOVED_WALL, MOVED_WALL_OFFSET, office_storey, simulate_office
 from bimloc_addon.lidar.pipeline import localize
@@ -127,6 +128,7 @@ def test_walk_through_duplex_with_missing_floor(shared_data, tmp_path):
         as_built=sw,
         scans=60,
         gap_s=None,
+        render_views=blender_tools().render_views,
     )
     manifest = json.loads((tmp_path / "manifest.json").read_text())
     assert "missing-floor" not in manifest["as_built"]["skipped"]

@@ -6,6 +6,8 @@ import textwrap
 
 import pytest
 
+from bimloc_addon.blender_bridge import blender_tools
+
 pytestmark = pytest.mark.blender
 
 PROJECT = """
@@ -30,7 +32,7 @@ def test_project_writes_blend_with_step_states(bpy_scene, addon, tmp_path):
 
     path = tmp_path / "p.toml"
     path.write_text(textwrap.dedent(PROJECT))
-    summary = run_project(path)
+    summary = run_project(path, blender=blender_tools())
     blend = tmp_path / "out" / "cams.blend"
     assert summary["blend"] == str(blend) and blend.is_file()
     st = addon.panels.state
@@ -75,7 +77,7 @@ def test_modal_step_function_runs_one_step_per_call(bpy_scene, addon, tmp_path):
         '\n[[step]]\nrun = "camera-info"\nfile = "{out}/K.json"\nout = "K2.json"\n'
     )
     path.write_text(textwrap.dedent(two))
-    run = ProjectRun(path)
+    run = ProjectRun(path, blender=blender_tools())
     step = addon.operators.report.run_project_step
     assert step(bpy.context, run) is True
     assert run.done == 1 and not (tmp_path / "out" / "K2.json").exists()

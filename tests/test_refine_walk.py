@@ -9,6 +9,7 @@ import json
 import numpy as np
 import pytest
 
+from bimloc_addon.blender_bridge import blender_tools
 from bimloc_addon.cli import main
 from bimloc_addon.formats.trajectory import read_tum
 from bimloc_addon.transforms import rotation_error_rad
@@ -22,7 +23,7 @@ def test_direct_refinement_on_a_walk_through_house(shared_data, tmp_path):
     walk = tmp_path / "walk"
     manifest = write_walk(shared_data / "ifc" / "House.ifc", walk, seed=0, engine="workbench",
                           as_built=["moved-wall", "furniture", "people", "missing-floor", "ceiling"],
-                          keyframes=8, scans=0, gap_s=None)
+                          keyframes=8, scans=0, gap_s=None, render_views=blender_tools().render_views)
     assert main(["refine", "--model", str(walk / "model.ifc"), "--frames", str(walk), "--poses",
                  str(walk / "poses_rough.txt"), "--intrinsics", str(walk / "intrinsics.json"),
                  "--out", str(tmp_path / "refined.txt"), "--report", str(tmp_path / "report.json")]) == 0

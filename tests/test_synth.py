@@ -6,6 +6,7 @@ import cv2
 import numpy as np
 import pytest
 
+from bimloc_addon.blender_bridge import blender_tools
 from bimloc_addon.formats.intrinsics import read_intrinsics
 from bimloc_addon.formats.trajectory import read_tum
 from bimloc_addon.render.raycast import MeshScene
@@ -251,7 +252,7 @@ def test_vlp16_scans_have_16_rings_and_3cm_noise(synth_corridor_small, world_sce
 def test_same_seed_gives_the_same_text_files(synth_corridor_small, tmp_path):
     from bimloc_addon.synth.cli import generate
 
-    generate("corridor", tmp_path, seed=0, small=True)
+    generate("corridor", tmp_path, seed=0, small=True, render_views=blender_tools().render_views)
     for name in TEXT_FILES:
         assert (tmp_path / name).read_bytes() == (synth_corridor_small / name).read_bytes(), name
     _, files = _list(tmp_path / "scans.txt")

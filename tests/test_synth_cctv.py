@@ -7,6 +7,7 @@ import cv2
 import numpy as np
 import pytest
 
+from bimloc_addon.blender_bridge import blender_tools
 from bimloc_addon.formats.camera_file import read_camera_file
 from bimloc_addon.formats.detections import read_coco
 from bimloc_addon.transforms import yaw_pitch_roll_from_rotation
@@ -113,6 +114,6 @@ def test_objects_move_and_boxes_contain_their_projections(synth_cctv_small):
 def test_same_seed_gives_the_same_text_files(synth_cctv_small, tmp_path):
     from bimloc_addon.synth.cli import generate
 
-    generate("cctv", tmp_path, seed=0, small=True)
+    generate("cctv", tmp_path, seed=0, small=True, render_views=blender_tools().render_views)
     for name in TEXT_FILES:
         assert (tmp_path / name).read_bytes() == (synth_cctv_small / name).read_bytes(), name

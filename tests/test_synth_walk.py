@@ -7,6 +7,7 @@ import json
 import numpy as np
 import pytest
 
+from bimloc_addon.blender_bridge import blender_tools
 from bimloc_addon.errors import BimlocError, InputError
 
 SWITCHES = ["moved-wall", "furniture", "people", "missing-floor", "ceiling"]
@@ -19,7 +20,8 @@ def walk_small(shared_data, tmp_path_factory):
 
     out = tmp_path_factory.mktemp("walk_small")
     src = shared_data / "ifc" / "SmallModelIfc2x3.ifc"
-    write_walk(src, out, seed=3, small=True, engine="workbench", as_built=SWITCHES, keyframes=5, scans=12)
+    write_walk(src, out, seed=3, small=True, engine="workbench", as_built=SWITCHES, keyframes=5, scans=12,
+               render_views=blender_tools().render_views)
     return out, src
 
 

@@ -8,7 +8,6 @@ from pathlib import Path
 
 
 def step_bim(ctx) -> dict:
-    from ..blender_bridge import blender_layer
     from ..fileio import write_json
     from .map_cli import make_map
     from .model import DEFAULT_EXCLUDE
@@ -16,7 +15,7 @@ def step_bim(ctx) -> dict:
     out = Path(ctx["out"])
     ifc = Path(ctx["synth_corridor_small"]) / "model.ifc"
     t0 = time.perf_counter()
-    report = blender_layer().operators.import_ifc.import_to_blend(ifc, out / "model.blend", DEFAULT_EXCLUDE)
+    report = ctx["blender"].import_to_blend(ifc, out / "model.blend", DEFAULT_EXCLUDE)
     write_json(out / "model.import.json", report)
     t_import = time.perf_counter() - t0
     t0 = time.perf_counter()

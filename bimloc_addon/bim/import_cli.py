@@ -15,15 +15,13 @@ def add_arguments(p):
     p.add_argument("--merge-per-storey", action="store_true", help="one object per storey (large models)")
 
 
-def run(args) -> int:
-    from ..blender_bridge import blender_layer
+def run(args, blender) -> int:
     from ..fileio import write_json
     from ..progress import ProgressLine
 
-    layer = blender_layer()
     skip = [c.strip() for c in args.skip.split(",") if c.strip()]
-    report = layer.operators.import_ifc.import_to_blend(args.ifc, args.blend, skip, args.storey,
-                                                         args.merge_per_storey, progress=ProgressLine())
+    report = blender.import_to_blend(args.ifc, args.blend, skip, args.storey, args.merge_per_storey,
+                                     progress=ProgressLine())
     if args.report:
         write_json(args.report, report)
     print(f"import-ifc: {report['products_with_body']} products with a body, "

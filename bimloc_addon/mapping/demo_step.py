@@ -19,7 +19,8 @@ def cctv_folder(ctx) -> tuple[Path, str]:
 
         write_geometric_cctv(folder, seed=ctx.get("seed", 0))
         return folder, "geometric cctv scene (no renderer needed)"
-    generate("cctv", folder, seed=ctx.get("seed", 0), small=True, progress=ctx.get("progress"))
+    generate("cctv", folder, seed=ctx.get("seed", 0), small=True, progress=ctx.get("progress"),
+             render_views=ctx["blender"].render_views)
     ctx["cctv"] = folder
     return folder, "synth --preset cctv --small"
 

@@ -51,12 +51,15 @@ def write_fast_keyframe(scene: MeshScene, edges: EdgeModel, intr: Intrinsics, T_
 
 def render_keyframes(model, intr: Intrinsics, timestamps, poses, out, engine: str = "fast",
                      samples: int = 4, progress: ProgressFn = no_progress,
-                     cancelled: CancelFn | None = None) -> list[dict]:
-    """Render a keyframe per pose into ``out``; ``model`` is a BimModel. Returns per-pose file records."""
+                     cancelled: CancelFn | None = None, render_views=None) -> list[dict]:
+    """Render a keyframe per pose into ``out``; ``model`` is a BimModel. Returns per-pose file records.
+    ``render_views``: Blender's renderer (``BlenderTools.render_views``), needed for workbench/cycles."""
     from ..errors import InputError
 
     if engine not in ENGINES:
         raise InputError(f"--engine must be one of {ENGINES}, not {engine!r}")
+    if engine != "fast" and render_views is None:
+        raise InputError(f"--engine {engine} renders with Blender: no Blender renderer was given")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     stems = [f"{t:.6f}" for t in timestamps]
@@ -71,17 +74,12 @@ def render_keyframes(model, intr: Intrinsics, timestamps, poses, out, engine: st
             records.append({"timestamp": float(timestamps[i]), **files})
             progress(i + 1, len(stems), f"keyframe {stem}")
         return records
-    import importlib
-
-    from ..blender_bridge import blender_layer
-
-    blender_render = importlib.import_module(blender_layer().__name__ + ".operators.blender_render")
     meshes = [{"name": m.element.guid, "vertices": m.vertices if np.allclose(m.matrix, np.eye(4))
                else m.vertices @ m.matrix[:3, :3].T + m.matrix[:3, 3], "faces": m.faces,
                "rgba": _rgba(model, m)} for m in model.meshes]
     paths = [str(out / f"{stem}.png") for stem in stems]
-    blender_render.render_views(meshes, intr.pinhole(), list(poses), paths, engine=engine, samples=samples,
-                                progress=progress, cancelled=cancelled)
+    render_views(meshes, intr.pinhole(), list(poses), paths, engine=engine, samples=samples,
+                 progress=progress, cancelled=cancelled)
     return [{"timestamp": float(t), "image": Path(p).name} for t, p in zip(timestamps, paths, strict=True)]
 
 
@@ -101,7 +99,7 @@ def add_arguments(p):
     p.add_argument("--samples", type=int, default=4, help="Cycles samples")
 
 
-def run(args) -> int:
+def run(args, blender) -> int:
     import time
 
     from ..bim.model import load_model
@@ -115,7 +113,7 @@ def run(args) -> int:
     model = load_model(args.model)
     t0 = time.perf_counter()
     records = render_keyframes(model, intr, traj.timestamps, traj.poses, args.out, args.engine, args.samples,
-                               progress=ProgressLine())
+                               progress=ProgressLine(), render_views=blender.render_views)
     dt = time.perf_counter() - t0
     write_json(Path(args.out) / "keyframes.json", {"engine": args.engine, "frames": records,
                                                     "ms_per_frame": 1e3 * dt / max(len(records), 1)})

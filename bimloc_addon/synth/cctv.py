@@ -151,6 +151,7 @@ def write(
     samples: int = 5,
     progress=no_progress,
     cancelled=None,
+    render_views=None,
 ) -> dict:
     """Write the cctv scene into ``out``; returns the manifest."""
     out = prepare_out(out)
@@ -254,6 +255,7 @@ def write(
             view_meshes=view_meshes,
             cancelled=cancelled,
             progress=lambda d, n, m: progress(1, 4, f"rendering frame {d}/{n}"),
+            render_views=render_views,
         )
     finally:
         shutil.rmtree(tmp, ignore_errors=True)

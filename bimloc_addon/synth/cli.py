@@ -69,10 +69,12 @@ def generate(
     progress=None,
     cancelled=None,
     storeys: int | None = None,
+    render_views=None,
     **walk,
 ) -> dict:
     """Write the scene of ``preset`` into ``out`` and return its manifest. ``walk``: the keyword
-    arguments of ``walk_preset.write_walk`` (``model`` the IFC path, required for preset walk)."""
+    arguments of ``walk_preset.write_walk`` (``model`` the IFC path, required for preset walk);
+    ``render_views``: Blender's renderer (``BlenderTools.render_views``) for the camera frames."""
     from ..progress import no_progress
 
     progress = progress or no_progress
@@ -84,7 +86,7 @@ def generate(
             raise InputError("preset walk needs model=FILE.ifc")
         walk.setdefault("samples", None if samples == 5 else samples)
         return write_walk(walk.pop("model"), out, seed=seed, small=small, engine=engine,
-                          progress=progress, cancelled=cancelled, **walk)
+                          progress=progress, cancelled=cancelled, render_views=render_views, **walk)
     if preset == "corridor":
         from .corridor import write
     elif preset == "cctv":
@@ -97,12 +99,12 @@ def generate(
         raise InputError(f"--storeys/--products apply to the large preset only (not {preset!r})")
     engine = engine or "workbench"
     samples = 5 if samples is None else samples
-    kw = {"storeys": storeys} if preset == "large" else {"engine": engine, "samples": samples,
-                                                          "cancelled": cancelled}
+    kw = {"storeys": storeys} if preset == "large" else {
+        "engine": engine, "samples": samples, "cancelled": cancelled, "render_views": render_views}
     return write(out, seed, small=small, progress=progress, **kw)
 
 
-def run(args) -> int:
+def run(args, blender) -> int:
     from ..progress import ProgressLine
 
     t0 = time.perf_counter()
@@ -116,7 +118,7 @@ def run(args) -> int:
             samples=args.samples, look=args.look,
             as_built=[s.strip() for s in args.as_built.split(",") if s.strip()],
             keyframes=args.keyframes, scans=args.scans, storey=args.storey, gap_s=args.gap_s or None,
-            progress=ProgressLine(),
+            progress=ProgressLine(), render_views=blender.render_views,
         )
         print(f"synth walk: {len(m['files'])} files in {args.out} ({time.perf_counter() - t0:.1f} s)")
         return 0
@@ -126,6 +128,6 @@ def run(args) -> int:
 
         storeys = storeys_for(args.products)
     m = generate(args.preset, args.out, args.seed, args.small, args.engine, args.samples, ProgressLine(),
-                 storeys=storeys)
+                 storeys=storeys, render_views=blender.render_views)
     print(f"synth {args.preset}: {len(m['files'])} files in {args.out} ({time.perf_counter() - t0:.1f} s)")
     return 0

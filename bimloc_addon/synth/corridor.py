@@ -113,6 +113,7 @@ def write(
     samples: int = 5,
     progress=no_progress,
     cancelled=None,
+    render_views=None,
 ) -> dict:
     """Write the corridor scene into ``out``; returns the manifest."""
     out = prepare_out(out)
@@ -189,6 +190,7 @@ def write(
             ambient=0.12,
             cancelled=cancelled,
             progress=lambda d, t, m: progress(1, 6, f"rendering keyframe {d}/{t}"),
+            render_views=render_views,
         )
     finally:
         shutil.rmtree(tmp, ignore_errors=True)

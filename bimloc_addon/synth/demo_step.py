@@ -11,8 +11,10 @@ def step_synth(ctx) -> dict:
 
     out = Path(ctx["out"])
     seed = ctx.get("seed", 0)
-    corridor = generate("corridor", out / "scene", seed=seed, small=True, progress=ctx.get("progress"))
-    cctv = generate("cctv", out / "cctv", seed=seed, small=True, progress=ctx.get("progress"))
+    kw = {"seed": seed, "small": True, "progress": ctx.get("progress"),
+          "render_views": ctx["blender"].render_views}
+    corridor = generate("corridor", out / "scene", **kw)
+    cctv = generate("cctv", out / "cctv", **kw)
     ctx["synth_corridor_small"], ctx["cctv"] = out / "scene", out / "cctv"
     rough = corridor["rough_poses"]
     return {

@@ -45,24 +45,25 @@ def render_camera_frames(
     post=None,
     jpeg_quality: int | None = None,
     materials=None,
+    render_views=None,
 ) -> dict:
-    """Render with Blender through the add-on, distort, add noise, write 8-bit PNGs. Returns render info.
+    """Render with Blender (``render_views``: ``BlenderTools.render_views``), distort, add noise, write
+    8-bit PNGs. Returns render info.
 
     ``post(i, img)``: applied to each pinhole render (float32 BGR 0..255) before the distortion remap
     (motion blur, exposure); ``jpeg_quality``: JPEG-compress each frame at that quality after the noise
     (the file stays PNG, holding the JPEG's decoded pixels)."""
-    import importlib
-
     import cv2
 
-    from .. import blender_bridge
+    from ..errors import InputError
     from .scene import MATERIALS
 
-    render = importlib.import_module(blender_bridge.blender_layer().__name__ + ".operators.blender_render")
+    if render_views is None:
+        raise InputError("the synthetic camera frames render with Blender: no Blender renderer was given")
     pin = intr.covering_pinhole()
     tmp_dir.mkdir(parents=True, exist_ok=True)
     raw = [tmp_dir / f"raw_{i:05d}.png" for i in range(len(poses))]
-    render.render_views(
+    render_views(
         meshes,
         pin,
         poses,

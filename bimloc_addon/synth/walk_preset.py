@@ -142,20 +142,22 @@ def write_walk(
     lens: str = "opencv",
     progress=no_progress,
     cancelled=None,
+    render_views=None,
 ) -> dict:
     """Write a walk through ``model_path`` into ``out_dir``; returns the manifest (see walk_api.md).
 
     ``degenerate``: add the deliberately degenerate keyframes (blank wall, corner, clutter pile);
-    ``lens``: "opencv" (radial-tangential), "fisheye" (OpenCV equidistant) or "none"."""
+    ``lens``: "opencv" (radial-tangential), "fisheye" (OpenCV equidistant) or "none"; ``render_views``:
+    Blender's renderer (``BlenderTools.render_views``) for the camera frames."""
     return _write(
         model_path, out_dir, seed=seed, small=small, engine=engine, samples=samples, look=look,
         switches=list(as_built), n_key=keyframes, n_scans=scans, storey=storey, gap_s=gap_s,
-        degenerate=degenerate, lens=lens, progress=progress, cancelled=cancelled,
+        degenerate=degenerate, lens=lens, progress=progress, cancelled=cancelled, render_views=render_views,
     )  # fmt: skip
 
 
 def _write(model_path, out, *, seed, small, engine, samples, look, switches, n_key, n_scans, storey, gap_s,
-           degenerate, lens, progress, cancelled):  # fmt: skip
+           degenerate, lens, progress, cancelled, render_views):  # fmt: skip
     model_path = Path(model_path)
     if not model_path.is_file():
         raise InputError(f"{model_path}: IFC model not found (synth --preset walk --model FILE.ifc)")
@@ -340,6 +342,7 @@ def _write(model_path, out, *, seed, small, engine, samples, look, switches, n_k
             post=post,
             jpeg_quality=JPEG_QUALITY,
             materials=materials,
+            render_views=render_views,
         )
     finally:
         shutil.rmtree(tmp, ignore_errors=True)

@@ -26,7 +26,8 @@ def step_vps(ctx) -> dict:
     scene = ctx.get("synth_corridor_small")
     if scene is None:
         scene = ctx["out"] / "synth_corridor_small"
-        generate("corridor", scene, seed=ctx.get("seed", 0), small=True)
+        generate("corridor", scene, seed=ctx.get("seed", 0), small=True,
+                 render_views=ctx["blender"].render_views)
         ctx["synth_corridor_small"] = scene
     out = ctx["out"] / "vps"
     intr = read_intrinsics(scene / "intrinsics.json")
