@@ -7,15 +7,13 @@ coordinates, metres; the scale sits in the 3x3 part (``s R``). open3d is importe
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from .errors import ConvergenceError, GeometryError, InputError
-from .fileio import write_json
-from .formats.values import load_json
+from .fileio import read_json, write_json
 from .progress import CancelFn, ProgressFn, check_cancel, no_progress
 
 DEFAULT_VOXELS_M = (0.5, 0.25, 0.1, 0.04)  # a 0.5 m first level escapes repeated walls
@@ -265,12 +263,7 @@ def global_registration(source: np.ndarray, target: np.ndarray, voxel_m: float =
 def read_pairs(path) -> tuple[np.ndarray, np.ndarray]:
     """PAIRS.json ``{"pairs": [{"source": [x, y, z], "target": [x, y, z]}, ...]}`` -> (source, target)."""
     path = Path(path)
-    try:
-        data = load_json(path)
-    except FileNotFoundError:
-        raise InputError(f"{path}: pairs file does not exist") from None
-    except json.JSONDecodeError as exc:
-        raise InputError(f"{path}:{exc.lineno}: not valid JSON ({exc.msg})") from None
+    data = read_json(path, "pairs file")
     pairs = data.get("pairs") if isinstance(data, dict) else None
     if not isinstance(pairs, list):
         raise InputError(f'{path}: expected {{"pairs": [{{"source": [x, y, z], "target": [x, y, z]}}, ...]}}')
@@ -299,12 +292,10 @@ def write_transform(path, result: AlignResult) -> None:
 def read_transform(path) -> AlignResult:
     """TRANSFORM.json as written by write_transform (unknown keys ignored)."""
     path = Path(path)
+    data = read_json(path, "transform file")
     try:
-        data = load_json(path)
         M = np.asarray(data["matrix"], dtype=np.float64)
-    except FileNotFoundError:
-        raise InputError(f"{path}: transform file does not exist") from None
-    except (json.JSONDecodeError, KeyError, TypeError, ValueError):
+    except (KeyError, TypeError, ValueError):
         raise InputError(f"{path}: expected JSON with a 4x4 'matrix' (row-major)") from None
     if M.shape != (4, 4) or not np.isfinite(M).all():
         raise InputError(f"{path}: 'matrix' must be 4x4 finite numbers, got shape {M.shape}")

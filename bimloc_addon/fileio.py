@@ -121,6 +121,25 @@ def write_text(path, text: str) -> None:
         tmp.write_text(text, encoding="utf-8")
 
 
+def read_json(path, what: str = "JSON file"):
+    """JSON from a UTF-8 file; a missing file or bad JSON is an InputError naming the file (and line) and
+    ``what`` it is. NaN, Infinity and 1e400 are read as non-finite floats so that the reader's field checks
+    (``formats.values.number``) reject them by name."""
+    from .errors import InputError
+    from .formats.values import read_text
+
+    path = Path(path)
+    text = read_text(path, what)
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise InputError(f"{path}:{exc.lineno}: not valid JSON ({exc.msg})") from None
+    except ValueError as exc:
+        raise InputError(f"{path}: not valid JSON ({exc})") from None
+    except RecursionError:
+        raise InputError(f"{path}: not valid JSON (nested too deeply)") from None
+
+
 def write_json(path, data, indent: int = 1) -> None:
     """Strict JSON: NaN and infinities (no JSON value) are written as null."""
     text = json.dumps(finite_or_null(data), indent=indent, default=_json_default, allow_nan=False)

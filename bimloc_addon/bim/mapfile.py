@@ -25,9 +25,9 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
-from ..fileio import atomic_path, write_json
+from ..fileio import atomic_path, read_json, write_json
 from ..formats.cloud_headers import parse_ply_header
-from ..formats.values import load_json, number
+from ..formats.values import number
 from .sampling import BimMap
 
 FORMAT = "bimloc-map/1"
@@ -151,7 +151,7 @@ def read_map(map_path) -> BimMap:
     f = _fields(mesh_path, mesh, "face", ("vertex_indices", "element"))
     if not elements_path.is_file():
         raise InputError(f"{elements_path}: file does not exist (written beside {ply.name})")
-    meta = load_json(elements_path, "map elements file")
+    meta = read_json(elements_path, "map elements file")
     elements = meta.get("elements") if isinstance(meta, dict) else None
     if not isinstance(elements, list) or not all(isinstance(e, dict) for e in elements):
         raise InputError(f"{elements_path}: expected {{\"format\": \"{FORMAT}\", \"elements\": [{{\"index\", "

@@ -17,10 +17,10 @@ import numpy as np
 
 from ..camera import Intrinsics
 from ..errors import InputError
-from ..fileio import write_json
+from ..fileio import read_json, write_json
 from ..transforms import pose_from_yaw_pitch_roll, yaw_pitch_roll_from_rotation
 from .intrinsics import intrinsics_from_dict, intrinsics_to_dict
-from .values import load_json, number
+from .values import number
 
 
 @dataclass
@@ -62,7 +62,7 @@ def read_camera_file(path) -> FixedCamera:
     path = Path(path)
     if not path.is_file():
         raise InputError(f"{path}: camera file does not exist")
-    return camera_from_dict(load_json(path, "camera file"), str(path))
+    return camera_from_dict(read_json(path, "camera file"), str(path))
 
 
 def camera_to_dict(cam: FixedCamera) -> dict:

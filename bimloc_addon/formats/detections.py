@@ -17,8 +17,8 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
-from ..fileio import write_json, write_text
-from .values import load_json, number, parse_number, parse_whole, read_text, whole
+from ..fileio import read_json, write_json, write_text
+from .values import number, parse_number, parse_whole, read_text, whole
 
 MAX_PIXEL = 1e6  # a box coordinate beyond this is not in any image
 
@@ -132,7 +132,7 @@ def read_coco(path) -> DetectionSet:
     ``timestamp`` is read when present; ``track_id`` / ``instance_id`` on annotations give identities.
     """
     path = Path(path)
-    data = _load_json(path)
+    data = _read_json(path)
     if isinstance(data, list):
         data = {"annotations": data}
     if not isinstance(data, dict) or "annotations" not in data:
@@ -349,10 +349,10 @@ def read_detections(path, width: int | None = None, height: int | None = None, n
     return read_yolo(path, width, height, names)
 
 
-def _load_json(path: Path):
+def _read_json(path: Path):
     if not path.is_file():
         raise InputError(f"{path}: file does not exist")
-    return load_json(path, "detections file")
+    return read_json(path, "detections file")
 
 
 def _list(data: dict, key: str, path) -> list:

@@ -7,16 +7,14 @@ Either key may be missing (identity); unknown keys are ignored.
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from ..errors import InputError
-from ..fileio import write_json
+from ..fileio import read_json, write_json
 from .trajectory import Trajectory
-from .values import load_json
 
 KEYS = ("camera_to_body", "lidar_to_body")
 
@@ -49,12 +47,7 @@ def _matrix(path, key, value) -> np.ndarray:
 
 def read_extrinsics(path) -> Extrinsics:
     path = Path(path)
-    try:
-        data = load_json(path)
-    except FileNotFoundError:
-        raise InputError(f"{path}: extrinsics file does not exist") from None
-    except json.JSONDecodeError as exc:
-        raise InputError(f"{path}:{exc.lineno}: not valid JSON ({exc.msg})") from None
+    data = read_json(path, "extrinsics file")
     if not isinstance(data, dict) or not any(k in data for k in KEYS):
         raise InputError(f"{path}: expected an object with 'camera_to_body' and/or 'lidar_to_body' "
                          "(4x4 each)")

@@ -9,8 +9,8 @@ import numpy as np
 
 from ..camera import Intrinsics
 from ..errors import InputError
-from ..fileio import write_json
-from .values import load_json, read_text
+from ..fileio import read_json, write_json
+from .values import read_text
 
 _ROS_MODELS = {"plumb_bob": "opencv", "rational_polynomial": "opencv", "equidistant": "fisheye",
                "fisheye": "fisheye", "none": "none", "": "none"}
@@ -79,7 +79,7 @@ def read_intrinsics(path) -> Intrinsics:
         raise InputError(f"{path}: intrinsics file does not exist")
     text = read_text(path, "intrinsics file")
     if text.lstrip().startswith("{"):
-        return intrinsics_from_dict(load_json(path, "intrinsics file"), str(path))
+        return intrinsics_from_dict(read_json(path, "intrinsics file"), str(path))
     return _read_yaml(path, text)
 
 

@@ -1,9 +1,8 @@
-"""Checked values for readers: UTF-8 text with the line of a bad byte, JSON without NaN/Infinity, finite
+"""Checked values for readers: UTF-8 text with the line of a bad byte, finite
 numbers and bounded whole numbers named by field (a file's 1e400, NaN or 10**400 become an InputError)."""
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 
@@ -28,21 +27,6 @@ def read_text(path, what: str = "file") -> str:
         raise InputError(
             f"{path}:{line}: the {what} is not UTF-8 text (byte 0x{raw[exc.start]:02x})"
         ) from None
-
-
-def load_json(path, what: str = "JSON file"):
-    """JSON from a UTF-8 file. NaN, Infinity and 1e400 are read as non-finite floats so that the reader's
-    field checks (:func:`number`) reject them by name."""
-    path = Path(path)
-    text = read_text(path, what)
-    try:
-        return json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise InputError(f"{path}:{exc.lineno}: not valid JSON ({exc.msg})") from None
-    except ValueError as exc:
-        raise InputError(f"{path}: not valid JSON ({exc})") from None
-    except RecursionError:
-        raise InputError(f"{path}: not valid JSON (nested too deeply)") from None
 
 
 def number(v, where: str, name: str) -> float:

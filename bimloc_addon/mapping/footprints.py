@@ -9,12 +9,11 @@ Classes not listed get :data:`DEFAULT_FOOTPRINT`.
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 
 from ..errors import InputError
-from ..formats.values import load_json
+from ..fileio import read_json
 
 
 @dataclass(frozen=True)
@@ -63,10 +62,7 @@ def read_classes(path) -> Footprints:
     path = Path(path)
     if not path.is_file():
         raise InputError(f"{path}: classes file does not exist")
-    try:
-        data = load_json(path)
-    except json.JSONDecodeError as exc:
-        raise InputError(f"{path}:{exc.lineno}: not valid JSON ({exc.msg})") from None
+    data = read_json(path, "classes file")
     if not isinstance(data, dict):
         raise InputError(f"{path}: expected an object of class name -> {{radius_m, height_m}}")
     table = {}

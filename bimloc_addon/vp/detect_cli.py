@@ -12,16 +12,14 @@ the vanishing line a·u + b·v + c = 0 (pinhole pixels, a² + b² = 1) through t
 
 from __future__ import annotations
 
-import json
 import time
 from pathlib import Path
 
 import numpy as np
 
 from ..errors import InputError
-from ..fileio import write_json
+from ..fileio import read_json, write_json
 from ..formats.intrinsics import read_intrinsics
-from ..formats.values import load_json
 from ..transforms import quat_to_matrix
 from .manhattan import ManhattanResult, estimate_from_pose, estimate_prior_free
 from .segments import detect_segments
@@ -53,10 +51,7 @@ def parse_pose(text: str) -> np.ndarray:
 def read_manhattan(path) -> np.ndarray:
     """3x3 rotation from JSON (rows, or an object with "R"); checked orthonormal to 1e-3."""
     path = Path(path)
-    try:
-        data = load_json(path)
-    except (OSError, json.JSONDecodeError) as exc:
-        raise InputError(f"{path}: cannot read a JSON 3x3 rotation ({exc})") from None
+    data = read_json(path, "Manhattan rotation file")
     if isinstance(data, dict):
         data = data.get("R", data.get("directions"))
     try:
