@@ -22,6 +22,7 @@ import numpy as np
 
 from ..render.shade import shaded_image
 from ..transforms import axis_rotation
+from .frame_result import FrameResult
 from .manhattan import ManhattanResult, estimate_from_pose
 from .segments import detect_segments
 
@@ -53,10 +54,8 @@ def _edges(gray: np.ndarray) -> np.ndarray:
 
 def seed_refine(refiner, image, T_rough: np.ndarray, timestamp: float = 0.0, render_gray=None,
                 max_steps: int = 12, tol_fraction: float = TOL_FRACTION):
-    """Correct ``T_rough`` from one keyframe by the paper's loop; returns a ``refine.FrameResult``."""
+    """Correct ``T_rough`` from one keyframe by the paper's loop; returns a ``FrameResult``."""
     import cv2
-
-    from .refine import FrameResult
 
     pin = refiner.pin
     if render_gray is None:
