@@ -51,7 +51,7 @@ def pick_location(context):
         obj.data.vertices.foreach_get("select", sel)
         if sel.sum() == 1:
             return convert.mesh_world_vertices(obj, scene)[np.argmax(sel)]
-    return np.array(scene.cursor.location, dtype=np.float64) + convert.false_origin(scene)
+    return convert.cursor_world_location(scene)
 
 
 class BIMLOC_OT_add_pick(bpy.types.Operator):
@@ -74,7 +74,7 @@ class BIMLOC_OT_add_pick(bpy.types.Operator):
         obj = bpy.data.objects.new(f"Pick {'S' if self.role == 'source' else 'T'}{index}", None)
         obj.empty_display_type = "SPHERE" if self.role == "source" else "CUBE"
         obj.empty_display_size = 0.05
-        obj.location = p - convert.false_origin(scene)
+        convert.set_world_location(obj, scene, p)
         obj["bimloc_pick_role"] = self.role
         obj["bimloc_pick_index"] = index
         convert.ensure_collection(PICKS_COLLECTION, scene.collection).objects.link(obj)
@@ -88,9 +88,8 @@ def solve_picks(scene, with_scale: bool) -> engine.AlignResult:
     if len(common) < 3:
         raise GeometryError(f"point pairs: {len(common)} complete pairs (cloud and BIM pick with the same "
                             "number); need at least 3")
-    fo = convert.false_origin(scene)
-    P = np.array([np.array(src[k].matrix_world.translation) for k in common]) + fo
-    Q = np.array([np.array(dst[k].matrix_world.translation) for k in common]) + fo
+    P = np.array([convert.world_location(src[k], scene) for k in common])
+    Q = np.array([convert.world_location(dst[k], scene) for k in common])
     result = engine.solve_pairs(P, Q, with_scale)
     for k, r in zip(common, result.residuals_m, strict=True):
         src[k]["bimloc_residual_m"] = r
@@ -137,10 +136,10 @@ class BIMLOC_OT_align_pairs(bpy.types.Operator):
             self.report({"WARNING"}, w)
         apply_alignment(context, result)
         if self.move_source_picks:
-            fo = convert.false_origin(context.scene)
-            for obj in picks(context.scene, "source").values():
-                p = engine.transform_points(result.matrix, np.array(obj.matrix_world.translation) + fo)
-                obj.location = p - fo
+            scene = context.scene
+            for obj in picks(scene, "source").values():
+                p = engine.transform_points(result.matrix, convert.world_location(obj, scene))
+                convert.set_world_location(obj, scene, p)
         res = ", ".join(f"{r * 100:.1f}" for r in result.residuals_m)
         if result.warnings:
             context.scene["bimloc_alignment"] = json.dumps(result.to_dict())
@@ -156,13 +155,12 @@ class BIMLOC_OT_align_pairs(bpy.types.Operator):
         scene = context.scene
         src, dst = picks(scene, "source"), picks(scene, "target")
         k = max(set(src) & set(dst))
-        fo = convert.false_origin(scene)
         cloud_obj = aligned_objects(context)[0]
         # the cloud pick is in the BIM frame as currently placed: back to the cloud's own frame
         p = engine.transform_points(np.linalg.inv(get_transform(cloud_obj)),
-                                    np.array(src[k].matrix_world.translation) + fo)
+                                    convert.world_location(src[k], scene))
         hyps = stored_hypotheses(scene)
-        choice = choose_by_pair(hyps, p, np.array(dst[k].matrix_world.translation) + fo)
+        choice = choose_by_pair(hyps, p, convert.world_location(dst[k], scene))
         apply_hypothesis(context, choice)
         self.report({"INFO"}, f"pair {k} chose alignment #{choice + 1} of {len(hyps)}")
         return {"FINISHED"}

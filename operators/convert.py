@@ -28,6 +28,22 @@ def set_false_origin(scene, origin) -> None:
     scene["bimloc_false_origin"] = [float(v) for v in origin]
 
 
+def world_location(obj, scene) -> np.ndarray:
+    """An object's position in the BIM frame (float64, metres): its world translation plus the false
+    origin."""
+    return np.array(obj.matrix_world.translation, dtype=np.float64) + false_origin(scene)
+
+
+def set_world_location(obj, scene, p) -> None:
+    """Place an object at the BIM-frame position ``p`` (metres), i.e. at ``p`` minus the false origin."""
+    obj.location = [float(c) for c in np.asarray(p, dtype=np.float64) - false_origin(scene)]
+
+
+def cursor_world_location(scene) -> np.ndarray:
+    """The 3D cursor in the BIM frame."""
+    return np.array(scene.cursor.location, dtype=np.float64) + false_origin(scene)
+
+
 # --- poses ------------------------------------------------------------------------------------------
 def blender_matrix_from_pose(T_wc: np.ndarray, scene=None, camera: bool = True) -> Matrix:
     """Object matrix_world for a pose in the BIM frame; ``camera`` flips OpenCV to Blender camera axes."""

@@ -88,8 +88,7 @@ def survey_points(scene):
     objs = [o for o in (coll.all_objects if coll else ()) if "u_px" in o and "v_px" in o]
     if not objs:
         return None
-    origin = convert.false_origin(scene)
-    world = np.array([np.array(o.matrix_world.translation, dtype=np.float64) + origin for o in objs])
+    world = np.array([convert.world_location(o, scene) for o in objs])
     pixels = np.array([[float(o["u_px"]), float(o["v_px"])] for o in objs])
     return SurveyedPoints(pixels, world, [o.name for o in objs])
 
@@ -183,11 +182,10 @@ class TrackObjects:
     def apply(self, result, first_frame: int = 0, keyframe: bool = True) -> int:
         """Move (and keyframe) the objects of one frame's rows; returns how many moved. The footage's
         first frame (number ``first_frame`` in the detections) is the scene's frame_start."""
-        origin = convert.false_origin(self.scene)
         frame = self.scene.frame_start + result.frame - first_frame
         for row in result.rows:
             obj = self.object_for(row.track_id, row.cls)
-            obj.location = [float(c) for c in np.asarray(row.xyz) - origin]
+            convert.set_world_location(obj, self.scene, row.xyz)
             obj["bimloc_error_m"] = float(row.error_m)
             if keyframe:
                 obj.keyframe_insert("location", frame=frame)
