@@ -19,6 +19,7 @@ import traceback
 from typing import NamedTuple
 
 from .errors import OutputError, describe
+from .options import command_options
 
 
 class Command(NamedTuple):
@@ -142,9 +143,7 @@ def main(argv: list[str] | None = None) -> int:
     except ImportError as exc:  # a dependency missing from this Python
         print(f"bimloc {name}: error: cannot load the command ({exc})", file=sys.stderr)
         return 1
-    parser = argparse.ArgumentParser(prog=f"bimloc {name}", description=command.help)
-    module.add_arguments(parser)
-    args = parser.parse_args(rest)
+    args = command_options(module).parser(f"bimloc {name}", command.help).parse_args(rest)
     try:
         return run_command(module, args, blender_tools() if command.blender else None)
     except KeyboardInterrupt:

@@ -49,6 +49,7 @@ from .cli import is_output
 from .errors import BimlocError, InputError
 from .fileio import write_json
 from .formats.values import read_text
+from .options import Option, Options, command_options
 
 PROJECT_KEYS = {"name": str, "out": str, "report": bool, "blend": str}
 SEQUENCE_MARKERS = ("{sequence.", "{seq_out}")
@@ -101,26 +102,15 @@ def _commands() -> dict:
     return {name: spec for name, spec in COMMANDS.items() if name not in NOT_STEPS}
 
 
-def _parser_for(command: str) -> argparse.ArgumentParser:
-    spec = _commands()[command]
-    module = importlib.import_module(spec.module, __package__)
-    parser = argparse.ArgumentParser(prog=f"bimloc {command}", description=spec.help, exit_on_error=False)
-    module.add_arguments(parser)
-    return parser
+def _options(command: str) -> Options:
+    """The command's options as its ``add_arguments`` declares them (the CLI's parser is built from the
+    same record)."""
+    return command_options(importlib.import_module(_commands()[command].module, __package__))
 
 
-def _actions(parser) -> dict[str, argparse.Action]:
-    """Option name (dest) -> action, for every option but --help."""
-    return {a.dest: a for a in parser._actions if not isinstance(a, argparse._HelpAction)}
-
-
-def _expected(action: argparse.Action) -> str:
-    if isinstance(action, argparse._StoreTrueAction | argparse._StoreFalseAction):
-        return "true or false"
-    if action.choices:
-        return "one of " + ", ".join(map(repr, action.choices))
-    kind = {int: "an integer", float: "a number"}.get(action.type, "a string")
-    return kind + (f" ({action.help})" if action.help else "")
+def _actions(command: str) -> dict[str, Option]:
+    """Option name (dest) -> its declaration."""
+    return _options(command).by_dest()
 
 
 def _is_output(dest: str) -> bool:
@@ -129,15 +119,14 @@ def _is_output(dest: str) -> bool:
     return is_output(dest)
 
 
-def _check_value(where: str, action: argparse.Action, value):
+def _check_value(where: str, action: Option, value):
     """The value as the command's option wants it, or InputError naming ``where``."""
-    flag = isinstance(action, argparse._StoreTrueAction | argparse._StoreFalseAction)
-    if flag:
+    if action.flag:
         if not isinstance(value, bool):
             raise InputError(f"{where} = {value!r}: expected true or false")
         return value
     if isinstance(value, bool) or isinstance(value, list | dict):
-        raise InputError(f"{where} = {value!r}: expected {_expected(action)}")
+        raise InputError(f"{where} = {value!r}: expected {action.expected()}")
     if action.type is int and not isinstance(value, int):
         raise InputError(f"{where} = {value!r}: expected an integer")
     if action.type is float and not isinstance(value, int | float):
@@ -145,7 +134,7 @@ def _check_value(where: str, action: argparse.Action, value):
     if action.type in (None, str) and not isinstance(value, str | int | float):
         raise InputError(f"{where} = {value!r}: expected a string")
     if action.choices and value not in action.choices:
-        raise InputError(f"{where} = {value!r}: expected {_expected(action)}")
+        raise InputError(f"{where} = {value!r}: expected {action.expected()}")
     return value
 
 
@@ -189,7 +178,7 @@ def load_project(path) -> Project:
         command = raw.get("run")
         if not isinstance(command, str) or command not in commands:
             raise InputError(f"{where}.run = {command!r}: expected one of {', '.join(sorted(commands))}")
-        actions = _actions(_parser_for(command))
+        actions = _actions(command)
         options = {}
         for key, value in raw.items():
             if key == "run":
@@ -204,9 +193,8 @@ def load_project(path) -> Project:
             # A value naming a sequence field is checked once that field is filled in, below.
             options[dest] = value if per_sequence else _check_value(f"{where}.{key}", actions[dest], value)
         for dest, action in actions.items():
-            needed = action.required or (not action.option_strings and action.nargs is None)
-            if needed and dest not in options:
-                raise InputError(f"{where}: {command!r} needs {dest.rstrip('_')} ({_expected(action)})")
+            if action.required and dest not in options:
+                raise InputError(f"{where}: {command!r} needs {dest.rstrip('_')} ({action.expected()})")
         if any(isinstance(v, str) and any(m in v for m in SEQUENCE_MARKERS) for v in options.values()):
             if not sequences:
                 raise InputError(f"{where}: names {{sequence.…}} or {{seq_out}} but no [[sequence]] is given")
@@ -294,7 +282,7 @@ def _check_sequence_fields(where: str, value, seq: dict) -> None:
 
 
 def _option_names(actions: dict) -> list[str]:
-    return [a.option_strings[0] if a.option_strings else dest for dest, a in actions.items()]
+    return [a.flags[0] for a in actions.values()]
 
 
 def _expand(project: Project, step: Step, value: str) -> str:
@@ -322,7 +310,7 @@ def _resolve(project: Project, step: Step, dest: str, value):
 
 def prepare(project: Project, step: Step) -> None:
     """Fill the step's argv, inputs and outputs (paths resolved now, after earlier steps ran)."""
-    actions = _actions(_parser_for(step.command))
+    actions = _actions(step.command)
     argv, inputs, outputs = [], [], []
     positional = []
     for dest, value in step.options.items():
@@ -334,13 +322,13 @@ def prepare(project: Project, step: Step) -> None:
                 outputs.append(p)
             elif p.is_absolute() and p.exists():
                 inputs.append(p)
-        if not action.option_strings:
+        if action.positional:
             positional.append(str(value))
-        elif isinstance(action, argparse._StoreTrueAction | argparse._StoreFalseAction):
+        elif action.flag:
             if value != action.default:
-                argv.append(action.option_strings[0])
+                argv.append(action.flags[0])
         else:
-            argv += [action.option_strings[0], str(value)]
+            argv += [action.flags[0], str(value)]
     step.argv, step.inputs, step.outputs = positional + argv, inputs, outputs
 
 
@@ -408,7 +396,7 @@ def _run_command(step: Step, log_path: Path, blender=None) -> int:
     module = importlib.import_module(spec.module, __package__)
     if spec.blender and blender is None:
         raise InputError(f"step[{step.index}] ({step.command}) needs Blender: no Blender layer was given")
-    parser = _parser_for(step.command)
+    parser = command_options(module).parser(f"bimloc {step.command}", spec.help, exit_on_error=False)
     try:
         args = parser.parse_args(step.argv)
     except (argparse.ArgumentError, SystemExit) as exc:
