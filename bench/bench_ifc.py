@@ -171,7 +171,7 @@ def _best(mode: str, path: Path, repeat: int) -> dict:
 
 def large_model(storeys: int) -> Path:
     """``synth --preset large --storeys N`` written once into the temp folder (reused by later runs)."""
-    from bimloc_addon.synth.cli import generate
+    from bimloc_addon.synth.presets import generate
 
     out = Path(tempfile.gettempdir()) / f"bimloc-bench-large-{storeys}"
     if not (out / "manifest.json").exists():

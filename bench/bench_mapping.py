@@ -33,7 +33,7 @@ def make_scene(out: Path) -> str:
         return f"synth --preset cctv (reused from {reuse})"
     try:
         import bimloc_addon.synth.cctv  # noqa: F401  (the preset exists)
-        from bimloc_addon.synth.cli import generate
+        from bimloc_addon.synth.presets import generate
     except ImportError:
         from bimloc_addon.mapping.geometric_scene import write_geometric_cctv
 

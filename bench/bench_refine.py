@@ -44,7 +44,7 @@ def sequence(seed: int) -> Path:
     """The cached synthetic sequence of this seed (generated when missing)."""
     out = CACHE / f"corridor_small_{seed}"
     if not (out / "manifest.json").is_file():
-        from bimloc_addon.synth.cli import generate
+        from bimloc_addon.synth.presets import generate
 
         generate("corridor", out, seed=seed, small=True, render_views=blender_tools().render_views)
     return out

@@ -157,7 +157,7 @@ def model_path(name: str) -> Path:
     if name == "large":
         out = ROOT / "out" / "large"
         if not (out / "model.ifc").is_file():
-            from bimloc_addon.synth.cli import generate
+            from bimloc_addon.synth.presets import generate
 
             generate("large", out, seed=0)
         return out / "model.ifc"

@@ -324,3 +324,17 @@ def sample_mesh(vertices: np.ndarray, faces: np.ndarray, spacing_m: float = 0.05
     n = max(1000, int(area / spacing_m ** 2))
     pc = mesh.sample_points_uniformly(number_of_points=n, use_triangle_normal=True)
     return np.asarray(pc.points).copy(), np.asarray(pc.normals).copy()
+
+
+def load_map(path, spacing_m: float = 0.05):
+    """(points, normals or None) of a map: a cloud file, or an IFC model sampled at ``spacing_m``."""
+    from .formats.clouds import read_cloud
+
+    path = Path(path)
+    if path.suffix.lower() == ".ifc":
+        from .bim.model import load_model
+
+        v, f, _ = load_model(path).combined()
+        return sample_mesh(v, f, spacing_m)
+    cloud = read_cloud(path)
+    return cloud.points, cloud.normals

@@ -25,11 +25,12 @@ similarities source -> target, as in align.py.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
 from . import align
-from .errors import GeometryError
+from .errors import GeometryError, InputError
 from .progress import CancelFn, ProgressFn, check_cancel, no_progress
 
 WALL_NZ = 0.3  # |n_z| below this: a vertical surface (wall evidence)
@@ -525,3 +526,19 @@ def choose_by_pair(hypotheses: list[dict], source_point, target_point) -> int:
     d = [np.linalg.norm(align.transform_points(np.asarray(h["matrix"]), src)[0] - target_point)
          for h in hypotheses]
     return int(np.argmin(d))
+
+
+def load_global_map(path, spacing_m: float = 0.1):
+    """align_global.GlobalMap of an IFC model (with solids for the free-space test) or of a map cloud
+    with normals (no free-space test)."""
+    from .formats.clouds import read_cloud
+
+    path = Path(path)
+    if path.suffix.lower() == ".ifc":
+        from .bim.model import load_model
+
+        return GlobalMap.from_model(load_model(path), spacing_m)
+    cloud = read_cloud(path)
+    if cloud.normals is None:
+        raise InputError(f"{path}: --global needs a map with normals (a BIM map PLY, or the IFC itself)")
+    return GlobalMap(cloud.points, cloud.normals)

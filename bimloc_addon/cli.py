@@ -1,7 +1,8 @@
 """The batch CLI: ``python -m bimloc_addon <command> …`` and ``blender -b --python batch.py -- <command> …``.
 
-Each command lives in its own module with ``add_arguments(parser)`` and ``run(args) -> int``; modules are
-imported only when their command runs, so ``--help`` is instant and plain commands never load bpy.
+Each command lives in its own module of ``commands/`` with ``add_arguments(p)`` (its options, declared once:
+``options.py``) and ``run(args) -> int``; modules are imported only when their command runs, so ``--help``
+is instant and plain commands never load bpy.
 
 This is the front door to Blender: a command marked ``blender`` in ``COMMANDS`` is run as
 ``run(args, blender)`` with ``blender_bridge.blender_tools()`` (the Blender layer, loaded on first use,
@@ -23,33 +24,32 @@ from .options import command_options
 
 
 class Command(NamedTuple):
-    module: str  # relative to this package
+    module: str  # relative to this package: commands/<name, "-" as "_">.py
     help: str  # one line
     blender: bool = False  # run(args, blender): handed the Blender layer's tools (blender_bridge)
 
 
-_C = Command
-COMMANDS: dict[str, Command] = {
-    "demo": _C(".demo", "run the whole pipeline on the built-in synthetic scene", blender=True),
-    "run": _C(".project_cli",
-              "run a batch project (TOML: inputs and steps); steps that are fresh are skipped", blender=True),
-    "synth": _C(".synth.cli", "write a synthetic scene with ground truth (presets: corridor, cctv, large)",
-                blender=True),
-    "camera-info": _C(".camera_cli", "read intrinsics (JSON, OpenCV/ROS YAML, FOVs) and print them as JSON"),
-    "import-ifc": _C(".bim.import_cli", "IFC into a .blend: an object per product, collections by storey",
-                     blender=True),
-    "bim-map": _C(".bim.map_cli",
-                  "sample an IFC into a localization map (points, normals, element per point)"),
-    "evaluate": _C(".evaluate_cli", "ATE/RPE of a trajectory against a reference, as evo computes them"),
-    "align": _C(".align_cli", "align a cloud to a BIM map: point pairs, ICP, global registration"),
-    "detect-vps": _C(".vp.detect_cli", "line segments and the three Manhattan vanishing points of an image"),
-    "place-objects": _C(".mapping.cli", "place a fixed camera's detections on the BIM floor (OBJECTS.csv)"),
-    "localize-lidar": _C(".lidar.cli",
-                         "track LiDAR scans in the BIM map; deviations per element, BCF topics"),
-    "render-keyframes": _C(".render.keyframes", "BIM views at poses: raycast (depth, normals, ids, edges)",
-                           blender=True),
-    "refine": _C(".vp.refine_cli", "correct rough camera poses against the BIM from their keyframes"),
-}
+def _command(name: str, help_: str, blender: bool = False) -> tuple[str, Command]:
+    return name, Command(f".commands.{name.replace('-', '_')}", help_, blender)
+
+
+COMMANDS: dict[str, Command] = dict([
+    _command("demo", "run the whole pipeline on the built-in synthetic scene", blender=True),
+    _command("run", "run a batch project (TOML: inputs and steps); steps that are fresh are skipped",
+             blender=True),
+    _command("synth", "write a synthetic scene with ground truth (presets: corridor, cctv, large)",
+             blender=True),
+    _command("camera-info", "read intrinsics (JSON, OpenCV/ROS YAML, FOVs) and print them as JSON"),
+    _command("import-ifc", "IFC into a .blend: an object per product, collections by storey", blender=True),
+    _command("bim-map", "sample an IFC into a localization map (points, normals, element per point)"),
+    _command("evaluate", "ATE/RPE of a trajectory against a reference, as evo computes them"),
+    _command("align", "align a cloud to a BIM map: point pairs, ICP, global registration"),
+    _command("detect-vps", "line segments and the three Manhattan vanishing points of an image"),
+    _command("place-objects", "place a fixed camera's detections on the BIM floor (OBJECTS.csv)"),
+    _command("localize-lidar", "track LiDAR scans in the BIM map; deviations per element, BCF topics"),
+    _command("render-keyframes", "BIM views at poses: raycast (depth, normals, ids, edges)", blender=True),
+    _command("refine", "correct rough camera poses against the BIM from their keyframes"),
+])
 
 
 def _usage() -> str:

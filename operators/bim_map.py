@@ -6,9 +6,8 @@ import bpy
 import numpy as np
 from bpy.props import BoolProperty, FloatProperty, StringProperty
 
-from ..bimloc_addon.bim.map_cli import make_map
 from ..bimloc_addon.bim.mapfile import read_map
-from ..bimloc_addon.bim.sampling import DEFAULT_DENSITY_PTS_PER_M2
+from ..bimloc_addon.bim.sampling import DEFAULT_DENSITY_PTS_PER_M2, make_map
 from ..bimloc_addon.errors import BimlocError, InputError
 from ..bimloc_addon.fileio import output_transaction
 from . import convert

@@ -32,7 +32,7 @@ def shared_data() -> Path:
 def synth_corridor_small(tmp_path_factory) -> Path:
     """``synth --preset corridor --small --seed 0`` written once per test session (renders with bpy)."""
     from bimloc_addon.blender_bridge import blender_tools
-    from bimloc_addon.synth.cli import generate
+    from bimloc_addon.synth.presets import generate
 
     out = tmp_path_factory.mktemp("synth_corridor_small")
     generate("corridor", out, seed=0, small=True, render_views=blender_tools().render_views)
@@ -43,7 +43,7 @@ def synth_corridor_small(tmp_path_factory) -> Path:
 def synth_cctv_small(tmp_path_factory) -> Path:
     """``synth --preset cctv --small --seed 0`` (960x540, 4 frames) written once per test session (bpy)."""
     from bimloc_addon.blender_bridge import blender_tools
-    from bimloc_addon.synth.cli import generate
+    from bimloc_addon.synth.presets import generate
 
     out = tmp_path_factory.mktemp("synth_cctv_small")
     generate("cctv", out, seed=0, small=True, render_views=blender_tools().render_views)

@@ -250,7 +250,7 @@ def test_vlp16_scans_have_16_rings_and_3cm_noise(synth_corridor_small, world_sce
 
 
 def test_same_seed_gives_the_same_text_files(synth_corridor_small, tmp_path):
-    from bimloc_addon.synth.cli import generate
+    from bimloc_addon.synth.presets import generate
 
     generate("corridor", tmp_path, seed=0, small=True, render_views=blender_tools().render_views)
     for name in TEXT_FILES:

@@ -112,7 +112,7 @@ def test_objects_move_and_boxes_contain_their_projections(synth_cctv_small):
 
 
 def test_same_seed_gives_the_same_text_files(synth_cctv_small, tmp_path):
-    from bimloc_addon.synth.cli import generate
+    from bimloc_addon.synth.presets import generate
 
     generate("cctv", tmp_path, seed=0, small=True, render_views=blender_tools().render_views)
     for name in TEXT_FILES:

@@ -5,7 +5,7 @@ import json
 import pytest
 
 from bimloc_addon.bim.model import load_model
-from bimloc_addon.synth.cli import generate
+from bimloc_addon.synth.presets import generate
 
 
 def test_large_model_has_20000_products_sharing_representations(tmp_path):

@@ -202,7 +202,7 @@ def test_route_through_every_dev_model(shared_data, name):
 
 
 def test_walk_needs_a_model():
-    from bimloc_addon.synth.cli import generate
+    from bimloc_addon.synth.presets import generate
 
     with pytest.raises(BimlocError, match="model"):
         generate("walk", "/nonexistent-out", seed=0)

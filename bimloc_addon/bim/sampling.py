@@ -248,3 +248,21 @@ def compatible_neighbours(map_points: np.ndarray, map_normals: np.ndarray, point
             break
         todo, k = todo[more], k * 8
     return out
+
+
+def make_map(ifc, out, storey=None, density=DEFAULT_DENSITY_PTS_PER_M2, exclude=(), keep_hidden=False, seed=0,
+             progress=None, cancelled=None) -> dict:
+    """Load, sample and write a map (``bim-map``); returns a summary (counts, paths, failures)."""
+    from .mapfile import sidecar_paths, write_map
+    from .model import DEFAULT_EXCLUDE, load_model
+
+    sidecar_paths(out)  # a wrong suffix is refused before the work
+    progress = progress or no_progress
+    model = load_model(ifc, exclude_classes=tuple(DEFAULT_EXCLUDE) + tuple(exclude),
+                       storeys=[storey] if storey else None, progress=progress, cancelled=cancelled)
+    bim_map = build_map(model, storey, density, exclude, seed, not keep_hidden, progress, cancelled)
+    ply, elements, mesh = write_map(out, bim_map)
+    return {"points": len(bim_map.points), "elements": len(bim_map.elements),
+            "triangles": len(bim_map.mesh_faces), "storeys": bim_map.info["storeys"],
+            "points_dropped_hidden": bim_map.info["points_dropped_hidden"],
+            "failures": model.failures, "files": [str(ply), str(elements), str(mesh)]}

@@ -9,6 +9,6 @@ frame (metres, Z up).
 - ``tracker``: prediction, deskewing, loss detection, recovery, global initialisation
 - ``deviations``: far points per element (moved elements) and not-in-BIM clusters
 - ``bcf``: BCF 2.1 topics with viewpoints and raycast snapshots
-- ``pipeline``, ``cli``, ``demo_step``: the batch command and the demo
+- ``pipeline``: a map and a scan sequence to a trajectory and deviations (``localize-lidar``, the demo)
 - ``simulate``: a VLP-16 raycast into a mesh, and a small box corridor, for tests and benchmarks
 """

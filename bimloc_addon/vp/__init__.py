@@ -8,8 +8,8 @@ camera-to-world rotation R_wc and world directions M (columns), R_cam_from_manha
 
 Modules: ``segments`` (LSD, undistortion, great-circle normals), ``manhattan`` (VPs/VLs with or without
 a prior, quality flags), ``bim_directions`` (the model's dominant directions, analytic VPs),
-``detect_cli`` (``detect-vps``), ``detect_demo`` (demo step); ``refine*``/``seed``/``translation``/
-``overlay`` correct poses on top of them.
+``detect`` (one image's VPS.json, for ``detect-vps`` and the demo); ``refine*``/``seed``/``translation``/
+``frame_result``/``overlay`` correct poses on top of them.
 """
 
 from .bim_directions import dominant_directions, predicted_vps

@@ -19,7 +19,7 @@ def add_arguments(p):
 
 def run(args) -> int:
     from ..progress import ProgressLine
-    from .refine_run import prepare, write_outputs
+    from ..vp.refine_run import prepare, write_outputs
 
     progress = ProgressLine()
     run_ = prepare(args.model, args.frames, args.poses, args.intrinsics, args.method, args.depth,

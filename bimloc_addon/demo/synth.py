@@ -1,21 +1,16 @@
 """The demo's first data step: write the small corridor (``out/demo/scene``) and CCTV (``out/demo/cctv``)
-scenes and hand them to later steps as ``ctx["synth_corridor_small"]`` and ``ctx["cctv"]``."""
+scenes (``demo.scene``) for the later steps."""
 
 from __future__ import annotations
 
-from pathlib import Path
 
+def step(ctx) -> dict:
+    """The synthetic scenes later steps use: the small corridor (out/demo/scene) and the small CCTV scene."""
+    from ..fileio import read_json
+    from . import scene
 
-def step_synth(ctx) -> dict:
-    from .cli import generate
-
-    out = Path(ctx["out"])
-    seed = ctx.get("seed", 0)
-    kw = {"seed": seed, "small": True, "progress": ctx.get("progress"),
-          "render_views": ctx["blender"].render_views}
-    corridor = generate("corridor", out / "scene", **kw)
-    cctv = generate("cctv", out / "cctv", **kw)
-    ctx["synth_corridor_small"], ctx["cctv"] = out / "scene", out / "cctv"
+    corridor = read_json(scene(ctx, "corridor") / "manifest.json", "scene manifest")
+    cctv = read_json(scene(ctx, "cctv") / "manifest.json", "scene manifest")
     rough = corridor["rough_poses"]
     return {
         "corridor (out/demo/scene)": f"{corridor['camera']['n_keyframes']} keyframes, "

@@ -5,20 +5,17 @@ from __future__ import annotations
 
 import numpy as np
 
+from . import scene as demo_scene
 
-def step_refine(ctx) -> dict:
+
+def step(ctx) -> dict:
+    """The corridor's rough keyframe poses refined against the BIM (direct method, with depth)."""
     from ..formats.trajectory import read_tum
     from ..progress import no_progress
-    from ..synth.cli import generate
     from ..transforms import rotation_error_rad
-    from .refine_run import prepare, write_outputs
+    from ..vp.refine_run import prepare, write_outputs
 
-    scene = ctx.get("synth_corridor_small")
-    if scene is None:
-        scene = ctx["out"] / "synth_corridor_small"
-        generate("corridor", scene, seed=ctx.get("seed", 0), small=True,
-                 render_views=ctx["blender"].render_views)
-        ctx["synth_corridor_small"] = scene
+    scene = demo_scene(ctx, "corridor")
     out = ctx["out"] / "refine"
     progress = ctx.get("progress") or no_progress
     run = prepare(scene / "model.ifc", scene, scene / "poses_rough.txt", scene / "intrinsics.json", "direct",

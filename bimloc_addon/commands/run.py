@@ -39,10 +39,10 @@ def _print_summary(summary: dict) -> None:
 
 
 def run(args, blender) -> int:
-    from .errors import InputError
+    from ..errors import InputError
 
     if args.workers is None and args.scheduler is None:
-        from .project import run_project
+        from ..project import run_project
 
         if len(args.project) > 1:
             raise InputError("several projects run on Dask workers: add --workers N or --scheduler ADDRESS")
@@ -50,8 +50,8 @@ def run(args, blender) -> int:
         return 0
     if args.workers is not None and args.workers < 1:
         raise InputError(f"--workers {args.workers}: expected 1 or more")
-    from .project_batch import run_batch
-    from .report.batch_page import write_batch_page
+    from ..project_batch import run_batch
+    from ..report.batch_page import write_batch_page
 
     summaries = run_batch(args.project, workers=args.workers, scheduler=args.scheduler,
                           force=args.force, only=args.only)

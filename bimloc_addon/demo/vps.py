@@ -8,27 +8,24 @@ import time
 
 import numpy as np
 
+from . import scene as demo_scene
 
-def step_vps(ctx) -> dict:
+
+def step(ctx) -> dict:
+    """Manhattan VPs of the corridor's keyframes from their rough poses (VPS.json per keyframe)."""
     import cv2
 
     from ..bim.model import load_model
     from ..fileio import write_json
     from ..formats.intrinsics import read_intrinsics
     from ..formats.trajectory import read_tum
-    from ..synth.cli import generate
     from ..transforms import rotation_error_rad
-    from .bim_directions import dominant_directions
-    from .detect_cli import result_to_json
-    from .manhattan import estimate_from_pose, rotation_wc_from_manhattan
-    from .segments import detect_segments
+    from ..vp.bim_directions import dominant_directions
+    from ..vp.detect import result_to_json
+    from ..vp.manhattan import estimate_from_pose, rotation_wc_from_manhattan
+    from ..vp.segments import detect_segments
 
-    scene = ctx.get("synth_corridor_small")
-    if scene is None:
-        scene = ctx["out"] / "synth_corridor_small"
-        generate("corridor", scene, seed=ctx.get("seed", 0), small=True,
-                 render_views=ctx["blender"].render_views)
-        ctx["synth_corridor_small"] = scene
+    scene = demo_scene(ctx, "corridor")
     out = ctx["out"] / "vps"
     intr = read_intrinsics(scene / "intrinsics.json")
     gt, rough = read_tum(scene / "poses_gt.txt"), read_tum(scene / "poses_rough.txt")

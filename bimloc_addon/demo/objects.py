@@ -4,33 +4,17 @@ from __future__ import annotations
 
 from pathlib import Path
 
-
-def cctv_folder(ctx) -> tuple[Path, str]:
-    """The CCTV scene of this demo run: one an earlier step wrote (``ctx["cctv"]``), else ``synth --preset
-    cctv --small`` when that preset exists, else the geometric CCTV scene."""
-    if ctx.get("cctv"):
-        return Path(ctx["cctv"]), "synthetic cctv scene"
-    folder = Path(ctx["out"]) / "cctv"
-    try:
-        from ..synth import cctv  # noqa: F401  (the preset exists)
-        from ..synth.cli import generate
-    except ImportError:
-        from .geometric_scene import write_geometric_cctv
-
-        write_geometric_cctv(folder, seed=ctx.get("seed", 0))
-        return folder, "geometric cctv scene (no renderer needed)"
-    generate("cctv", folder, seed=ctx.get("seed", 0), small=True, progress=ctx.get("progress"),
-             render_views=ctx["blender"].render_views)
-    ctx["cctv"] = folder
-    return folder, "synth --preset cctv --small"
+from . import scene
 
 
-def step_objects(ctx) -> dict:
-    from .evaluate import evaluate_scene
-    from .pipeline import write_objects_csv
-    from .session import LiveSession, build_placer, open_detections
+def step(ctx) -> dict:
+    """Detections of the CCTV scene placed on the BIM floor; the error table's totals."""
+    from ..mapping.evaluate import evaluate_scene
+    from ..mapping.pipeline import write_objects_csv
+    from ..mapping.session import LiveSession, build_placer, open_detections
 
-    folder, source = cctv_folder(ctx)
+    source = "synthetic cctv scene" if ctx.get("cctv") else "synth --preset cctv --small"
+    folder = scene(ctx, "cctv")
     model = folder / "model.ifc"
     setup = build_placer(folder / "camera.json", model if model.is_file() else None)
     intr = setup.camera.intrinsics

@@ -49,10 +49,10 @@ def add_arguments(p):
 
 
 def run(args) -> int:
+    from ..mapping.frames import open_frames
+    from ..mapping.pipeline import write_objects_csv, write_objects_json
+    from ..mapping.session import LiveSession, build_placer, open_detections
     from ..progress import ProgressLine
-    from .frames import open_frames
-    from .pipeline import write_objects_csv, write_objects_json
-    from .session import LiveSession, build_placer, open_detections
 
     setup = build_placer(
         args.camera,

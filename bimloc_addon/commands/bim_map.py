@@ -2,8 +2,7 @@
 
 from __future__ import annotations
 
-from .model import DEFAULT_EXCLUDE
-from .sampling import DEFAULT_DENSITY_PTS_PER_M2
+from ..bim.sampling import DEFAULT_DENSITY_PTS_PER_M2, make_map
 
 
 def add_arguments(p):
@@ -17,26 +16,6 @@ def add_arguments(p):
     p.add_argument("--keep-hidden", action="store_true",
                    help="keep samples no sensor can see (contact faces, faces inside elements)")
     p.add_argument("--seed", type=int, default=0)
-
-
-def make_map(ifc, out, storey=None, density=DEFAULT_DENSITY_PTS_PER_M2, exclude=(), keep_hidden=False, seed=0,
-             progress=None, cancelled=None) -> dict:
-    """Load, sample and write a map; returns a summary (counts, paths, failures)."""
-    from ..progress import no_progress
-    from .mapfile import sidecar_paths, write_map
-    from .model import load_model
-    from .sampling import build_map
-
-    sidecar_paths(out)  # a wrong suffix is refused before the work
-    progress = progress or no_progress
-    model = load_model(ifc, exclude_classes=tuple(DEFAULT_EXCLUDE) + tuple(exclude),
-                       storeys=[storey] if storey else None, progress=progress, cancelled=cancelled)
-    bim_map = build_map(model, storey, density, exclude, seed, not keep_hidden, progress, cancelled)
-    ply, elements, mesh = write_map(out, bim_map)
-    return {"points": len(bim_map.points), "elements": len(bim_map.elements),
-            "triangles": len(bim_map.mesh_faces), "storeys": bim_map.info["storeys"],
-            "points_dropped_hidden": bim_map.info["points_dropped_hidden"],
-            "failures": model.failures, "files": [str(ply), str(elements), str(mesh)]}
 
 
 def run(args) -> int:

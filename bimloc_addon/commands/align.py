@@ -8,16 +8,15 @@ from __future__ import annotations
 
 import json
 import math
-from pathlib import Path
 
 import numpy as np
 
-from . import align
-from .errors import InputError
-from .fileio import finite_or_null
-from .formats.clouds import SUFFIXES, read_cloud, write_cloud
-from .formats.trajectory import read_trajectory, write_tum
-from .progress import ProgressLine
+from .. import align
+from ..errors import InputError
+from ..fileio import finite_or_null
+from ..formats.clouds import SUFFIXES, read_cloud, write_cloud
+from ..formats.trajectory import read_trajectory, write_tum
+from ..progress import ProgressLine
 
 
 def add_arguments(p):
@@ -46,34 +45,6 @@ def add_arguments(p):
     p.add_argument("--cloud-out", help="where to write the moved cloud")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", required=True, help="TRANSFORM.json")
-
-
-def load_global_map(path, spacing_m: float = 0.1):
-    """align_global.GlobalMap of an IFC model (with solids for the free-space test) or of a map cloud
-    with normals (no free-space test)."""
-    from .align_global import GlobalMap
-
-    path = Path(path)
-    if path.suffix.lower() == ".ifc":
-        from .bim.model import load_model
-
-        return GlobalMap.from_model(load_model(path), spacing_m)
-    cloud = read_cloud(path)
-    if cloud.normals is None:
-        raise InputError(f"{path}: --global needs a map with normals (a BIM map PLY, or the IFC itself)")
-    return GlobalMap(cloud.points, cloud.normals)
-
-
-def load_map(path, spacing_m: float = 0.05):
-    """(points, normals or None) of a map: a cloud file, or an IFC model sampled at ``spacing_m``."""
-    path = Path(path)
-    if path.suffix.lower() == ".ifc":
-        from .bim.model import load_model
-
-        v, f, _ = load_model(path).combined()
-        return align.sample_mesh(v, f, spacing_m)
-    cloud = read_cloud(path)
-    return cloud.points, cloud.normals
 
 
 def _positive_list(text: str, option: str) -> tuple[float, ...]:
@@ -105,9 +76,9 @@ def run(args) -> int:
             print(f"warning: {w}")
     gravity = args.global_ and not args.pairs and args.global_method == "gravity"
     need_map = args.icp or (args.global_ and not gravity)
-    target_pts, target_nrm = load_map(args.target, args.map_spacing) if need_map else (None, None)
+    target_pts, target_nrm = align.load_map(args.target, args.map_spacing) if need_map else (None, None)
     if gravity:
-        from .align_global import global_align
+        from ..align_global import global_align, load_global_map
 
         try:
             scales = tuple(float(s) for s in args.scales.split(","))

@@ -5,21 +5,21 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import align
-from .fileio import write_json
-from .formats.clouds import PointCloud, write_cloud
-from .formats.trajectory import Trajectory, write_tum
-from .metrics import evaluate
-from .transforms import axis_rotation, make_pose, rotation_angle
+from .. import align
+from ..fileio import write_json
+from ..formats.clouds import PointCloud, write_cloud
+from ..formats.trajectory import Trajectory, write_tum
+from ..metrics import evaluate
+from ..transforms import axis_rotation, make_pose, rotation_angle
 
 
 def _scene(out, seed: int):
     """The small corridor building (model.ifc), its map, the walk's ground truth and rough poses."""
-    from .bim.model import load_model
-    from .synth.building import corridor_building
-    from .synth.corridor import waypoints
-    from .synth.ifc_write import write_ifc
-    from .synth.walk import Walk, rough_poses
+    from ..bim.model import load_model
+    from ..synth.building import corridor_building
+    from ..synth.corridor import waypoints
+    from ..synth.ifc_write import write_ifc
+    from ..synth.walk import Walk, rough_poses
 
     write_ifc(corridor_building(2), out / "model.ifc", seed_name="demo-align")
     v, f, _ = load_model(out / "model.ifc").combined()
@@ -30,7 +30,8 @@ def _scene(out, seed: int):
     return v, f, Trajectory(1.0e9 + rel, gt), Trajectory(1.0e9 + rel, rough)
 
 
-def step_align(ctx) -> dict:
+def step(ctx) -> dict:
+    """A SLAM cloud and its rough trajectory aligned to the BIM (point pairs + ICP), evaluated (ATE)."""
     out = ctx["out"] / "align"
     out.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(ctx.get("seed", 0))

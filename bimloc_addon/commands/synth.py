@@ -6,12 +6,9 @@
 from __future__ import annotations
 
 import time
-from pathlib import Path
 
 from ..errors import InputError
-
-PRESETS = ("corridor", "cctv", "large", "walk")
-
+from ..synth.presets import PRESETS, generate
 
 # reads back what it wrote: no command-wide output transaction (cli.run_command)
 OUTPUT_TRANSACTION = False
@@ -59,57 +56,12 @@ def add_arguments(p):
     w.add_argument("--gap-s", type=float, default=2.0, help="seconds left out of scans_gap.txt (0: none)")
 
 
-def generate(
-    preset: str,
-    out,
-    seed: int = 0,
-    small: bool = False,
-    engine: str = "workbench",
-    samples: int = 5,
-    progress=None,
-    cancelled=None,
-    storeys: int | None = None,
-    render_views=None,
-    **walk,
-) -> dict:
-    """Write the scene of ``preset`` into ``out`` and return its manifest. ``walk``: the keyword
-    arguments of ``walk_preset.write_walk`` (``model`` the IFC path, required for preset walk);
-    ``render_views``: Blender's renderer (``BlenderTools.render_views``) for the camera frames."""
-    from ..progress import no_progress
-
-    progress = progress or no_progress
-    out = Path(out)
-    if preset == "walk":
-        from .walk_preset import write_walk
-
-        if not walk.get("model"):
-            raise InputError("preset walk needs model=FILE.ifc")
-        walk.setdefault("samples", None if samples == 5 else samples)
-        return write_walk(walk.pop("model"), out, seed=seed, small=small, engine=engine,
-                          progress=progress, cancelled=cancelled, render_views=render_views, **walk)
-    if preset == "corridor":
-        from .corridor import write
-    elif preset == "cctv":
-        from .cctv import write
-    elif preset == "large":
-        from .large import write
-    else:
-        raise InputError(f"unknown preset {preset!r}; expected one of {PRESETS}")
-    if storeys is not None and preset != "large":
-        raise InputError(f"--storeys/--products apply to the large preset only (not {preset!r})")
-    engine = engine or "workbench"
-    samples = 5 if samples is None else samples
-    kw = {"storeys": storeys} if preset == "large" else {
-        "engine": engine, "samples": samples, "cancelled": cancelled, "render_views": render_views}
-    return write(out, seed, small=small, progress=progress, **kw)
-
-
 def run(args, blender) -> int:
     from ..progress import ProgressLine
 
     t0 = time.perf_counter()
     if args.preset == "walk":
-        from .walk_preset import write_walk
+        from ..synth.walk_preset import write_walk
 
         if not args.model:
             raise InputError("synth --preset walk needs --model FILE.ifc")
@@ -124,7 +76,7 @@ def run(args, blender) -> int:
         return 0
     storeys = args.storeys
     if args.products is not None:
-        from .large import storeys_for
+        from ..synth.large import storeys_for
 
         storeys = storeys_for(args.products)
     m = generate(args.preset, args.out, args.seed, args.small, args.engine, args.samples, ProgressLine(),

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import json
 
-from .camera import Intrinsics, fov_consistency
-from .formats.intrinsics import intrinsics_to_dict, read_intrinsics, write_intrinsics
+from ..camera import Intrinsics, fov_consistency
+from ..formats.intrinsics import intrinsics_to_dict, read_intrinsics, write_intrinsics
 
 
 def add_arguments(p):
@@ -20,7 +20,7 @@ def add_arguments(p):
 
 
 def run(args) -> int:
-    from .errors import InputError
+    from ..errors import InputError
 
     report = {}
     if args.file:

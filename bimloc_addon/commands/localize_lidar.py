@@ -36,10 +36,10 @@ def add_arguments(p):
 def run(args) -> int:
     from ..fileio import write_json
     from ..formats.trajectory import write_tum
+    from ..lidar.icp import IcpConfig
+    from ..lidar.pipeline import deviations_json, load_map, localize, open_sequence
+    from ..lidar.tracker import TrackerConfig
     from ..progress import ProgressLine
-    from .icp import IcpConfig
-    from .pipeline import deviations_json, load_map, localize, open_sequence
-    from .tracker import TrackerConfig
 
     bim_map = load_map(args.map, args.model, args.density, cache=not args.no_map_cache)
     scans, total = open_sequence(args.scans, args.bag, args.topic, args.rate)
@@ -55,7 +55,7 @@ def run(args) -> int:
     if args.deviations:
         write_json(args.deviations, deviations_json(result.deviations))
     if args.bcf:
-        from .bcf import write_bcf
+        from ..lidar.bcf import write_bcf
 
         write_bcf(args.bcf, result.deviations, bim_map, result.trajectory)
     print(json.dumps({**result.summary(),

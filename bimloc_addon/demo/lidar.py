@@ -7,17 +7,20 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from . import scene as demo_scene
 
-def step_lidar(ctx) -> dict:
+
+def step(ctx) -> dict:
+    """The corridor's VLP-16 scans localized in its BIM map: RMSE, deviations found, the gap variant."""
     from ..fileio import write_json
     from ..formats.trajectory import read_tum, write_tum
+    from ..lidar.bcf import write_bcf
+    from ..lidar.map import read_map
+    from ..lidar.pipeline import deviations_json, localize, open_sequence
     from ..metrics import evaluate
     from ..progress import no_progress
-    from .bcf import write_bcf
-    from .map import read_map
-    from .pipeline import deviations_json, localize, open_sequence
 
-    scene = Path(ctx["synth_corridor_small"])
+    scene = demo_scene(ctx, "corridor")
     out = Path(ctx["out"]) / "lidar"
     bim_map = read_map(ctx["bim_map"])
     manifest = json.loads((scene / "manifest.json").read_text(encoding="utf-8"))

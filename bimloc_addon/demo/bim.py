@@ -6,14 +6,17 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
+from . import scene
 
-def step_bim(ctx) -> dict:
+
+def step(ctx) -> dict:
+    """The corridor's IFC imported into out/demo/model.blend (batch path) and sampled into its map."""
+    from ..bim.model import DEFAULT_EXCLUDE
+    from ..bim.sampling import make_map
     from ..fileio import write_json
-    from .map_cli import make_map
-    from .model import DEFAULT_EXCLUDE
 
     out = Path(ctx["out"])
-    ifc = Path(ctx["synth_corridor_small"]) / "model.ifc"
+    ifc = scene(ctx, "corridor") / "model.ifc"
     t0 = time.perf_counter()
     report = ctx["blender"].import_to_blend(ifc, out / "model.blend", DEFAULT_EXCLUDE)
     write_json(out / "model.import.json", report)

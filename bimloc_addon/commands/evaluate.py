@@ -5,10 +5,10 @@ from __future__ import annotations
 import json
 import math
 
-from .errors import InputError
-from .fileio import finite_or_null, write_json
-from .formats.trajectory import detect_format, read_euroc, read_kitti, read_trajectory, stamp_order
-from .metrics import ALIGN_MODES, evaluate
+from ..errors import InputError
+from ..fileio import finite_or_null, write_json
+from ..formats.trajectory import detect_format, read_euroc, read_kitti, read_trajectory, stamp_order
+from ..metrics import ALIGN_MODES, evaluate
 
 
 def add_arguments(p):
