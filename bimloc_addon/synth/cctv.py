@@ -13,11 +13,12 @@ from __future__ import annotations
 
 import shutil
 import tempfile
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from ..bim.model import load_model
+from ..bim.model import BimModel, load_model
 from ..camera import Intrinsics, fov_consistency
 from ..fileio import write_json, write_text
 from ..formats.camera_file import FixedCamera, camera_to_dict
@@ -153,12 +154,52 @@ def write(
     cancelled=None,
     render_views=None,
 ) -> dict:
-    """Write the cctv scene into ``out``; returns the manifest."""
+    """Write the cctv scene into ``out``; returns the manifest. Stages: the world (model.ifc, floor marks,
+    cones), the objects and their frames, Blender renders, the ground-truth files, the manifest."""
     out = prepare_out(out)
     rng = np.random.default_rng(seed)
     intr, T = intrinsics(small), camera_pose()
-    world = hall()
     progress(0, 4, "writing model.ifc")
+    world, model, static, objects = _write_world(out)
+    objects += _people(rng)
+    frames = _frames(intr, T, objects, 4 if small else 16)
+    progress(1, 4, "rendering frames with Blender")
+    render_info = _render_frames(out, static, intr, T, frames, seed, engine, samples, cancelled, render_views,
+                                 lambda d, n, m: progress(1, 4, f"rendering frame {d}/{n}"))
+    progress(2, 4, "ground truth files")
+    fov = _write_ground_truth(out, intr, T, frames)
+    manifest = base_manifest("cctv", seed, small)
+    manifest.update(_manifest_fields(model, world, intr, T, small, fov, render_info, frames, objects))
+    written = [
+        "model.ifc",
+        "camera.json",
+        "rgb.txt",
+        "detections_coco.json",
+        "objects_gt.csv",
+        "floor_points.csv",
+    ]
+    manifest["files"] = file_list(out, written + frames.names)
+    write_manifest(out, manifest)
+    progress(4, 4, "done")
+    return manifest
+
+
+@dataclass
+class _Frames:
+    """The fixed camera's frames: times, file names, the objects' ground-truth rows, the people's meshes
+    per frame and the detection boxes."""
+
+    times: np.ndarray
+    names: list[str]
+    rows: list[str]
+    view_meshes: list[list[dict]]
+    detections: list[FrameDetections]
+
+
+def _write_world(out: Path) -> tuple[World, BimModel, list[dict], list[dict]]:
+    """model.ifc of the hall, read back; the meshes Blender renders in every frame (the planned hall, the
+    floor marks, the cones) and the cones as objects."""
+    world = hall()
     write_ifc(world, out / "model.ifc", seed_name="cctv")
     model = load_model(out / "model.ifc")
     static = planned_meshes(model, {p.guid: p.kind for p in world.parts})
@@ -183,22 +224,31 @@ def write(
                 "base_m": 0.36,
             }
         )
+    return world, model, static, objects
+
+
+def _people(rng: np.random.Generator) -> list[dict]:
+    """The people walking back and forth (speeds drawn from ``rng``)."""
     speeds = rng.uniform(1.0, 1.4, len(PEOPLE))
-    for k, ((pid, turn), speed) in enumerate(zip(PEOPLE, speeds, strict=True)):
-        objects.append(
-            {
-                "id": f"person_{k + 1}",
-                "class": "person",
-                "track_id": len(CONE_POINTS) + k + 1,
-                "motion": "walking back and forth",
-                "start_point": pid,
-                "turn_point_m": list(turn),
-                "speed_m_s": float(speed),
-                "height_m": 1.76,
-                "diameter_m": 0.44,
-            }
-        )
-    n_frames = 4 if small else 16
+    return [
+        {
+            "id": f"person_{k + 1}",
+            "class": "person",
+            "track_id": len(CONE_POINTS) + k + 1,
+            "motion": "walking back and forth",
+            "start_point": pid,
+            "turn_point_m": list(turn),
+            "speed_m_s": float(speed),
+            "height_m": 1.76,
+            "diameter_m": 0.44,
+        }
+        for k, ((pid, turn), speed) in enumerate(zip(PEOPLE, speeds, strict=True))
+    ]
+
+
+def _frames(intr: Intrinsics, T: np.ndarray, objects: list[dict], n_frames: int) -> _Frames:
+    """Where every object is in each frame: its ground-truth row, its box, a person's mesh."""
+    by_id = {p[0]: p for p in floor_points()}
     rel = np.arange(n_frames) / FRAME_RATE_HZ
     times = T0 + rel
     names = [f"frames/{t:.6f}.png" for t in times]
@@ -235,15 +285,19 @@ def write(
                 names[fi],
             )
         )
+    return _Frames(times, names, rows, view_meshes, frames_det)
 
-    progress(1, 4, "rendering frames with Blender")
+
+def _render_frames(out: Path, static: list[dict], intr: Intrinsics, T: np.ndarray, frames: _Frames,
+                   seed: int, engine: str, samples: int, cancelled, render_views, progress) -> dict:
+    """The frames, rendered by Blender (``render_views``): the hall, plus each frame's people."""
     tmp = Path(tempfile.mkdtemp(prefix="bimloc-synth-"))
     try:
-        render_info = images.render_camera_frames(
+        return images.render_camera_frames(
             static,
             intr,
-            [T] * n_frames,
-            [out / n for n in names],
+            [T] * len(frames.names),
+            [out / n for n in frames.names],
             tmp,
             seed,
             engine=engine,
@@ -252,22 +306,27 @@ def write(
                 {"position": [x, y, 4.2], "power_w": 400.0} for x in (2.0, 7.0, 12.0) for y in (-3.0, 3.0)
             ],
             ambient=0.15,
-            view_meshes=view_meshes,
+            view_meshes=frames.view_meshes,
             cancelled=cancelled,
-            progress=lambda d, n, m: progress(1, 4, f"rendering frame {d}/{n}"),
+            progress=progress,
             render_views=render_views,
         )
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 
-    progress(2, 4, "ground truth files")
+
+def _write_ground_truth(out: Path, intr: Intrinsics, T: np.ndarray, frames: _Frames) -> dict:
+    """rgb.txt, the COCO detections, objects_gt.csv, floor_points.csv and camera.json; returns the lens's
+    FOV consistency."""
+    points = floor_points()
     write_text(
         out / "rgb.txt",
         "# frames of the fixed camera\n# timestamp filename\n"
-        + "".join(f"{t:.6f} {n}\n" for t, n in zip(times, names, strict=True)),
+        + "".join(f"{t:.6f} {n}\n" for t, n in zip(frames.times, frames.names, strict=True)),
     )
-    write_coco(out / "detections_coco.json", DetectionSet(frames_det, intr.width, intr.height))
-    write_text(out / "objects_gt.csv", "frame,timestamp,object_id,class,x,y,z\n" + "\n".join(rows) + "\n")
+    write_coco(out / "detections_coco.json", DetectionSet(frames.detections, intr.width, intr.height))
+    write_text(out / "objects_gt.csv",
+               "frame,timestamp,object_id,class,x,y,z\n" + "\n".join(frames.rows) + "\n")
     uv, _ = intr.project_world(T, np.array([p[1:] for p in points]))
     write_text(
         out / "floor_points.csv",
@@ -280,86 +339,83 @@ def write(
     fov = fov_consistency(WIDTH, HEIGHT, HFOV_DEG, VFOV_DEG, DFOV_DEG)
     camera = {**camera_to_dict(FixedCamera(intr, T, "cctv")), "fov_consistency": fov}
     write_json(out / "camera.json", camera)
+    return fov
 
-    manifest = base_manifest("cctv", seed, small)
-    manifest.update(
-        {
-            "model": model_summary(model, world),
-            "georeference": {
-                "ifc_class": "IfcMapConversion",
-                "projected_crs": PROJECTED_CRS,
-                "map_conversion": MAP_CONVERSION,
-            },
-            "deviations": [],
-            "camera": {
-                "file": "camera.json",
-                "intrinsics": intrinsics_to_dict(intr),
-                "T_wc": T.tolist(),
-                "position_m": T[:3, 3].tolist(),
-                "height_m": HEIGHT_M,
-                "yaw_deg": YAW_DEG,
-                "pitch_deg": PITCH_DEG,
-                "roll_deg": ROLL_DEG,
-                "paper_lens": {
-                    "hfov_deg": HFOV_DEG,
-                    "vfov_deg": VFOV_DEG,
-                    "dfov_deg": DFOV_DEG,
-                    "resolution": [WIDTH, HEIGHT],
-                    "focal_mm": 6.0,
-                },
-                "fov_consistency": fov,
-                "note": (
-                    "focal length from the HFOV (47 deg) with square pixels; the stated VFOV and DFOV imply "
-                    "other focal lengths (see fov_consistency)"
-                )
-                + ("; --small halves the resolution" if small else ""),
-                "rendering": {
-                    **render_info,
-                    "renderer": "Blender (bpy)",
-                    "distortion": images.DISTORTION_NOTE,
-                    "sensor_noise": images.NOISE_NOTE,
-                },
-            },
-            "frames": {"file": "rgb.txt", "dir": "frames", "rate_hz": FRAME_RATE_HZ, "n_frames": n_frames},
-            "floor_points": {
-                "file": "floor_points.csv",
-                "columns": "id,x,y,z,u,v",
-                "grid": f"{GRID_N_ALONG} along the view (x) x {GRID_N_ACROSS} across (y)",
-                "spacing_m": GRID_STEP,
-                "x_range_m": [GRID_X0, GRID_X0 + GRID_STEP * (GRID_N_ALONG - 1)],
-                "y_range_m": [GRID_Y0, GRID_Y0 + GRID_STEP * (GRID_N_ACROSS - 1)],
-                "uv": "projection through the distorted camera, OpenCV pixel centres",
-                "marks": "8 cm dark squares painted on the floor (not in the IFC)",
-            },
-            "objects": objects,
-            "objects_gt": {
-                "file": "objects_gt.csv",
-                "columns": "frame,timestamp,object_id,class,x,y,z",
-                "point": "centre of the object's footprint on the floor (z = 0)",
-            },
-            "detections": {
-                "file": "detections_coco.json",
-                "format": "COCO dataset (images, annotations with track_id, categories)",
-                "bbox": "[x, y, w, h], pixel-edge coordinates",
-                "source": "min/max of the object's mesh vertices projected through the distorted camera, "
-                "clipped to the image; occlusion ignored; score 1",
-                "truncation": "the top image ray descends 8.3 deg (pitch -22 deg, half VFOV 13.7 deg): "
-                "people are cut at the image top and their boxes clipped there",
-            },
-        }
-    )
-    written = [
-        "model.ifc",
-        "camera.json",
-        "rgb.txt",
-        "detections_coco.json",
-        "objects_gt.csv",
-        "floor_points.csv",
-    ]
-    manifest["files"] = file_list(out, written + names)
-    write_manifest(out, manifest)
-    progress(4, 4, "done")
-    return manifest
+
+def _camera_entry(intr: Intrinsics, T: np.ndarray, small: bool, fov: dict, render_info: dict) -> dict:
+    """The manifest's ``camera``: the file, pose, the paper's lens and how it was rendered."""
+    return {
+        "file": "camera.json",
+        "intrinsics": intrinsics_to_dict(intr),
+        "T_wc": T.tolist(),
+        "position_m": T[:3, 3].tolist(),
+        "height_m": HEIGHT_M,
+        "yaw_deg": YAW_DEG,
+        "pitch_deg": PITCH_DEG,
+        "roll_deg": ROLL_DEG,
+        "paper_lens": {
+            "hfov_deg": HFOV_DEG,
+            "vfov_deg": VFOV_DEG,
+            "dfov_deg": DFOV_DEG,
+            "resolution": [WIDTH, HEIGHT],
+            "focal_mm": 6.0,
+        },
+        "fov_consistency": fov,
+        "note": (
+            "focal length from the HFOV (47 deg) with square pixels; the stated VFOV and DFOV imply "
+            "other focal lengths (see fov_consistency)"
+        )
+        + ("; --small halves the resolution" if small else ""),
+        "rendering": {
+            **render_info,
+            "renderer": "Blender (bpy)",
+            "distortion": images.DISTORTION_NOTE,
+            "sensor_noise": images.NOISE_NOTE,
+        },
+    }
+
+
+def _manifest_fields(model: BimModel, world: World, intr: Intrinsics, T: np.ndarray, small: bool, fov: dict,
+                     render_info: dict, frames: _Frames, objects: list[dict]) -> dict:
+    """The cctv scene's own manifest entries (after ``base_manifest``)."""
+    return {
+        "model": model_summary(model, world),
+        "georeference": {
+            "ifc_class": "IfcMapConversion",
+            "projected_crs": PROJECTED_CRS,
+            "map_conversion": MAP_CONVERSION,
+        },
+        "deviations": [],
+        "camera": _camera_entry(intr, T, small, fov, render_info),
+        "frames": {
+            "file": "rgb.txt", "dir": "frames", "rate_hz": FRAME_RATE_HZ, "n_frames": len(frames.names)
+        },
+        "floor_points": {
+            "file": "floor_points.csv",
+            "columns": "id,x,y,z,u,v",
+            "grid": f"{GRID_N_ALONG} along the view (x) x {GRID_N_ACROSS} across (y)",
+            "spacing_m": GRID_STEP,
+            "x_range_m": [GRID_X0, GRID_X0 + GRID_STEP * (GRID_N_ALONG - 1)],
+            "y_range_m": [GRID_Y0, GRID_Y0 + GRID_STEP * (GRID_N_ACROSS - 1)],
+            "uv": "projection through the distorted camera, OpenCV pixel centres",
+            "marks": "8 cm dark squares painted on the floor (not in the IFC)",
+        },
+        "objects": objects,
+        "objects_gt": {
+            "file": "objects_gt.csv",
+            "columns": "frame,timestamp,object_id,class,x,y,z",
+            "point": "centre of the object's footprint on the floor (z = 0)",
+        },
+        "detections": {
+            "file": "detections_coco.json",
+            "format": "COCO dataset (images, annotations with track_id, categories)",
+            "bbox": "[x, y, w, h], pixel-edge coordinates",
+            "source": "min/max of the object's mesh vertices projected through the distorted camera, "
+            "clipped to the image; occlusion ignored; score 1",
+            "truncation": "the top image ray descends 8.3 deg (pitch -22 deg, half VFOV 13.7 deg): "
+            "people are cut at the image top and their boxes clipped there",
+        },
+    }
 
 
 def _box(intr: Intrinsics, T: np.ndarray, vertices: np.ndarray):

@@ -9,11 +9,12 @@ from __future__ import annotations
 
 import shutil
 import tempfile
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from ..bim.model import load_model
+from ..bim.model import BimModel, load_model
 from ..camera import Intrinsics
 from ..formats.intrinsics import intrinsics_to_dict, write_intrinsics
 from ..formats.trajectory import Trajectory, write_tum
@@ -32,6 +33,7 @@ from .manifest import (
 )
 from .scene import as_built, combined, planned_meshes
 from .walk import Walk, Waypoint, rough_poses
+from .world import World
 
 T0 = 1765500000.0  # first timestamp (s); keyframes every second after it
 INTRINSICS = Intrinsics(
@@ -105,6 +107,30 @@ def clutter_boxes(rooms: int, rng: np.random.Generator) -> list[dict]:
     return out
 
 
+@dataclass
+class _World:
+    """The building as planned (IFC, loaded back) and as built (the moved column and the clutter)."""
+
+    world: World
+    model: BimModel  # read back from model.ifc
+    deviations: list[dict]
+    as_built_meshes: list[dict]
+    raycaster: MeshScene
+
+
+@dataclass
+class _Keyframes:
+    """The camera walk and its keyframes (one a second): ground truth, rough poses and file stems."""
+
+    walk: Walk
+    times: np.ndarray
+    gt: np.ndarray
+    labels: list
+    rough: np.ndarray
+    errors: object
+    names: list[str]
+
+
 def write(
     out: Path,
     seed: int,
@@ -115,12 +141,34 @@ def write(
     cancelled=None,
     render_views=None,
 ) -> dict:
-    """Write the corridor scene into ``out``; returns the manifest."""
+    """Write the corridor scene into ``out``; returns the manifest. Stages: the world (model.ifc, as
+    built), the camera walk, Blender renders, depth, LiDAR scans, the manifest."""
     out = prepare_out(out)
-    rng = np.random.default_rng(seed)
     rooms = 2 if small else 6
-    world = building.corridor_building(rooms, open_door=None if small else 2)
     progress(0, 6, "writing model.ifc")
+    world = _write_world(out, rooms, small, np.random.default_rng(seed))
+    keys = _write_walk(out, rooms, small, seed)
+    progress(1, 6, "rendering keyframes with Blender")
+    render_info = _render_frames(out, world, keys, rooms, seed, engine, samples, cancelled, render_views,
+                                 lambda d, t, m: progress(1, 6, f"rendering keyframe {d}/{t}"))
+    progress(2, 6, "depth images")
+    keyframes, degenerate = _write_depth(out, world, keys, seed)
+    progress(3, 6, "LiDAR scans")
+    scan_info, scan_files = _write_scans(
+        out, keys.walk, world.raycaster, seed, window_s=(0.0, 4.0) if small else (21.0, 33.0), gap_s=2.0
+    )
+    progress(5, 6, "manifest")
+    manifest = base_manifest("corridor", seed, small)
+    manifest.update(_manifest_fields(world, keys, render_info, len(_lights(rooms)), scan_info, keyframes,
+                                     degenerate))
+    write_keyframe_manifest(out, manifest, keys.names, [*TEXT_SCAN_FILES, *scan_files])
+    progress(6, 6, "done")
+    return manifest
+
+
+def _write_world(out: Path, rooms: int, small: bool, rng: np.random.Generator) -> _World:
+    """model.ifc of the building, read back; the as-built world: the column moved, clutter added."""
+    world = building.corridor_building(rooms, open_door=None if small else 2)
     write_ifc(world, out / "model.ifc", seed_name="corridor-small" if small else "corridor")
     model = load_model(out / "model.ifc")
     kind_by_guid = {p.guid: p.kind for p in world.parts}
@@ -141,9 +189,11 @@ def write(
     ]
     as_built_meshes = as_built(planned, deviations)
     V, F, owner = combined(as_built_meshes)
-    raycaster = MeshScene(V, F, owner)
+    return _World(world, model, deviations, as_built_meshes, MeshScene(V, F, owner))
 
-    # Camera walk, keyframes every second, rough poses.
+
+def _write_walk(out: Path, rooms: int, small: bool, seed: int) -> _Keyframes:
+    """The camera walk, keyframes every second, rough poses; the pose files, intrinsics and lists."""
     walk = Walk(
         waypoints(rooms),
         height_m=1.5,
@@ -171,42 +221,46 @@ def write(
     write_intrinsics(out / "intrinsics.json", INTRINSICS)
     _write_list(out / "rgb.txt", "rgb", times, [f"frames/{n}.png" for n in names])
     _write_list(out / "depth.txt", "depth", times, [f"depth/{n}.png" for n in names])
+    return _Keyframes(walk, times, gt, labels, rough, errors, names)
 
-    # Colour frames rendered by Blender.
-    progress(1, 6, "rendering keyframes with Blender")
-    lights = _lights(rooms)
+
+def _render_frames(out: Path, world: _World, keys: _Keyframes, rooms: int, seed: int, engine: str,
+                   samples: int, cancelled, render_views, progress) -> dict:
+    """The colour keyframes, rendered by Blender (``render_views``) from the as-built world."""
     tmp = Path(tempfile.mkdtemp(prefix="bimloc-synth-"))
     try:
-        render_info = images.render_camera_frames(
-            as_built_meshes,
+        return images.render_camera_frames(
+            world.as_built_meshes,
             INTRINSICS,
-            gt,
-            [out / "frames" / f"{n}.png" for n in names],
+            keys.gt,
+            [out / "frames" / f"{n}.png" for n in keys.names],
             tmp,
             seed,
             engine=engine,
             samples=samples,
-            lights=lights,
+            lights=_lights(rooms),
             ambient=0.12,
             cancelled=cancelled,
-            progress=lambda d, t, m: progress(1, 6, f"rendering keyframe {d}/{t}"),
+            progress=progress,
             render_views=render_views,
         )
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 
-    # Aligned depth (as-built, distorted camera).
-    progress(2, 6, "depth images")
+
+def _write_depth(out: Path, world: _World, keys: _Keyframes, seed: int) -> tuple[list[dict], list[dict]]:
+    """Aligned depth (as-built, distorted camera); the manifest's keyframes and degenerate frames."""
     rays = images.camera_rays(INTRINSICS)
+    gt, rough, labels = keys.gt, keys.rough, keys.labels
     degenerate, keyframes = [], []
-    for i, (n, T) in enumerate(zip(names, gt, strict=True)):
-        z = images.depth_image(raycaster, INTRINSICS, T, rays)
+    for i, (n, T) in enumerate(zip(keys.names, gt, strict=True)):
+        z = images.depth_image(world.raycaster, INTRINSICS, T, rays)
         images.write_png(
             out / "depth" / f"{n}.png", images.depth_png_mm(z, np.random.default_rng([seed, i, 23]))
         )
         hit = z > 0
         entry = {
-            "timestamp": float(times[i]),
+            "timestamp": float(keys.times[i]),
             "rgb": f"frames/{n}.png",
             "depth": f"depth/{n}.png",
             "degenerate": labels[i] or None,
@@ -221,50 +275,42 @@ def write(
             degenerate.append(
                 {k: entry[k] for k in ("timestamp", "rgb", "median_depth_m")} | {"kind": labels[i]}
             )
+    return keyframes, degenerate
 
-    # LiDAR: VLP-16 on a trolley following the walk, level, 10 Hz.
-    progress(3, 6, "LiDAR scans")
-    scan_info, scan_files = _write_scans(
-        out, walk, raycaster, seed, window_s=(0.0, 4.0) if small else (21.0, 33.0), gap_s=2.0
-    )
 
-    progress(5, 6, "manifest")
-    manifest = base_manifest("corridor", seed, small)
-    manifest.update(
-        {
-            "model": model_summary(model, world),
-            "georeference": {
-                "ifc_class": "IfcMapConversion",
-                "projected_crs": PROJECTED_CRS,
-                "map_conversion": MAP_CONVERSION,
+def _manifest_fields(world: _World, keys: _Keyframes, render_info: dict, n_lights: int, scan_info: dict,
+                     keyframes: list[dict], degenerate: list[dict]) -> dict:
+    """The corridor's own manifest entries (after ``base_manifest``)."""
+    return {
+        "model": model_summary(world.model, world.world),
+        "georeference": {
+            "ifc_class": "IfcMapConversion",
+            "projected_crs": PROJECTED_CRS,
+            "map_conversion": MAP_CONVERSION,
+        },
+        "deviations": world.deviations,
+        "camera": {
+            "intrinsics": intrinsics_to_dict(INTRINSICS),
+            "model": "hand-held RGB-D camera (D435i-like) at ~1.5 m",
+            "keyframe_interval_s": 1.0,
+            "n_keyframes": len(keys.times),
+            "height_m": 1.5,
+            "mean_pitch_deg": -4.0,
+            "gait_bob": "2 cm vertical, 0.8 deg pitch/roll",
+            "rendering": {
+                **render_info,
+                "renderer": "Blender (bpy)",
+                "distortion": images.DISTORTION_NOTE,
+                "sensor_noise": images.NOISE_NOTE,
+                "lights": n_lights,
             },
-            "deviations": deviations,
-            "camera": {
-                "intrinsics": intrinsics_to_dict(INTRINSICS),
-                "model": "hand-held RGB-D camera (D435i-like) at ~1.5 m",
-                "keyframe_interval_s": 1.0,
-                "n_keyframes": len(times),
-                "height_m": 1.5,
-                "mean_pitch_deg": -4.0,
-                "gait_bob": "2 cm vertical, 0.8 deg pitch/roll",
-                "rendering": {
-                    **render_info,
-                    "renderer": "Blender (bpy)",
-                    "distortion": images.DISTORTION_NOTE,
-                    "sensor_noise": images.NOISE_NOTE,
-                    "lights": len(lights),
-                },
-            },
-            "rough_poses": rough_poses_entry(errors),
-            "depth": DEPTH_ENTRY,
-            "lidar": scan_info,
-            "keyframes": keyframes,
-            "degenerate_frames": degenerate,
-        }
-    )
-    write_keyframe_manifest(out, manifest, names, [*TEXT_SCAN_FILES, *scan_files])
-    progress(6, 6, "done")
-    return manifest
+        },
+        "rough_poses": rough_poses_entry(keys.errors),
+        "depth": DEPTH_ENTRY,
+        "lidar": scan_info,
+        "keyframes": keyframes,
+        "degenerate_frames": degenerate,
+    }
 
 
 def _write_list(path: Path, kind: str, times, files) -> None:
