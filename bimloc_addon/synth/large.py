@@ -85,18 +85,37 @@ def storeys_for(n_products: int) -> int:
 def write(out: Path, seed: int, small: bool = False, progress=no_progress,
           storeys: int | None = None) -> dict:
     """Write the large model into ``out``; returns the manifest. ``storeys``: how many (620 products
-    each; default 34, ``small``: 2), for models of any size (162 storeys: 100,440 products)."""
+    each; default 34, ``small``: 2), for models of any size (162 storeys: 100,440 products). Stages: the
+    IFC file and its contexts, the spatial tree, the products, model.ifc, the manifest."""
+    out = prepare_out(out)
+    n_storeys = int(storeys) if storeys else (2 if small else DEFAULT_STOREYS)
+    if n_storeys < 1:
+        raise InputError(f"--storeys must be at least 1 (got {n_storeys})")
+    key = f"large/{n_storeys}"
+    f, project, body = _new_file(key)
+    origin = f.createIfcCartesianPoint((0.0, 0.0, 0.0))
+    axes = tuple(f.createIfcDirection(v) for v in ((0.0, 0.0, 1.0), (1.0, 0.0, 0.0), (0.0, 1.0, 0.0)))
+    identity = f.createIfcAxis2Placement3D(origin, None, None)
+    levels = _spatial_tree(f, key, project, identity, n_storeys)
+    counts = _products(f, key, body, identity, axes, levels, progress)
+    f.header.file_name.time_stamp = HEADER_TIMESTAMP
+    with atomic_path(out / "model.ifc") as tmp:
+        f.write(str(tmp))
+    manifest = base_manifest("large", seed, small)
+    manifest.update(_manifest_fields(counts, levels))
+    manifest["files"] = file_list(out, ["model.ifc"])
+    write_manifest(out, manifest)
+    return manifest
+
+
+def _new_file(key: str):
+    """An IFC4 file with the project, SI units, the Body context and the georeference."""
     import ifcopenshell
     import ifcopenshell.api.context
     import ifcopenshell.api.georeference
     import ifcopenshell.api.unit  # noqa: F401
 
     api = ifcopenshell.api
-    out = prepare_out(out)
-    n_storeys = int(storeys) if storeys else (2 if small else DEFAULT_STOREYS)
-    if n_storeys < 1:
-        raise InputError(f"--storeys must be at least 1 (got {n_storeys})")
-    key = f"large/{n_storeys}"
     f = ifcopenshell.file(schema="IFC4")
     project = f.createIfcProject(guid_for(f"{key}/project"), None, "BIMLoc office block")
     units = [
@@ -110,11 +129,11 @@ def write(out: Path, seed: int, small: bool = False, progress=no_progress,
     )
     api.georeference.add_georeferencing(f, ifc_class="IfcMapConversion", name=PROJECTED_CRS["Name"])
     api.georeference.edit_georeferencing(f, projected_crs=PROJECTED_CRS, coordinate_operation=MAP_CONVERSION)
-    origin = f.createIfcCartesianPoint((0.0, 0.0, 0.0))
-    z_axis, x_axis, y_axis = (
-        f.createIfcDirection(v) for v in ((0.0, 0.0, 1.0), (1.0, 0.0, 0.0), (0.0, 1.0, 0.0))
-    )
-    identity = f.createIfcAxis2Placement3D(origin, None, None)
+    return f, project, body
+
+
+def _spatial_tree(f, key: str, project, identity, n_storeys: int) -> list:
+    """Site, building and ``n_storeys`` storeys, aggregated under the project; returns the storeys."""
     site = f.createIfcSite(
         guid_for(f"{key}/site"), None, "Site", ObjectPlacement=f.createIfcLocalPlacement(None, identity)
     )
@@ -142,7 +161,14 @@ def write(out: Path, seed: int, small: bool = False, progress=no_progress,
             )
         )
     f.createIfcRelAggregates(guid_for(f"{key}/agg/storeys"), None, None, None, building, storeys)
+    return storeys
 
+
+def _products(f, key: str, body, identity, axes: tuple, storeys: list, progress) -> Counter:
+    """Every storey's products (one shared shape per type) and its floor slab, contained in the storey;
+    returns the count per class. ``axes``: the Z, X and Y IfcDirections."""
+    n_storeys = len(storeys)
+    z_axis, x_axis, y_axis = axes
     shapes = {t: _shared_shape(f, body, identity, dims) for t, (_, _, dims) in TYPES.items()}
     contained: dict[int, list] = {s: [] for s in range(n_storeys)}
     counts: Counter = Counter()
@@ -180,35 +206,30 @@ def write(out: Path, seed: int, small: bool = False, progress=no_progress,
         f.createIfcRelContainedInSpatialStructure(
             guid_for(f"{key}/contains/{s}"), None, None, None, prods, storeys[s]
         )
-    f.header.file_name.time_stamp = HEADER_TIMESTAMP
-    with atomic_path(out / "model.ifc") as tmp:
-        f.write(str(tmp))
-    n = sum(counts.values())
-    manifest = base_manifest("large", seed, small)
-    manifest.update(
-        {
-            "model": {
-                "file": "model.ifc",
-                "schema": "IFC4",
-                "units": "metre",
-                "n_products": n,
-                "classes": dict(sorted(counts.items())),
-                "storeys": [{"name": st.Name, "elevation_m": st.Elevation} for st in storeys],
-                "shared_representations": {t: TYPES[t][0] for t in TYPES},
-                "note": "products of one type share one IfcProductDefinitionShape (an IfcMappedItem of the "
-                "type's IfcRepresentationMap); the seed does not change the model",
-            },
-            "georeference": {
-                "ifc_class": "IfcMapConversion",
-                "projected_crs": PROJECTED_CRS,
-                "map_conversion": MAP_CONVERSION,
-            },
-            "deviations": [],
-        }
-    )
-    manifest["files"] = file_list(out, ["model.ifc"])
-    write_manifest(out, manifest)
-    return manifest
+    return counts
+
+
+def _manifest_fields(counts: Counter, storeys: list) -> dict:
+    """The large scene's own manifest entries (after ``base_manifest``)."""
+    return {
+        "model": {
+            "file": "model.ifc",
+            "schema": "IFC4",
+            "units": "metre",
+            "n_products": sum(counts.values()),
+            "classes": dict(sorted(counts.items())),
+            "storeys": [{"name": st.Name, "elevation_m": st.Elevation} for st in storeys],
+            "shared_representations": {t: TYPES[t][0] for t in TYPES},
+            "note": "products of one type share one IfcProductDefinitionShape (an IfcMappedItem of the "
+            "type's IfcRepresentationMap); the seed does not change the model",
+        },
+        "georeference": {
+            "ifc_class": "IfcMapConversion",
+            "projected_crs": PROJECTED_CRS,
+            "map_conversion": MAP_CONVERSION,
+        },
+        "deviations": [],
+    }
 
 
 def _box_rep(f, context, lo, size):
