@@ -184,8 +184,8 @@ def run_batch(
         link = dashboard_address(client)
         echo(f"batch: {len(projects)} project(s) on {n_workers} worker(s) at {client.scheduler.address}"
              + (f", dashboard {link}" if link else ""))
-        return _drive(client, projects, BatchProgress(projects, n_workers), force, echo,
-                      stop or threading.Event())
+        return _Driver(client, BatchProgress(projects, n_workers), force, echo,
+                       stop or threading.Event()).run(projects)
     finally:
         if own:
             client.close()
@@ -193,24 +193,52 @@ def run_batch(
                 cluster.close()
 
 
-def _drive(client, projects: list[_ProjectTasks], progress: BatchProgress, force: bool, echo,
-           stop: threading.Event) -> list[dict]:
-    from dask.distributed import as_completed
+class _Driver:
+    """The batch driver's loop: submit every project's ready steps, record each result as it comes back,
+    submit what it unblocks (the futures of step and finish tasks, and what each belongs to)."""
 
-    run_step, finish = _remote("run_step_task"), _remote("finish_task")
-    pending = as_completed()
-    owner = {}  # future -> (project tasks, step position, entry) or (project tasks, None, None) for finish
+    def __init__(self, client, progress: BatchProgress, force: bool, echo, stop: threading.Event):
+        from dask.distributed import as_completed
 
-    def _close(tasks: _ProjectTasks, fields: dict) -> None:
+        self.client, self.progress, self.force, self.echo, self.stop = client, progress, force, echo, stop
+        self.run_step, self.finish = _remote("run_step_task"), _remote("finish_task")
+        self.pending = as_completed()
+        # future -> (project tasks, step position, entry), or (project tasks, None, None) for its finish
+        self.owner = {}
+
+    def run(self, projects: list[_ProjectTasks]) -> list[dict]:
+        for tasks in projects:
+            self.submit_ready(tasks)
+            self.echo(self.progress.line(tasks))
+        for future in self.pending:
+            if self.stop.is_set():
+                self.client.cancel([f for f in self.owner if f is not future])
+            tasks, j, entry = self.owner.pop(future)
+            result = self._result(future)
+            if j is None:
+                self._finished(tasks, result)
+                continue
+            self._step_finished(tasks, j, entry, result)
+            self.submit_ready(tasks)
+            self.echo(self.progress.line(tasks) + " · " + self.progress.line())
+        return [t.run.summary for t in projects]
+
+    def _submit(self, function, key: str, *args, owner) -> None:
+        future = self.client.submit(function, *args, pure=False, key=f"{key}-{time.monotonic_ns()}")
+        self.owner[future] = owner
+        self.pending.add(future)
+
+    def _close(self, tasks: _ProjectTasks, fields: dict) -> None:
         tasks.run.summary.update(fields)
         write_json(tasks.run.state_path, tasks.run.summary)
-        echo(f"batch {tasks.name}: {tasks.run.summary['status']}")
+        self.echo(f"batch {tasks.name}: {tasks.run.summary['status']}")
 
-    def submit_ready(tasks: _ProjectTasks) -> None:
-        if stop.is_set():
+    def submit_ready(self, tasks: _ProjectTasks) -> None:
+        """Skip the fresh ready steps, submit the others; once all are done, the project's finish task."""
+        if self.stop.is_set():
             if not tasks.count("running") and not tasks.run.summary.get("finished_at"):
                 tasks.run.summary["finished_at"] = time.time()
-                _close(tasks, {"status": "cancelled"})
+                self._close(tasks, {"status": "cancelled"})
             return
         for j in tasks.ready():
             step: Step = tasks.run.project.steps[j]
@@ -220,56 +248,48 @@ def _drive(client, projects: list[_ProjectTasks], progress: BatchProgress, force
                 tasks.run.record(step, entry)
                 continue
             tasks.state[j] = "running"
-            future = client.submit(run_step, str(tasks.run.project.path), step.label, force, pure=False,
-                                   key=f"{tasks.name}-{step.label}-{time.monotonic_ns()}")
-            owner[future] = (tasks, j, entry)
-            pending.add(future)
+            self._submit(self.run_step, f"{tasks.name}-{step.label}", str(tasks.run.project.path), step.label,
+                         self.force, owner=(tasks, j, entry))
         if tasks.ready():  # skipping made more steps ready
-            submit_ready(tasks)
+            self.submit_ready(tasks)
         elif tasks.finished and not tasks.run.summary.get("finished_at"):
             tasks.run.summary["finished_at"] = time.time()  # once per project
             if tasks.count("failed", "blocked"):  # as a serial run: no .blend or report after a failure
-                _close(tasks, {"status": "failed"})
+                self._close(tasks, {"status": "failed"})
                 return
-            future = client.submit(finish, str(tasks.run.project.path), tasks.run.summary, pure=False,
-                                   key=f"{tasks.name}-finish-{time.monotonic_ns()}")
-            owner[future] = (tasks, None, None)
-            pending.add(future)
+            self._submit(self.finish, f"{tasks.name}-finish", str(tasks.run.project.path), tasks.run.summary,
+                         owner=(tasks, None, None))
 
-    for tasks in projects:
-        submit_ready(tasks)
-        echo(progress.line(tasks))
-    for future in pending:
-        if stop.is_set():
-            client.cancel([f for f in owner if f is not future])
-        tasks, j, entry = owner.pop(future)
+    @staticmethod
+    def _result(future) -> dict:
         try:
-            result = future.result()
+            return future.result()
         except BaseException as exc:  # a bug in a step, a worker lost too often, or cancelled: recorded
             if isinstance(exc, KeyboardInterrupt | SystemExit):
                 raise
             status = "cancelled" if future.cancelled() else "failed"
-            result = {"status": status, "seconds": 0.0, "error": f"{type(exc).__name__}: {exc}"}
-        if j is None:
-            if result.get("status") in ("failed", "cancelled"):
-                _close(tasks, {"status": result["status"], "error": result["error"]})
-            else:
-                _close(tasks, {**result, "status": "done"})
-            continue
+            return {"status": status, "seconds": 0.0, "error": f"{type(exc).__name__}: {exc}"}
+
+    def _finished(self, tasks: _ProjectTasks, result: dict) -> None:
+        """The project's finish task came back: its status (done, failed or cancelled)."""
+        if result.get("status") in ("failed", "cancelled"):
+            self._close(tasks, {"status": result["status"], "error": result["error"]})
+        else:
+            self._close(tasks, {**result, "status": "done"})
+
+    def _step_finished(self, tasks: _ProjectTasks, j: int, entry: dict, result: dict) -> None:
+        """A step came back: record it; a failure blocks the steps that read its outputs."""
         step = tasks.run.project.steps[j]
         entry.update(result)
         tasks.state[j] = entry["status"]
         tasks.seconds += entry.get("seconds", 0.0)
         tasks.run.record(step, entry)
         if entry["status"] == "failed":
-            echo(f"batch {tasks.name}: {step.label} failed: {entry['error']}")
+            self.echo(f"batch {tasks.name}: {step.label} failed: {entry['error']}")
             for k in tasks.block_dependents():
                 label = tasks.run.project.steps[k].label
                 tasks.run.record(tasks.run.project.steps[k], {"label": label, "status": "blocked",
                                  "error": f"needs the outputs of {step.label}, which failed"})
-        submit_ready(tasks)
-        echo(progress.line(tasks) + " · " + progress.line())
-    return [t.run.summary for t in projects]
 
 
 class BackgroundBatch:

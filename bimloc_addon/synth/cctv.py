@@ -170,14 +170,8 @@ def write(
     fov = _write_ground_truth(out, intr, T, frames)
     manifest = base_manifest("cctv", seed, small)
     manifest.update(_manifest_fields(model, world, intr, T, small, fov, render_info, frames, objects))
-    written = [
-        "model.ifc",
-        "camera.json",
-        "rgb.txt",
-        "detections_coco.json",
-        "objects_gt.csv",
-        "floor_points.csv",
-    ]
+    written = ["model.ifc", "camera.json", "rgb.txt", "detections_coco.json", "objects_gt.csv",
+               "floor_points.csv"]
     manifest["files"] = file_list(out, written + frames.names)
     write_manifest(out, manifest)
     progress(4, 4, "done")
