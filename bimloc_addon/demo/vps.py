@@ -3,9 +3,6 @@ as VPS.json per keyframe (out/vps/), with the rotation error against the ground 
 
 from __future__ import annotations
 
-import json
-import time
-
 import numpy as np
 
 from . import scene as demo_scene
@@ -16,14 +13,13 @@ def step(ctx) -> dict:
     import cv2
 
     from ..bim.model import load_model
-    from ..fileio import write_json
+    from ..fileio import read_json, write_json
     from ..formats.intrinsics import read_intrinsics
     from ..formats.trajectory import read_tum
     from ..transforms import rotation_error_rad
     from ..vp.bim_directions import dominant_directions
-    from ..vp.detect import result_to_json
-    from ..vp.manhattan import estimate_from_pose, rotation_wc_from_manhattan
-    from ..vp.segments import detect_segments
+    from ..vp.detect import detect_vps
+    from ..vp.manhattan import rotation_wc_from_manhattan
 
     scene = demo_scene(ctx, "corridor")
     out = ctx["out"] / "vps"
@@ -32,20 +28,15 @@ def step(ctx) -> dict:
     v, f, _ = load_model(scene / "model.ifc").combined()
     M = dominant_directions(v, f)
     before, after, ms, quality = [], [], [], {"ok": 0, "weak": 0, "flagged": 0}
-    for i, kf in enumerate(json.loads((scene / "manifest.json").read_text())["keyframes"]):
+    for i, kf in enumerate(read_json(scene / "manifest.json", "scene manifest")["keyframes"]):
         img = cv2.imread(str(scene / kf["rgb"]), cv2.IMREAD_GRAYSCALE)
-        t0 = time.perf_counter()
-        segs = detect_segments(img, intr)
-        t1 = time.perf_counter()
-        res = estimate_from_pose(segs, rough.poses[i][:3, :3], M)
-        t2 = time.perf_counter()
-        ms.append(1000 * (t2 - t0))
-        quality[res.quality] += 1
-        write_json(out / f"{kf['timestamp']:.6f}.json", result_to_json(res, {"lines": 1000 * (t1 - t0),
-                                                                            "vps": 1000 * (t2 - t1)}))
-        if not res.flagged:
+        vps = detect_vps(img, intr, rough.poses[i][:3, :3], M)
+        ms.append(vps["ms"]["lines"] + vps["ms"]["vps"])
+        quality[vps["quality"]] += 1
+        write_json(out / f"{kf['timestamp']:.6f}.json", vps)
+        if vps["quality"] != "flagged":
             R_gt = gt.poses[i][:3, :3]
-            R_est = rotation_wc_from_manhattan(res.R_cam_from_manhattan, M)
+            R_est = rotation_wc_from_manhattan(np.array(vps["R_cam_from_manhattan"]), M)
             before.append(np.degrees(rotation_error_rad(rough.poses[i][:3, :3], R_gt)))
             after.append(np.degrees(rotation_error_rad(R_est, R_gt)))
     heading = np.degrees(np.arctan2(M[1, 0], M[0, 0]))
