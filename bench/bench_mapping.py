@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from bench.common import write_section
+from bimloc_addon.blender_bridge import blender_tools
 from bimloc_addon.formats.detections import FrameDetections
 from bimloc_addon.mapping.evaluate import evaluate_scene, table_markdown
 from bimloc_addon.mapping.pipeline import ObjectPlacer
@@ -32,13 +33,13 @@ def make_scene(out: Path) -> str:
         return f"synth --preset cctv (reused from {reuse})"
     try:
         import bimloc_addon.synth.cctv  # noqa: F401  (the preset exists)
-        from bimloc_addon.synth.cli import generate
+        from bimloc_addon.synth.presets import generate
     except ImportError:
         from bimloc_addon.mapping.geometric_scene import write_geometric_cctv
 
         write_geometric_cctv(out)
         return "geometric CCTV scene (the synth cctv preset is not available yet)"
-    generate("cctv", out, seed=0, small=False, engine="workbench")
+    generate("cctv", out, seed=0, small=False, engine="workbench", render_views=blender_tools().render_views)
     return "synth --preset cctv --seed 0"
 
 

@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from bench.common import ROOT, write_section
+from bimloc_addon.blender_bridge import blender_tools
 
 SEEDS = (0, 1, 2)
 CACHE = ROOT / "out" / "bench_refine"
@@ -33,7 +34,9 @@ from bimloc_addon.render.keyframes import render_keyframes
 model = load_model(sys.argv[2])
 intr = read_intrinsics(sys.argv[3])
 T = np.array(json.loads(sys.argv[4]))
-render_keyframes(model, intr.pinhole(), [0.0], [T], sys.argv[5], engine="workbench")
+from bimloc_addon.blender_bridge import blender_tools
+render_keyframes(model, intr.pinhole(), [0.0], [T], sys.argv[5], engine="workbench",
+                 render_views=blender_tools().render_views)
 """
 
 
@@ -41,9 +44,9 @@ def sequence(seed: int) -> Path:
     """The cached synthetic sequence of this seed (generated when missing)."""
     out = CACHE / f"corridor_small_{seed}"
     if not (out / "manifest.json").is_file():
-        from bimloc_addon.synth.cli import generate
+        from bimloc_addon.synth.presets import generate
 
-        generate("corridor", out, seed=seed, small=True)
+        generate("corridor", out, seed=seed, small=True, render_views=blender_tools().render_views)
     return out
 
 

@@ -49,6 +49,7 @@ from .cli import is_output
 from .errors import BimlocError, InputError
 from .fileio import write_json
 from .formats.values import read_text
+from .options import Option, Options, command_options
 
 PROJECT_KEYS = {"name": str, "out": str, "report": bool, "blend": str}
 SEQUENCE_MARKERS = ("{sequence.", "{seq_out}")
@@ -101,26 +102,15 @@ def _commands() -> dict:
     return {name: spec for name, spec in COMMANDS.items() if name not in NOT_STEPS}
 
 
-def _parser_for(command: str) -> argparse.ArgumentParser:
-    module_name, help_ = _commands()[command]
-    module = importlib.import_module(module_name, __package__)
-    parser = argparse.ArgumentParser(prog=f"bimloc {command}", description=help_, exit_on_error=False)
-    module.add_arguments(parser)
-    return parser
+def _options(command: str) -> Options:
+    """The command's options as its ``add_arguments`` declares them (the CLI's parser is built from the
+    same record)."""
+    return command_options(importlib.import_module(_commands()[command].module, __package__))
 
 
-def _actions(parser) -> dict[str, argparse.Action]:
-    """Option name (dest) -> action, for every option but --help."""
-    return {a.dest: a for a in parser._actions if not isinstance(a, argparse._HelpAction)}
-
-
-def _expected(action: argparse.Action) -> str:
-    if isinstance(action, argparse._StoreTrueAction | argparse._StoreFalseAction):
-        return "true or false"
-    if action.choices:
-        return "one of " + ", ".join(map(repr, action.choices))
-    kind = {int: "an integer", float: "a number"}.get(action.type, "a string")
-    return kind + (f" ({action.help})" if action.help else "")
+def _actions(command: str) -> dict[str, Option]:
+    """Option name (dest) -> its declaration."""
+    return _options(command).by_dest()
 
 
 def _is_output(dest: str) -> bool:
@@ -129,15 +119,14 @@ def _is_output(dest: str) -> bool:
     return is_output(dest)
 
 
-def _check_value(where: str, action: argparse.Action, value):
+def _check_value(where: str, action: Option, value):
     """The value as the command's option wants it, or InputError naming ``where``."""
-    flag = isinstance(action, argparse._StoreTrueAction | argparse._StoreFalseAction)
-    if flag:
+    if action.flag:
         if not isinstance(value, bool):
             raise InputError(f"{where} = {value!r}: expected true or false")
         return value
     if isinstance(value, bool) or isinstance(value, list | dict):
-        raise InputError(f"{where} = {value!r}: expected {_expected(action)}")
+        raise InputError(f"{where} = {value!r}: expected {action.expected()}")
     if action.type is int and not isinstance(value, int):
         raise InputError(f"{where} = {value!r}: expected an integer")
     if action.type is float and not isinstance(value, int | float):
@@ -145,7 +134,7 @@ def _check_value(where: str, action: argparse.Action, value):
     if action.type in (None, str) and not isinstance(value, str | int | float):
         raise InputError(f"{where} = {value!r}: expected a string")
     if action.choices and value not in action.choices:
-        raise InputError(f"{where} = {value!r}: expected {_expected(action)}")
+        raise InputError(f"{where} = {value!r}: expected {action.expected()}")
     return value
 
 
@@ -189,7 +178,7 @@ def load_project(path) -> Project:
         command = raw.get("run")
         if not isinstance(command, str) or command not in commands:
             raise InputError(f"{where}.run = {command!r}: expected one of {', '.join(sorted(commands))}")
-        actions = _actions(_parser_for(command))
+        actions = _actions(command)
         options = {}
         for key, value in raw.items():
             if key == "run":
@@ -204,9 +193,8 @@ def load_project(path) -> Project:
             # A value naming a sequence field is checked once that field is filled in, below.
             options[dest] = value if per_sequence else _check_value(f"{where}.{key}", actions[dest], value)
         for dest, action in actions.items():
-            needed = action.required or (not action.option_strings and action.nargs is None)
-            if needed and dest not in options:
-                raise InputError(f"{where}: {command!r} needs {dest.rstrip('_')} ({_expected(action)})")
+            if action.required and dest not in options:
+                raise InputError(f"{where}: {command!r} needs {dest.rstrip('_')} ({action.expected()})")
         if any(isinstance(v, str) and any(m in v for m in SEQUENCE_MARKERS) for v in options.values()):
             if not sequences:
                 raise InputError(f"{where}: names {{sequence.…}} or {{seq_out}} but no [[sequence]] is given")
@@ -294,7 +282,7 @@ def _check_sequence_fields(where: str, value, seq: dict) -> None:
 
 
 def _option_names(actions: dict) -> list[str]:
-    return [a.option_strings[0] if a.option_strings else dest for dest, a in actions.items()]
+    return [a.flags[0] for a in actions.values()]
 
 
 def _expand(project: Project, step: Step, value: str) -> str:
@@ -322,7 +310,7 @@ def _resolve(project: Project, step: Step, dest: str, value):
 
 def prepare(project: Project, step: Step) -> None:
     """Fill the step's argv, inputs and outputs (paths resolved now, after earlier steps ran)."""
-    actions = _actions(_parser_for(step.command))
+    actions = _actions(step.command)
     argv, inputs, outputs = [], [], []
     positional = []
     for dest, value in step.options.items():
@@ -334,13 +322,13 @@ def prepare(project: Project, step: Step) -> None:
                 outputs.append(p)
             elif p.is_absolute() and p.exists():
                 inputs.append(p)
-        if not action.option_strings:
+        if action.positional:
             positional.append(str(value))
-        elif isinstance(action, argparse._StoreTrueAction | argparse._StoreFalseAction):
+        elif action.flag:
             if value != action.default:
-                argv.append(action.option_strings[0])
+                argv.append(action.flags[0])
         else:
-            argv += [action.option_strings[0], str(value)]
+            argv += [action.flags[0], str(value)]
     step.argv, step.inputs, step.outputs = positional + argv, inputs, outputs
 
 
@@ -403,10 +391,12 @@ class _Tee(io.TextIOBase):
             s.flush()
 
 
-def _run_command(step: Step, log_path: Path) -> int:
-    module_name, _help = _commands()[step.command]
-    module = importlib.import_module(module_name, __package__)
-    parser = _parser_for(step.command)
+def _run_command(step: Step, log_path: Path, blender=None) -> int:
+    spec = _commands()[step.command]
+    module = importlib.import_module(spec.module, __package__)
+    if spec.blender and blender is None:
+        raise InputError(f"step[{step.index}] ({step.command}) needs Blender: no Blender layer was given")
+    parser = command_options(module).parser(f"bimloc {step.command}", spec.help, exit_on_error=False)
     try:
         args = parser.parse_args(step.argv)
     except (argparse.ArgumentError, SystemExit) as exc:
@@ -421,7 +411,7 @@ def _run_command(step: Step, log_path: Path) -> int:
             contextlib.redirect_stderr(_Tee(sys.stderr, log)),
         ):
             try:
-                return run_command(module, args)
+                return run_command(module, args, blender if spec.blender else None)
             except BimlocError as exc:
                 raise type(exc)(f"step[{step.index}] ({step.command}): {exc}") from None
 
@@ -431,12 +421,13 @@ class ProjectRun:
     PROJECT.json entry, None when all are done; ``finish()`` writes the .blend and the report.
 
     The CLI loops over it (``run_project``); the sidebar's modal operator calls one step per timer tick
-    so it can show progress and stop between steps on Esc.
+    so it can show progress and stop between steps on Esc. ``blender``: the Blender layer's tools
+    (``blender_bridge.BlenderTools``) for the steps and the .blend that need them.
     """
 
-    def __init__(self, path, force: bool = False, only: list[str] | None = None, echo=print):
+    def __init__(self, path, force: bool = False, only: list[str] | None = None, echo=print, blender=None):
         self.project = load_project(path)
-        self.force, self.only, self.echo = force, only, echo
+        self.force, self.only, self.echo, self.blender = force, only, echo, blender
         self.project.out.mkdir(parents=True, exist_ok=True)
         self.state_path = self.project.out / STATE_FILE
         self.previous = {}
@@ -494,7 +485,7 @@ class ProjectRun:
             self.echo(f"== {step.label}: up to date, skipped")
             return entry
         self.echo(f"== {step.label}: bimloc {step.command} {' '.join(step.argv)}")
-        entry.update(run_prepared_step(step, Path(entry["log"])))
+        entry.update(run_prepared_step(step, Path(entry["log"]), self.blender))
         self.record(step, entry)
         if entry["status"] == "failed":
             raise InputError(entry["error"])
@@ -502,14 +493,14 @@ class ProjectRun:
 
     def finish(self) -> dict:
         """After the last step: PROJECT.json, the .blend and the report; returns the summary."""
-        return finish_project(self.project, self.summary, self.echo)
+        return finish_project(self.project, self.summary, self.echo, self.blender)
 
 
-def run_prepared_step(step: Step, log_path: Path) -> dict:
+def run_prepared_step(step: Step, log_path: Path, blender=None) -> dict:
     """Run a prepared step here; the PROJECT.json fields it adds (status, seconds, error …)."""
     t0 = time.perf_counter()
     try:
-        rc = _run_command(step, log_path)
+        rc = _run_command(step, log_path, blender)
     except BimlocError as exc:
         return {"status": "failed", "seconds": time.perf_counter() - t0, "error": str(exc)}
     result = {"status": "ran" if rc == 0 else "failed", "seconds": time.perf_counter() - t0,
@@ -519,12 +510,17 @@ def run_prepared_step(step: Step, log_path: Path) -> dict:
     return result
 
 
-def finish_project(project: Project, summary: dict, echo=print) -> dict:
-    """PROJECT.json, then the .blend and the report the project asks for; returns the summary."""
+def finish_project(project: Project, summary: dict, echo=print, blender=None) -> dict:
+    """PROJECT.json, then the .blend (``blender.save_project_blend``) and the report the project asks for;
+    returns the summary."""
     summary["finished_at"] = time.time()
     write_json(project.out / STATE_FILE, summary)
     if project.blend:
-        summary["blend"] = str(write_blend(project, summary))
+        if blender is None:
+            raise InputError(f"{project.path}: project.blend = {project.blend!r} needs Blender: no Blender "
+                             "layer was given")
+        blend = blender.save_project_blend(project.out / project.blend, summary, WORKFLOW_STEP)
+        summary["blend"] = str(blend)
         echo(f"== blend: {summary['blend']}")
     if project.report:
         from .report import write_report
@@ -535,23 +531,14 @@ def finish_project(project: Project, summary: dict, echo=print) -> dict:
     return summary
 
 
-def run_project(path, force: bool = False, only: list[str] | None = None, echo=print) -> dict:
+def run_project(path, force: bool = False, only: list[str] | None = None, echo=print, blender=None) -> dict:
     """Run the project's steps in order (skipping fresh ones), then the .blend and the report.
 
     Returns the PROJECT.json summary. A step that fails stops the run; the summary records it and the
-    error is raised again (InputError etc. with its message).
+    error is raised again (InputError etc. with its message). ``blender``: see ``ProjectRun``.
     """
-    run = ProjectRun(path, force, only, echo)
+    run = ProjectRun(path, force, only, echo, blender)
     while run.next_step() is not None:
         pass
     return run.finish()
 
-
-def write_blend(project: Project, summary: dict) -> Path:
-    """Save a .blend recording each step's state in the sidebar (needs bpy; the Blender layer does it)."""
-    from .blender_bridge import blender_layer
-
-    layer = blender_layer()
-    return importlib.import_module(layer.__name__ + ".operators.report").save_project_blend(
-        project.out / project.blend, summary, WORKFLOW_STEP
-    )

@@ -5,7 +5,6 @@ suspended ceiling 0.3 m below the BIM's."""
 import numpy as np
 import pytest
 
-from bimloc_addon.camera import Intrinsics
 from bimloc_addon.meshes import box_mesh
 from bimloc_addon.render.raycast import MeshScene
 from bimloc_addon.transforms import pose_from_yaw_pitch_roll

@@ -7,6 +7,7 @@ import json
 import numpy as np
 import pytest
 
+from bimloc_addon.blender_bridge import blender_tools
 from bimloc_addon.errors import BimlocError, InputError
 
 SWITCHES = ["moved-wall", "furniture", "people", "missing-floor", "ceiling"]
@@ -19,7 +20,8 @@ def walk_small(shared_data, tmp_path_factory):
 
     out = tmp_path_factory.mktemp("walk_small")
     src = shared_data / "ifc" / "SmallModelIfc2x3.ifc"
-    write_walk(src, out, seed=3, small=True, engine="workbench", as_built=SWITCHES, keyframes=5, scans=12)
+    write_walk(src, out, seed=3, small=True, engine="workbench", as_built=SWITCHES, keyframes=5, scans=12,
+               render_views=blender_tools().render_views)
     return out, src
 
 
@@ -200,7 +202,7 @@ def test_route_through_every_dev_model(shared_data, name):
 
 
 def test_walk_needs_a_model():
-    from bimloc_addon.synth.cli import generate
+    from bimloc_addon.synth.presets import generate
 
     with pytest.raises(BimlocError, match="model"):
         generate("walk", "/nonexistent-out", seed=0)
