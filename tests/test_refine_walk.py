@@ -1,8 +1,8 @@
 """``refine --method direct`` on a walk through a real IFC (``synth --preset walk`` of House.ifc, Blender
 Workbench renders, furniture, people, a moved wall and a suspended ceiling in the rendered world, the
-manifest's degenerate keyframes): no refined pose worse than rough, and where a keyframe is fully
-refined its rotation is right. (Most keyframes of these walks are still flagged: BENCHMARKS.md, "Refine
-on real models".)"""
+manifest's degenerate keyframes), from the keyframes alone and with the walk's depth images: no refined
+pose worse than rough, most non-degenerate keyframes fully refined with their rotation right, and with
+depth their translation too (BENCHMARKS.md, "Refine on real models", has the figures of all walks)."""
 
 import json
 
@@ -24,10 +24,7 @@ def test_direct_refinement_on_a_walk_through_house(shared_data, tmp_path):
     manifest = write_walk(shared_data / "ifc" / "House.ifc", walk, seed=0, engine="workbench",
                           as_built=["moved-wall", "furniture", "people", "missing-floor", "ceiling"],
                           keyframes=8, scans=0, gap_s=None, render_views=blender_tools().render_views)
-    assert main(["refine", "--model", str(walk / "model.ifc"), "--frames", str(walk), "--poses",
-                 str(walk / "poses_rough.txt"), "--intrinsics", str(walk / "intrinsics.json"),
-                 "--out", str(tmp_path / "refined.txt"), "--report", str(tmp_path / "report.json")]) == 0
-    report = json.loads((tmp_path / "report.json").read_text())
+    gt = read_tum(walk / "poses_gt.txt")
     stamps = np.array([k["timestamp"] for k in manifest["keyframes"]])
 
     def degenerate(t):  # the manifest's keyframe at this time (within 1 ms: files round stamps)
@@ -35,25 +32,31 @@ def test_direct_refinement_on_a_walk_through_house(shared_data, tmp_path):
         assert abs(stamps[i] - t) < 1e-3
         return bool(manifest["keyframes"][i]["degenerate"])
 
-    gt = read_tum(walk / "poses_gt.txt")
-    rows = []
-    for f in report["frames"]:
-        G, _ = gt.pose_at(f["timestamp"])
-        e = []
-        for key in ("pose_rough", "pose_refined"):
-            T = np.array(f[key])
-            e += [np.degrees(rotation_error_rad(G[:3, :3], T[:3, :3])), np.linalg.norm(G[:3, 3] - T[:3, 3])]
-        full = not f["flagged"] and not f["partial"]
-        rows.append((*e, full, degenerate(f["timestamp"])))
-    rows = np.array(rows, dtype=float)
-    r0, t0, r1, t1, full, degen = rows.T
-    assert len(rows) == 8
-    # zero refined poses worse than rough (0.05 deg / 1 cm slack), degenerate or not
-    assert np.all(r1 <= r0 + 0.05) and np.all(t1 <= t0 + 0.01), rows
-    ok = (full == 1) & (degen == 0)
-    assert ok.sum() >= 1
-    # every fully refined frame: from >= 2 deg to under 1 deg. The issue's 0.5 deg is a p90 over all walks
-    # (bench refine_walks, not met); the worst fully refined frame of this walk measured 0.52 deg on bpy 5.3
-    # and 0.86 deg on bpy 4.2 (its Workbench renders differ).
-    assert np.all(r1[ok] < 1.0) and np.all(r0[ok] > 2.0)
-    assert np.all(t1[ok] <= t0[ok] + 0.01)
+    def refine(*extra):
+        report_path = tmp_path / f"report{len(extra)}.json"
+        assert main(["refine", "--model", str(walk / "model.ifc"), "--frames", str(walk), "--poses",
+                     str(walk / "poses_rough.txt"), "--intrinsics", str(walk / "intrinsics.json"),
+                     "--out", str(tmp_path / "refined.txt"), "--report", str(report_path), *extra]) == 0
+        rows = []
+        for f in json.loads(report_path.read_text())["frames"]:
+            G, _ = gt.pose_at(f["timestamp"])
+            e = []
+            for T in (np.array(f["pose_rough"]), np.array(f["pose_refined"])):
+                e += [np.degrees(rotation_error_rad(G[:3, :3], T[:3, :3])),
+                      np.linalg.norm(G[:3, 3] - T[:3, 3])]
+            rows.append((*e, not f["flagged"] and not f["partial"], degenerate(f["timestamp"])))
+        return np.array(rows, dtype=float).T
+
+    for extra in ((), ("--depth", str(walk))):
+        r0, t0, r1, t1, full, degen = refine(*extra)
+        assert len(r0) == 8
+        # zero refined poses worse than rough (0.05 deg / 1 cm slack), degenerate or not
+        assert np.all(r1 <= r0 + 0.05) and np.all(t1 <= t0 + 0.01), (extra, r1, t1)
+        ok = (full == 1) & (degen == 0)
+        assert ok.sum() >= 0.6 * (degen == 0).sum(), (extra, full, degen)
+        # every fully refined frame: from >= 2 deg to under 1 deg (the issue's 0.5 deg is a p90 over all
+        # walks, in the bench; bpy 4.2's Workbench renders differ from 5.x's and measure worse)
+        assert np.all(r1[ok] < 1.0) and np.all(r0[ok] > 2.0)
+    print("depth: translation of the fully refined frames (cm)", np.round(100 * t1[ok], 1))
+    # with depth, the translation of fully refined frames from 10-30 cm to a few centimetres
+    assert np.median(t1[ok]) < 0.05 and np.median(t0[ok]) > 0.1, (t0[ok], t1[ok])
