@@ -217,7 +217,7 @@ def summarise(rows):
     }
 
 
-def main(models=MODELS):
+def main(models=(*MODELS, "large")):
     load = os.getloadavg()
     results = [run_model(m) for m in models]
     lines = ["| model | look | triangles | keyframes | degenerate / flagged / partial | fully refined "
@@ -246,7 +246,8 @@ def main(models=MODELS):
         "(the walk table below has them). Rough poses 2–5° / 0.1–0.3 m off. 'degenerate': the true view "
         "shows < 150 px of BIM edges along two Manhattan directions. Errors: median / p90 over the "
         "non-degenerate keyframes (flagged ones at their rough error). SmallModelIfc2x3 has no enclosed "
-        "free space the placer accepts (0 keyframes; its walk is below). Per-stage figures are CPU ms; "
+        "free space the placer accepts (0 keyframes; its walk is below). `large`: `synth --preset large` (34 "
+        "storeys, ~10x duplex's triangles). Per-stage figures are CPU ms; "
         "'rot.' includes the keyframe's one visibility pass and the BIM check of the rotation. "
         f"Load average {load[0]:.1f} at start, {load_end[0]:.1f} at the end on 2 shared cores: judge "
         "time on CPU, not wall.")
