@@ -24,14 +24,9 @@ def sample(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def synthetic_ifc(request, sample):
-    """The synth corridor's model.ifc when the synth fixture exists, else the sample model."""
-    try:
-        corridor = request.getfixturevalue("synth_corridor_small")
-    except pytest.FixtureLookupError:
-        return sample[0]
-    corridor = Path(corridor if not isinstance(corridor, dict) else corridor["out"])
-    return corridor / "model.ifc" if corridor.is_dir() else corridor
+def synthetic_ifc(synth_corridor_small):
+    """The synth corridor's model.ifc (session fixture from tests/conftest.py)."""
+    return Path(synth_corridor_small) / "model.ifc"
 
 
 def ifcopenshell_truth(path, n_world=40):

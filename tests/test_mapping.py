@@ -386,12 +386,9 @@ def test_scene_evaluation_paper_vs_ours_on_the_geometric_cctv_scene(tmp_path):
 
 
 @pytest.mark.blender  # the fixture renders the scene with the bpy module
-def test_synthetic_cctv_scene_meets_the_table_thresholds(request):
-    """The rendered synth scene (fixture from the synth helper), when it is available."""
-    try:
-        folder = Path(request.getfixturevalue("synth_cctv_small"))
-    except pytest.FixtureLookupError:
-        pytest.skip("the synth_cctv_small fixture is not available in this checkout")
+def test_synthetic_cctv_scene_meets_the_table_thresholds(synth_cctv_small):
+    """The rendered synth scene (session fixture from tests/conftest.py)."""
+    folder = Path(synth_cctv_small)
     from bimloc_addon.mapping.evaluate import evaluate_scene
 
     tables = evaluate_scene(folder)["tables"]

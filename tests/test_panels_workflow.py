@@ -1,7 +1,6 @@
 """The whole workflow through bpy.ops on the small synthetic corridor, checking each panel's state.
 
-Needs the ``synth_corridor_small`` fixture (a folder written by ``synth --preset corridor --small``);
-skips while tests/conftest.py does not provide it.
+Uses the ``synth_corridor_small`` fixture (a folder written by ``synth --preset corridor --small``).
 """
 
 from pathlib import Path
@@ -12,11 +11,8 @@ pytestmark = [pytest.mark.blender, pytest.mark.slow]
 
 
 @pytest.fixture
-def corridor(request) -> Path:
-    try:
-        return Path(request.getfixturevalue("synth_corridor_small"))
-    except pytest.FixtureLookupError:
-        pytest.skip("tests/conftest.py has no synth_corridor_small fixture yet")
+def corridor(synth_corridor_small) -> Path:
+    return Path(synth_corridor_small)
 
 
 def _draw_states(addon, context) -> dict:
@@ -77,5 +73,4 @@ def test_whole_workflow(corridor, bpy_scene, addon, tmp_path):
     assert set(states.values()) <= {"Not run", "Done"}  # nothing failed or went stale on the way
     # Every step operator must record its state with panels.state.set_step_state when it finishes.
     missing = [step for step in ("model", "keyframes", "refine") if states[step] != "Done"]
-    if missing:
-        pytest.xfail(f"the operators of {missing} do not call panels.state.set_step_state yet")
+    assert not missing, f"the operators of {missing} did not record their state with set_step_state"
