@@ -45,7 +45,8 @@ def _module_needs_bpy(path: str) -> tuple[bool, frozenset]:
     top = any(isinstance(n, ast.Import) and any(a.name.split(".")[0] == "bpy" for a in n.names)
               or isinstance(n, ast.ImportFrom) and (n.module or "").split(".")[0] == "bpy" for n in tree.body)
     text = Path(path).read_text(encoding="utf-8")
-    funcs = {n.name: ast.get_source_segment(text, n) or "" for n in tree.body if isinstance(n, ast.FunctionDef)}
+    funcs = {n.name: ast.get_source_segment(text, n) or ""
+             for n in tree.body if isinstance(n, ast.FunctionDef)}
     needing = {name for name, src in funcs.items() if _BPY_SOURCE.search(src)}
     grown = True
     while grown:  # helpers calling helpers that need bpy

@@ -1,14 +1,17 @@
-"""The HTML report: a section per kind of result present, each with a PNG plot that shows the data."""
+"""The HTML report: a section per kind of result present, each with a plotly figure (plotly.js inline) that
+shows the data; photo-over-BIM composites as PNG files."""
 
 import json
+import re
+from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
 
 from bimloc_addon.formats.trajectory import Trajectory, write_tum
-from bimloc_addon.report import section_titles, write_report
-from bimloc_addon.report.plots import error_colours, nice_ticks
+from bimloc_addon.report import section_titles, trajectory_labels, write_report
+from bimloc_addon.report.plots import PALETTE, xy_plot
 from bimloc_addon.transforms import make_pose
 
 ALL_SECTIONS = [
@@ -93,12 +96,11 @@ def test_report_has_every_section_with_plots(tmp_path):
     assert section_titles(path) == ALL_SECTIONS
     text = path.read_text()
     assert "median_error_m" in text and "ate_trans_m rmse" in text and "0.042" in text
-    plots = sorted(p.name for p in (results / "report" / "plots").glob("*.png"))
-    assert {"time_per_stage.png", "trajectories.png", "composite_00.png"} <= set(plots)
-    for name in plots:
-        assert f'plots/{name}"' in text
-        img = cv2.imread(str(results / "report" / "plots" / name))
-        assert img is not None and img.std() > 5, f"{name} is blank"
+    assert {"plot-time_per_stage", "plot-trajectories"} <= set(ids := plot_ids(text))
+    assert any(i.startswith("plot-objects_") for i in ids)
+    assert any(i.startswith("plot-per_scan_") for i in ids)
+    assert "Plotly.newPlot" in text and re.search(r"<script[^>]*\bsrc=", text) is None  # offline: inlined
+    assert 'plots/composite_00.png"' in text
     # The composite is half photo, half render: the photo's white half shows at 50 %.
     comp = cv2.imread(str(results / "report" / "plots" / "composite_00.png"))
     assert comp.shape == (120, 160, 3)
@@ -114,11 +116,23 @@ def test_sections_appear_only_for_results_that_exist(tmp_path):
     assert section_titles(write_report(root)) == ["Figures"]
 
 
-def test_plot_helpers():
-    ticks = nice_ticks(0.03, 0.97)
-    assert ticks[0] <= 0.03 and ticks[-1] >= 0.97 and np.allclose(np.diff(ticks), 0.2)
-    c = error_colours([0.0, 0.175, 1.0], 0.05, 0.30)
-    assert c.tolist() == [[0, 255, 0], [0, 255, 255], [0, 0, 255]]  # BGR green, yellow, red
+def plot_ids(page: str) -> list[str]:
+    """The div ids of the plotly figures drawn by a report page."""
+    return re.findall(r'Plotly\.newPlot\(\s*"([^"]+)"', page)
+
+
+def test_trajectory_plot_one_colour_each_readable_labels_legend_outside():
+    xy = np.array([[0.0, 0.0], [1.0, 2.0]])
+    names = trajectory_labels([Path("poses_gt.txt"), Path("a/refined.txt"), Path("b/refined.txt"),
+                               Path("lidar/my_walk.txt")])
+    assert names == ["ground truth", "refined (a)", "refined (b)", "my walk"]
+    fig = xy_plot([(n, xy + i) for i, n in enumerate(names)], "top view")
+    colours = [t.line.color for t in fig.data]
+    assert colours == PALETTE[:4] and [t.name for t in fig.data] == names
+    assert fig.layout.legend.y < 0 and fig.layout.legend.orientation == "h"  # below the plot area
+    assert fig.layout.yaxis.scaleanchor == "x"  # metres at equal scale on both axes
+    dots = xy_plot([], "errors", point_series=[("scan", xy, np.array([0.0, 1.0]))], good_bad=(0.05, 0.3))
+    assert dots.data[0].marker.cmin == 0.05 and dots.data[0].marker.cmax == 0.3
 
 
 def test_report_reads_what_the_steps_write(tmp_path):
@@ -180,9 +194,10 @@ def test_report_reads_what_the_steps_write(tmp_path):
     ]
     plots = {p.name for p in (root / "report" / "plots").glob("*.png")}
     assert {"composite_00.png", "composite_03.png"} <= plots
-    assert any(n.startswith("time_per_keyframe_stage") for n in plots)
-    assert any("delta_d_px" in n for n in plots) and any("delta_theta_deg" in n for n in plots)
     text = path.read_text()
+    ids = plot_ids(text)
+    assert any(n.startswith("plot-time_per_keyframe_stage") for n in ids)
+    assert any("delta_d_px" in n for n in ids) and any("delta_theta_deg" in n for n in ids)
     assert "delta_d_reduction_pct" in text and "78.5" in text
     comp = cv2.imread(str(root / "report" / "plots" / "composite_00.png"))
     assert comp.mean() == pytest.approx(100.0, abs=1.0)  # 200 grey photo at 50 % over a black render

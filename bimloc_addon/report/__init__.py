@@ -1,4 +1,4 @@
-"""The HTML report: ``write_report(results_dir, out_dir)`` -> ``out_dir/report.html`` with PNG plots.
+"""The HTML report: ``write_report(results_dir, out_dir)`` -> ``out_dir/report.html`` with interactive plots.
 
 It reads what the steps left under ``results_dir`` and writes a section for each kind of result found:
 
@@ -16,7 +16,8 @@ It reads what the steps left under ``results_dir`` and writes a section for each
 - photo over BIM per keyframe: ``"keyframes": [{"photo", "render", "name"}]``, or refine frames
   (``image``, ``timestamp``) matched by timestamp to render-keyframes' ``keyframes.json`` records.
 
-Plots are drawn with cv2 (report/plots.py), so the report needs no matplotlib.
+Plots are plotly figures (report/plots.py) embedded in the page with plotly.js inlined, so report.html opens
+offline (zoom, hover); only the photo-over-BIM composites are PNG files under ``out_dir/plots``.
 """
 
 from __future__ import annotations
@@ -89,6 +90,7 @@ class _Report:
         self.root, self.out = results_dir, out_dir
         self.plots = out_dir / "plots"
         self.sections: list[tuple[str, str]] = []
+        self.n_figures = 0
         self.jsons = [(p, d) for p in _json_files(results_dir, out_dir) if (d := _load(p)) is not None]
 
     def rel(self, path: Path) -> str:
@@ -101,6 +103,14 @@ class _Report:
             f'<figure><img src="{self.rel(path)}" alt="{html.escape(caption)}"><figcaption>'
             f"{html.escape(caption)}</figcaption></figure>"
         )
+
+    def figure(self, name: str, fig, caption: str) -> str:
+        """A plotly figure as a ``<figure>`` of the page (``name`` gives its div id ``plot-<name>``)."""
+        from .plots import figure_html
+
+        self.n_figures += 1
+        return (f'<figure class="plot">{figure_html(fig, "plot-" + name)}<figcaption>'
+                f"{html.escape(caption)}</figcaption></figure>")
 
     def add(self, title: str, body: str) -> None:
         self.sections.append((title, body))
@@ -129,7 +139,7 @@ def _timing(rep: _Report) -> None:
     body = []
     if labels:
         body.append(
-            rep.image(
+            rep.figure(
                 "time_per_stage",
                 bar_plot(labels, values, "Time per step", "s"),
                 f"wall time per step, total {sum(values):.1f} s",
@@ -147,7 +157,7 @@ def _timing(rep: _Report) -> None:
             means = [float(np.mean(per_stage[k])) for k in names]
             count = max(len(v) for v in per_stage.values())
             body.append(
-                rep.image(
+                rep.figure(
                     f"time_per_keyframe_stage_{n}",
                     bar_plot(names, means, f"Mean time per keyframe stage ({count} keyframes)", "ms"),
                     f"mean time per keyframe and stage ({rep.source(path)})",
@@ -228,7 +238,7 @@ def _per_frame(rep: _Report) -> None:
             unit = q.rsplit("_", 1)[-1]
             img = line_plot(series, f"{q} per frame", "frame", unit)
             body.append(
-                rep.image(f"per_frame_{n}_{q}", img, f"{q} per frame, before and after ({rep.source(path)})")
+                rep.figure(f"per_frame_{n}_{q}", img, f"{q} per frame, before and after ({rep.source(path)})")
             )
     if body:
         rep.add("Per-frame errors", "".join(body))
@@ -248,14 +258,27 @@ def _trajectories(rep: _Report) -> None:
             continue
         xy = np.array([T[:2, 3] for T in traj.poses])
         if len(xy):
-            series.append((path.stem, xy))
+            series.append((path, xy))
     if series:
-        rep.add(
-            "Trajectories from above",
-            rep.image(
-                "trajectories", xy_plot(series, "Trajectories (top view)"), ", ".join(s[0] for s in series)
-            ),
-        )
+        names = trajectory_labels([p.relative_to(rep.root) for p, _xy in series])
+        pairs = list(zip(names, series, strict=True))
+        caption = "; ".join(f"{n}: {p.relative_to(rep.root).as_posix()}" for n, (p, _xy) in pairs)
+        fig = xy_plot([(n, xy) for n, (_p, xy) in pairs], "Trajectories (top view)")
+        rep.add("Trajectories from above", rep.figure("trajectories", fig, caption))
+
+
+# Readable names for the trajectory files the steps write (the file stem otherwise, underscores as spaces).
+TRAJECTORY_NAMES = {"poses_gt": "ground truth", "poses_rough": "rough (input)", "poses_refined": "refined",
+                    "refined": "refined", "scans_gt": "LiDAR ground truth",
+                    "scans_init": "LiDAR initial guess", "trajectory": "LiDAR trajectory"}
+
+
+def trajectory_labels(relpaths) -> list[str]:
+    """A legend label per trajectory file (paths relative to the results folder): its readable name, with
+    its folder in front where two files would get the same name."""
+    names = [TRAJECTORY_NAMES.get(p.stem, p.stem.replace("_", " ")) for p in relpaths]
+    return [f"{n} ({p.parent.as_posix()})" if names.count(n) > 1 and p.parent.parts else n
+            for n, p in zip(names, relpaths, strict=True)]
 
 
 def _positions_errors(items) -> tuple[np.ndarray, np.ndarray]:
@@ -301,7 +324,7 @@ def _scan_items(path: Path, data: dict) -> list[dict]:
 
 
 def _error_maps(rep: _Report, good_m: float, bad_m: float) -> None:
-    from .plots import error_colours, line_plot, xy_plot
+    from .plots import line_plot, xy_plot
 
     for key, title in (("per_scan", "LiDAR error along the path"), ("objects", "Object error map")):
         body = []
@@ -323,17 +346,17 @@ def _error_maps(rep: _Report, good_m: float, bad_m: float) -> None:
             xy, err = _positions_errors(items)
             if not len(xy):
                 continue
-            colours = error_colours(np.nan_to_num(err, nan=good_m), good_m, bad_m)
-            img = xy_plot([], title, point_series=[(key, xy, colours)])
+            label = "scan" if key == "per_scan" else "object"
+            img = xy_plot([], title, point_series=[(label, xy, err)], good_bad=(good_m, bad_m))
             body.append(
-                rep.image(
+                rep.figure(
                     f"{key}_{n}", img, f"{title}: green <= {good_m} m, red >= {bad_m} m ({rep.source(path)})"
                 )
             )
             if key == "per_scan" and np.isfinite(err).any():
                 dist = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(xy, axis=0), axis=1))])
-                img = line_plot([("error", dist, err)], title, "distance along path (m)", "m")
-                body.append(rep.image(f"{key}_{n}_along", img, f"{title} ({rep.source(path)})"))
+                img = line_plot([("error", dist, err)], title, "distance along path (m)", "error (m)")
+                body.append(rep.figure(f"{key}_{n}_along", img, f"{title} ({rep.source(path)})"))
         if body:
             rep.add(title, "".join(body))
 
@@ -392,6 +415,7 @@ def _composites(rep: _Report) -> None:
 
 
 STYLE = """body{font-family:sans-serif;margin:2em;max-width:1100px}img{max-width:100%;border:1px solid #ccc}
+figure.plot{border:1px solid #ddd}
 table{border-collapse:collapse}td,th{border:1px solid #ccc;padding:2px 8px;text-align:left}
 .grid{display:grid;grid-template-columns:repeat(auto-fill,minmax(320px,1fr));gap:8px}
 figure{margin:0 0 1em 0}"""
@@ -409,18 +433,31 @@ def write_report(
         section(rep)
     _error_maps(rep, good_m, bad_m)
     body = (
-        "".join(f"<h2>{html.escape(t)}</h2>{b}" for t, b in rep.sections)
+        "".join(f'<section id="{section_id(t)}"><h2>{html.escape(t)}</h2>{b}</section>'
+                for t, b in rep.sections)
         or "<p>No results found yet: run some steps first.</p>"
     )
+    script = ""
+    if rep.n_figures:  # plotly.js inline (about 4.6 MB), so the page needs no network
+        from .plots import plotly_js
+
+        script = f"<script>{plotly_js()}</script>"
     page = (
         f"<!doctype html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title>"
-        f"<style>{STYLE}</style></head><body><h1>{html.escape(title)}</h1>"
+        f"<style>{STYLE}</style>{script}</head><body><h1>{html.escape(title)}</h1>"
         f"<p>Results in {html.escape(str(results_dir))}, written {time.strftime('%Y-%m-%d %H:%M:%S')}.</p>"
         f"{body}</body></html>\n"
     )
     path = out_dir / "report.html"
     write_text(path, page)
     return path
+
+
+def section_id(title: str) -> str:
+    """The ``id`` of a section's ``<section>`` element: its title in lower case, words joined by "-"."""
+    import re
+
+    return re.sub(r"[^a-z0-9]+", "-", title.lower()).strip("-")
 
 
 def section_titles(report_html) -> list[str]:
