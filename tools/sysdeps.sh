@@ -1,6 +1,8 @@
 #!/usr/bin/env bash
 # Ensure the Debian libraries the stack links against are present (open3d: libusb; bpy: X11/GL/EGL stubs
-# and Mesa for Workbench). Installs them when missing and running as root, else names them and fails.
+# and Mesa for Workbench) and Chromium (tests/test_report_browser.py loads the HTML report in it headless).
+# Installs them when missing and running as root, else names them and fails (only warns when Chromium alone
+# is missing: its test skips without it).
 set -euo pipefail
 declare -A lib_pkg=(
   [libusb-1.0.so.0]=libusb-1.0-0
@@ -14,7 +16,14 @@ for lib in "${!lib_pkg[@]}"; do
 done
 # Mesa's DRI drivers are not in the linker cache; look for the software rasterizer instead.
 ls /usr/lib/*/dri/swrast_dri.so >/dev/null 2>&1 || missing+=(libgl1-mesa-dri)
-[ ${#missing[@]} -eq 0 ] && exit 0
+optional=()
+command -v chromium >/dev/null || optional+=(chromium)
+[ $((${#missing[@]} + ${#optional[@]})) -eq 0 ] && exit 0
+if [ "$(id -u)" -ne 0 ] && [ ${#missing[@]} -eq 0 ]; then
+  echo "sysdeps: chromium is missing (the report's browser test skips): sudo apt-get install chromium" >&2
+  exit 0
+fi
+missing+=("${optional[@]}")
 if [ "$(id -u)" -eq 0 ] && command -v apt-get >/dev/null; then
   echo "sysdeps: installing ${missing[*]}"
   apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends "${missing[@]}" >/dev/null
