@@ -3,10 +3,7 @@ runs offline from the page itself, every figure is drawn (``svg.main-svg``), and
 shows its content (plots in their trace colours). Screenshots are kept under the test's tmp folder."""
 
 import importlib.util
-import json
 import re
-import shutil
-import subprocess
 from pathlib import Path
 
 import cv2
@@ -18,25 +15,13 @@ from bimloc_addon.report import section_id, section_titles, write_report
 from bimloc_addon.report.plots import PALETTE
 from bimloc_addon.transforms import make_pose
 
-CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser") or shutil.which("google-chrome")
+_spec = importlib.util.spec_from_file_location(
+    "report_screenshot", Path(__file__).resolve().parent.parent / "tools" / "report_screenshot.py")
+shots = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(shots)
 pytestmark = pytest.mark.skipif(
-    CHROMIUM is None, reason="no chromium on PATH (Debian: apt-get install chromium; tools/sysdeps.sh does)")
-WIDTH = 1200
-# Appended to a copy of the page: after load, the sections' boxes (CSS px) go into the DOM for --dump-dom.
-PROBE = """<script>window.addEventListener('load', () => setTimeout(() => {
-  const boxes = [...document.querySelectorAll('section')].map(s => {
-    const r = s.getBoundingClientRect(); return [s.id, r.top + scrollY, r.height]; });
-  const pre = document.createElement('pre'); pre.id = 'boxes';
-  pre.textContent = JSON.stringify({boxes, height: document.documentElement.scrollHeight});
-  document.body.appendChild(pre); }, 500));</script>"""
-
-
-def _chromium(url: str, *args: str, height: int = 900) -> str:
-    cmd = [CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--hide-scrollbars", "--mute-audio",
-           f"--window-size={WIDTH},{height}", "--virtual-time-budget=15000", *args, url]
-    out = subprocess.run(cmd, capture_output=True, text=True, timeout=180)
-    assert out.returncode == 0, out.stderr[-2000:]
-    return out.stdout
+    shots.chromium() is None,
+    reason="no chromium on PATH (Debian: apt-get install chromium; tools/sysdeps.sh does)")
 
 
 def _results(tmp_path: Path) -> Path:
@@ -60,27 +45,19 @@ def _has_colour(img: np.ndarray, hex_rgb: str, tol: int = 12, min_px: int = 30) 
 def test_every_section_renders_in_chromium(tmp_path):
     report = write_report(_results(tmp_path))
     titles = section_titles(report)
-    probe = report.with_name("probe.html")
-    page = report.read_text(encoding="utf-8")
-    probe.write_text(page.replace("</body>", PROBE + "</body>"), encoding="utf-8")
-
-    dom = _chromium(probe.as_uri(), "--dump-dom")
-    n_figures = len(re.findall(r'Plotly\.newPlot\(\s*"', page))
+    dom, layout = shots.load(report)
+    n_figures = len(re.findall(r'Plotly\.newPlot\(\s*"', report.read_text(encoding="utf-8")))
     assert n_figures >= 7
     # plotly marks each graph div it has drawn and gives it svg.main-svg layers
     assert dom.count("js-plotly-plot") >= n_figures, "plotly.js did not draw the figures (offline page?)"
     assert dom.count('class="main-svg"') >= n_figures
-    layout = json.loads(re.search(r'<pre id="boxes">(.*?)</pre>', dom, re.S).group(1))
     assert [b[0] for b in layout["boxes"]] == [section_id(t) for t in titles]
 
-    shot = tmp_path / "page.png"
-    _chromium(probe.as_uri(), f"--screenshot={shot}", height=int(layout["height"]) + 20)
-    page = cv2.imread(str(shot), cv2.IMREAD_COLOR)
-    assert page is not None and page.shape[1] == WIDTH
-    for sid, top, height in layout["boxes"]:
-        crop = page[int(top):int(top + height)]
-        cv2.imwrite(str(tmp_path / f"section-{sid}.png"), crop)
-        assert crop.size and crop.std() > 5, f"section {sid} is blank"
+    pngs = shots.shoot(report, layout, tmp_path / "shots")
+    assert list(pngs) == [section_id(t) for t in titles]
+    for sid, png in pngs.items():
+        crop = cv2.imread(str(png), cv2.IMREAD_COLOR)
+        assert crop is not None and crop.shape[1] == shots.WIDTH and crop.std() > 5, f"section {sid} is blank"
         if sid in ("time-per-stage", "per-frame-errors", "trajectories-from-above"):
             assert _has_colour(crop, PALETTE[0]) and _has_colour(crop, PALETTE[1]), f"{sid}: no trace colours"
         if sid in ("lidar-error-along-the-path", "object-error-map"):  # green .. red error dots

@@ -274,9 +274,9 @@ TRAJECTORY_NAMES = {"poses_gt": "ground truth", "poses_rough": "rough (input)", 
 
 
 def trajectory_labels(relpaths) -> list[str]:
-    """A legend label per trajectory file (paths relative to the results folder): its readable name, with
-    its folder in front where two files would get the same name."""
-    names = [TRAJECTORY_NAMES.get(p.stem, p.stem.replace("_", " ")) for p in relpaths]
+    """A legend label per trajectory file (paths relative to the results folder): its readable name (case
+    ignored), with its folder in front where two files would get the same name."""
+    names = [TRAJECTORY_NAMES.get(p.stem.lower(), p.stem.replace("_", " ")) for p in relpaths]
     return [f"{n} ({p.parent.as_posix()})" if names.count(n) > 1 and p.parent.parts else n
             for n, p in zip(names, relpaths, strict=True)]
 

@@ -64,8 +64,9 @@ def xy_plot(series, title="", point_series=(), good_bad=(0.05, 0.30)):
 
     fig = go.Figure()
     for i, (label, xy) in enumerate(series):
-        fig.add_trace(go.Scatter(x=xy[:, 0], y=xy[:, 1], name=label, mode="lines",
-                                 line={"color": PALETTE[i % len(PALETTE)], "width": 2},
+        mode = "lines" if len(xy) > 1 else "markers"  # a one-pose trajectory as a dot
+        fig.add_trace(go.Scatter(x=xy[:, 0], y=xy[:, 1], name=label, mode=mode,
+                                 line={"color": PALETTE[i % len(PALETTE)], "width": 2}, marker={"size": 8},
                                  hovertemplate=label + "<br>" + _XY_HOVER + "<extra></extra>"))
     for label, xy, err in point_series:
         marker = {"size": 9, "color": "#7f7f7f"}
