@@ -134,7 +134,7 @@ def test_cli_run_writes_report(tmp_path, capsys):
     path = _write(tmp_path, TWO_STEPS.format(hfov=60.0).replace("report = false", "report = true"))
     assert main(["run", str(path)]) == 0
     report = tmp_path / "out" / "report" / "report.html"
-    assert report.is_file() and (tmp_path / "out" / "report" / "plots" / "time_per_stage.png").is_file()
+    assert 'id="plot-time_per_stage"' in report.read_text()
     assert "01-camera-info" in capsys.readouterr().out
 
 

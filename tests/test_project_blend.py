@@ -2,6 +2,7 @@
 report and project buttons work."""
 
 import json
+import re
 import textwrap
 
 import pytest
@@ -58,9 +59,8 @@ def test_panel_buttons_run_project_and_write_report(bpy_scene, tmp_path):
     assert bpy.ops.bimloc.run_project() == {"FINISHED"}
     assert json.loads((tmp_path / "out" / "PROJECT.json").read_text())["steps"][0]["status"] == "ran"
     assert bpy.ops.bimloc.write_report(out=str(tmp_path / "rep")) == {"FINISHED"}
-    assert (tmp_path / "rep" / "report.html").is_file() and (
-        tmp_path / "rep" / "plots" / "time_per_stage.png"
-    ).is_file()
+    page = (tmp_path / "rep" / "report.html").read_text()
+    assert re.search(r'Plotly\.newPlot\(\s*"plot-time_per_stage"', page)
     assert bpy_scene["bimloc_report"] == str(tmp_path / "rep" / "report.html")
     bpy_scene.bimloc.project_path = ""
     with pytest.raises(RuntimeError, match="no results folder"):
