@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from bimloc_addon.formats.trajectory import Trajectory, write_tum
-from bimloc_addon.report import section_titles, trajectory_labels, write_report
+from bimloc_addon.report import quantity_label, section_titles, trajectory_labels, write_report
 from bimloc_addon.report.plots import PALETTE, xy_plot
 from bimloc_addon.transforms import make_pose
 
@@ -126,6 +126,8 @@ def test_trajectory_plot_one_colour_each_readable_labels_legend_outside():
     names = trajectory_labels([Path("poses_gt.txt"), Path("a/refined.txt"), Path("b/refined.txt"),
                                Path("lidar/my_walk.txt")])
     assert names == ["ground truth", "refined (a)", "refined (b)", "my walk"]
+    assert quantity_label("delta_d_px") == ("Δd, edge distance", "px")
+    assert quantity_label("error_m") == ("error", "m")
     fig = xy_plot([(n, xy + i) for i, n in enumerate(names)], "top view")
     colours = [t.line.color for t in fig.data]
     assert colours == PALETTE[:4] and [t.name for t in fig.data] == names

@@ -235,13 +235,23 @@ def _per_frame(rep: _Report) -> None:
             ]
             if not any(np.isfinite(y).any() for _l, _x, y in series):
                 continue
-            unit = q.rsplit("_", 1)[-1]
-            img = line_plot(series, f"{q} per frame", "frame", unit)
-            body.append(
-                rep.figure(f"per_frame_{n}_{q}", img, f"{q} per frame, before and after ({rep.source(path)})")
-            )
+            name, unit = quantity_label(q)
+            img = line_plot(series, f"{name} per frame", "frame", f"{name} ({unit})" if unit else name)
+            body.append(rep.figure(f"per_frame_{n}_{q}", img,
+                                   f"{name} per frame ({q}), before and after ({rep.source(path)})"))
     if body:
         rep.add("Per-frame errors", "".join(body))
+
+
+# Readable names of refine's per-frame quantities (REPORT.json keys without their unit).
+QUANTITY_NAMES = {"delta_d": "Δd, edge distance", "delta_vp": "Δvp, vanishing points",
+                  "delta_theta": "Δθ, rotation"}
+
+
+def quantity_label(q: str) -> tuple[str, str]:
+    """(readable name, unit) of a per-frame quantity key such as ``delta_d_px`` or ``error_m``."""
+    stem, _, unit = q.rpartition("_")
+    return (QUANTITY_NAMES.get(stem, stem.replace("_", " ")), unit) if stem else (q, "")
 
 
 def _trajectories(rep: _Report) -> None:
