@@ -15,15 +15,19 @@ def add_arguments(p):
     p.add_argument("--depth-scale", type=float, default=1000.0, help="depth units per metre (1000: mm)")
     p.add_argument("--report", help="REPORT.json with per-frame figures and a summary")
     p.add_argument("--colmap", help="also write a COLMAP text model (cameras.txt, images.txt) here")
+    p.add_argument("--keyframes", metavar="START:STOP",
+                   help="refine only these keyframes (0-based, in time order, STOP excluded; the output "
+                   "still holds every input pose): how `run --refine-chunk` splits a refine step")
 
 
 def run(args) -> int:
     from ..progress import ProgressLine
-    from ..vp.refine_run import prepare, write_outputs
+    from ..vp.refine_run import keyframe_range, prepare, write_outputs
 
     progress = ProgressLine()
+    keyframes = keyframe_range(args.keyframes) if args.keyframes else None
     run_ = prepare(args.model, args.frames, args.poses, args.intrinsics, args.method, args.depth,
-                   args.depth_scale, progress=progress)
+                   args.depth_scale, progress=progress, keyframes=keyframes)
     run_.run(progress)
     _, report = write_outputs(run_, args.out, args.report, args.colmap)
     s = report["summary"]

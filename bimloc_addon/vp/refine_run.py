@@ -127,66 +127,101 @@ class RefineRun:
         return self.refined_trajectory(), self.report()
 
     def refined_trajectory(self) -> Trajectory:
-        ts = self.rough.timestamps
-        poses = self.rough.poses.copy()
-        own = set()
-        for r in self.results:
-            if r.association == "nearest":
-                i = int(np.argmin(np.abs(ts - r.timestamp)))
-                poses[i] = r.T_refined
-                own.add(i)
-        for r in self.results:
-            if r.association == "interpolated":
-                correction = r.T_refined @ invert(r.T_rough)
-                i = int(np.searchsorted(ts, r.timestamp))
-                for j in (i - 1, i):
-                    if 0 <= j < len(ts) and j not in own:
-                        poses[j] = correction @ self.rough.poses[j]
-        return Trajectory(ts.copy(), poses)
+        return corrected_trajectory(self.rough, [(r.timestamp, r.association, r.T_refined, r.T_rough)
+                                                 for r in self.results])
 
     def report(self) -> dict:
         frames = [{**r.report(), "image": r.image, "association": r.association} for r in self.results]
-        ok = [f for f in frames if not f["flagged"] and not f["partial"]]  # the paper's figures: full fits
+        return {"frames": frames,
+                "summary": summarize(self.method, frames, self.skipped, len(self.items) + len(self.skipped))}
 
-        def paired(quantity):
-            """Means before and after over the full fits where both were measured, and the cut in %."""
-            pairs = [(f[f"{quantity}_before"], f[f"{quantity}_after"]) for f in ok
-                     if f[f"{quantity}_before"] is not None and f[f"{quantity}_after"] is not None]
-            if not pairs:
-                return None, None, None
-            b, a = np.mean(pairs, axis=0)
-            return float(b), float(a), (100.0 * (1.0 - a / b) if b else None)
 
-        d_b, d_a, d_cut = paired("delta_d_px")
-        t_b, t_a, t_cut = paired("delta_theta_deg")
-        v_b, v_a, v_cut = paired("delta_vp_deg")
-        totals = [f["ms"]["total"] for f in frames]
-        summary = {"method": self.method, "n_keyframes": len(self.items) + len(self.skipped),
-                   "n_refined": len(ok), "n_partial": sum(f["partial"] for f in frames),
-                   "n_flagged": sum(f["flagged"] for f in frames), "n_skipped": len(self.skipped),
-                   "skipped": self.skipped,
-                   "flag_reasons": sorted({f["reason"] for f in frames if f["flagged"]}),
-                   "mean_delta_d_px_before": d_b, "mean_delta_d_px_after": d_a,
-                   "delta_d_reduction_pct": d_cut,
-                   "mean_delta_theta_deg_before": t_b, "mean_delta_theta_deg_after": t_a,
-                   "delta_theta_reduction_pct": t_cut,
-                   "mean_delta_vp_deg_before": v_b, "mean_delta_vp_deg_after": v_a,
-                   "delta_vp_reduction_pct": v_cut,
-                   "median_ms_per_keyframe": float(np.median(totals)) if totals else None}
-        return {"frames": frames, "summary": summary}
+def corrected_trajectory(rough: Trajectory, fits) -> Trajectory:
+    """Every rough pose, corrected by the keyframe fits ``(timestamp, association, T_refined, T_rough)``:
+    a keyframe matched to the nearest pose replaces it; one matched by interpolation passes its correction
+    to the two bracketing poses unless they have keyframes of their own."""
+    ts = rough.timestamps
+    poses = rough.poses.copy()
+    own = set()
+    for t, how, T_refined, _T_rough in fits:
+        if how == "nearest":
+            i = int(np.argmin(np.abs(ts - t)))
+            poses[i] = T_refined
+            own.add(i)
+    for t, how, T_refined, T_rough in fits:
+        if how == "interpolated":
+            correction = T_refined @ invert(T_rough)
+            i = int(np.searchsorted(ts, t))
+            for j in (i - 1, i):
+                if 0 <= j < len(ts) and j not in own:
+                    poses[j] = correction @ rough.poses[j]
+    return Trajectory(ts.copy(), poses)
+
+
+def summarize(method: str, frames: list[dict], skipped: list[dict], n_keyframes: int) -> dict:
+    """REPORT.json's summary of the per-keyframe entries ``frames`` (``FrameResult.report()`` with
+    image and association) and the keyframes ``skipped`` for want of a rough pose."""
+    ok = [f for f in frames if not f["flagged"] and not f["partial"]]  # the paper's figures: full fits
+
+    def paired(quantity):
+        """Means before and after over the full fits where both were measured, and the cut in %."""
+        pairs = [(f[f"{quantity}_before"], f[f"{quantity}_after"]) for f in ok
+                 if f[f"{quantity}_before"] is not None and f[f"{quantity}_after"] is not None]
+        if not pairs:
+            return None, None, None
+        b, a = np.mean(pairs, axis=0)
+        return float(b), float(a), (100.0 * (1.0 - a / b) if b else None)
+
+    d_b, d_a, d_cut = paired("delta_d_px")
+    t_b, t_a, t_cut = paired("delta_theta_deg")
+    v_b, v_a, v_cut = paired("delta_vp_deg")
+    totals = [f["ms"]["total"] for f in frames]
+    return {"method": method, "n_keyframes": n_keyframes,
+            "n_refined": len(ok), "n_partial": sum(f["partial"] for f in frames),
+            "n_flagged": sum(f["flagged"] for f in frames), "n_skipped": len(skipped),
+            "skipped": skipped,
+            "flag_reasons": sorted({f["reason"] for f in frames if f["flagged"]}),
+            "mean_delta_d_px_before": d_b, "mean_delta_d_px_after": d_a,
+            "delta_d_reduction_pct": d_cut,
+            "mean_delta_theta_deg_before": t_b, "mean_delta_theta_deg_after": t_a,
+            "delta_theta_reduction_pct": t_cut,
+            "mean_delta_vp_deg_before": v_b, "mean_delta_vp_deg_after": v_a,
+            "delta_vp_reduction_pct": v_cut,
+            "median_ms_per_keyframe": float(np.median(totals)) if totals else None}
+
+
+def keyframe_range(text: str) -> slice:
+    """``START:STOP`` (0-based, STOP excluded, either may be left out) as a slice of the keyframe list."""
+    parts = str(text).split(":")
+    try:
+        if len(parts) != 2:
+            raise ValueError
+        start, stop = (int(p) if p.strip() else None for p in parts)
+    except ValueError:
+        raise InputError(f"--keyframes {text!r}: expected START:STOP, e.g. 0:20 (0-based, STOP excluded)") \
+            from None
+    if (start is not None and start < 0) or (stop is not None and stop < 0):
+        raise InputError(f"--keyframes {text!r}: START and STOP count from 0")
+    return slice(start, stop)
 
 
 def prepare(model_path, frames_dir, poses_path, intrinsics_path, method: str = "direct", depth_dir=None,
             depth_scale: float = 1000.0, progress: ProgressFn = no_progress,
             cancelled: CancelFn | None = None,
-            refiner: Refiner | None = None) -> RefineRun:
-    """Load the model (unless a ``refiner`` is given), the intrinsics, rough poses and keyframes."""
+            refiner: Refiner | None = None, keyframes: slice | None = None) -> RefineRun:
+    """Load the model (unless a ``refiner`` is given), the intrinsics, rough poses and keyframes (only
+    ``keyframes``, a slice of them in time order, when given: see ``keyframe_range``)."""
     from ..bim.model import load_model
     from ..formats.intrinsics import read_intrinsics
 
     intr = read_intrinsics(intrinsics_path)
     rough = read_tum(poses_path)
     frames = list_frames(frames_dir)
+    if keyframes is not None:
+        frames = frames[keyframes]
+        if not frames:
+            raise InputError(f"{frames_dir}: --keyframes selects none of its {len(list_frames(frames_dir))} "
+                             "keyframes")
     depth = depth_for(frames, depth_dir) if depth_dir else None
     if depth_dir and not depth:
         raise InputError(f"{depth_dir}: no depth images match the keyframes (depth.txt or same file names)")
@@ -197,14 +232,45 @@ def prepare(model_path, frames_dir, poses_path, intrinsics_path, method: str = "
 
 
 def write_outputs(run: RefineRun, out_path, report_path=None, colmap_dir=None) -> tuple[Trajectory, dict]:
+    traj, report = run.refined_trajectory(), run.report()
+    _write(traj, report, out_path, report_path, colmap_dir, lambda: run.refiner.intr)
+    return traj, report
+
+
+def merge_reports(reports: list[dict]) -> dict:
+    """The REPORT.json of a run over the keyframes of consecutive ``--keyframes`` ranges, from theirs (in
+    range order): frames and skipped keyframes one after the other, the summary recomputed."""
+    methods = {r["summary"]["method"] for r in reports}
+    if len(methods) != 1:
+        raise InputError(f"keyframe ranges refined with different methods ({', '.join(sorted(methods))})")
+    frames = [f for r in reports for f in r["frames"]]
+    skipped = [s for r in reports for s in r["summary"]["skipped"]]
+    n_keyframes = sum(r["summary"]["n_keyframes"] for r in reports)
+    return {"frames": frames, "summary": summarize(methods.pop(), frames, skipped, n_keyframes)}
+
+
+def write_merged(reports: list[dict], poses_path, intrinsics_path, out_path, report_path=None,
+                 colmap_dir=None) -> tuple[Trajectory, dict]:
+    """REFINED.txt, REPORT.json and the COLMAP model exactly as one run over all the ranges' keyframes
+    writes them (the poses are read back from the ranges' reports, which hold them at full precision)."""
+    from ..formats.intrinsics import read_intrinsics
+
+    report = merge_reports(reports)
+    fits = [(f["timestamp"], f["association"], np.array(f["pose_refined"], dtype=np.float64),
+             np.array(f["pose_rough"], dtype=np.float64)) for f in report["frames"]]
+    traj = corrected_trajectory(read_tum(poses_path), fits)
+    _write(traj, report, out_path, report_path, colmap_dir, lambda: read_intrinsics(intrinsics_path))
+    return traj, report
+
+
+def _write(traj: Trajectory, report: dict, out_path, report_path, colmap_dir, intrinsics) -> None:
     from ..fileio import write_json
 
-    traj, report = run.refined_trajectory(), run.report()
-    write_tum(out_path, traj, header=f"refined by bimloc refine --method {run.method}")
+    write_tum(out_path, traj, header=f"refined by bimloc refine --method {report['summary']['method']}")
     if report_path:
         write_json(report_path, report)
     if colmap_dir:
         from ..formats.colmap import write_colmap
 
-        write_colmap(colmap_dir, run.refiner.intr, [(Path(r.image).name, r.T_refined) for r in run.results])
-    return traj, report
+        write_colmap(colmap_dir, intrinsics(),
+                     [(Path(f["image"]).name, np.array(f["pose_refined"])) for f in report["frames"]])
