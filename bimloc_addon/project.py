@@ -308,6 +308,11 @@ def _resolve(project: Project, step: Step, dest: str, value):
     return str(candidate.resolve()) if text and candidate.exists() else text
 
 
+def resolved_options(project: Project, step: Step) -> dict:
+    """The step's option values as its command receives them (paths resolved as ``prepare`` does)."""
+    return {dest: _resolve(project, step, dest, value) for dest, value in step.options.items()}
+
+
 def prepare(project: Project, step: Step) -> None:
     """Fill the step's argv, inputs and outputs (paths resolved now, after earlier steps ran)."""
     actions = _actions(step.command)

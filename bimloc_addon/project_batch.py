@@ -10,19 +10,29 @@ and started again skips every finished step. Workers run a step through its comm
 run does, so the outputs are the same files. The scheduler re-runs a task whose worker died on another
 worker. A step that fails (an input error) is recorded with its project, step and message, the steps
 that read its outputs are ``blocked``, and every other task goes on.
+
+``refine_chunk=K`` splits each refine step into tasks of K keyframes (``refine --keyframes START:STOP``,
+their outputs under ``<out>/.chunks/<label>/``) and one merge task that writes the step's REFINED.txt,
+REPORT.json (and COLMAP model) exactly as a serial run does; each chunk is recorded in the step's
+PROJECT.json entry as it finishes, so a run killed midway re-runs only the chunks that had not finished.
 """
 
 from __future__ import annotations
 
+import contextlib
 import logging
+import shutil
 import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .errors import InputError
+from .errors import BimlocError, InputError
 from .fileio import write_json
-from .project import Project, ProjectRun, Step, finish_project, referenced_paths
+from .project import (Project, ProjectRun, Step, finish_project, is_fresh, prepare, referenced_paths,
+                      resolved_options, step_digest)
+
+CHUNK_DIR = ".chunks"  # under a project's out folder: the keyframe chunks of its refine steps, until merged
 
 
 def _overlaps(a: Path, b: Path) -> bool:
@@ -81,10 +91,10 @@ class _ProjectTasks:
 def run_step_task(project_path: str, label: str, force: bool, blender) -> dict:
     """On a worker: resolve and run one step of a project; the PROJECT.json fields it adds. Called through
     ``cli.worker_task``, the worker's front door, which hands in its ``blender`` tools."""
-    from .project import load_project, prepare, run_prepared_step
+    from .project import load_project, run_prepared_step
 
     project = load_project(project_path)
-    step = next(s for s in project.steps if s.label == label)
+    step = _step(project, label)
     prepare(project, step)
     return run_prepared_step(step, project.out / "logs" / f"{step.label}.log", blender)
 
@@ -94,6 +104,81 @@ def finish_task(project_path: str, summary: dict, blender) -> dict:
     from .project import load_project
 
     return finish_project(load_project(project_path), summary, echo=lambda _text: None, blender=blender)
+
+
+def refine_chunks(project: Project, step: Step, size: int | None) -> list[tuple[int, int]]:
+    """The keyframe ranges ``(start, stop)`` of ``size`` keyframes a refine step is split into (its frames
+    listed now, once the steps writing them ran); [] when it runs as one task: not a refine step, one that
+    sets ``keyframes`` itself, no more than ``size`` keyframes, or a keyframe folder the step itself will
+    report as bad."""
+    if step.command != "refine" or not size or step.options.get("keyframes"):
+        return []
+    from .vp.refine_run import list_frames
+
+    try:
+        n = len(list_frames(resolved_options(project, step)["frames"]))
+    except InputError:
+        return []
+    return [(a, min(a + size, n)) for a in range(0, n, size)] if n > size else []
+
+
+def _chunk_folder(project: Project, step: Step, start: int | None = None, stop: int | None = None) -> Path:
+    folder = project.out / CHUNK_DIR / step.label
+    return folder if start is None else folder / f"{start}-{stop}"
+
+
+def chunk_step(project: Project, step: Step, start: int, stop: int) -> Step:
+    """Keyframes ``start:stop`` of a refine step as a step of their own (outputs in the chunk's folder)."""
+    folder = _chunk_folder(project, step, start, stop)
+    options = {k: v for k, v in step.options.items() if k != "colmap"}  # the merge writes the model
+    options.update(keyframes=f"{start}:{stop}", out=str(folder / "REFINED.txt"),
+                   report=str(folder / "REPORT.json"))
+    return Step(step.index, step.command, options, label=f"{step.label}#{start}-{stop}",
+                sequence=step.sequence)
+
+
+def _step(project: Project, label: str) -> Step:
+    return next(s for s in project.steps if s.label == label)
+
+
+def run_chunk_task(project_path: str, label: str, start: int, stop: int, blender) -> dict:
+    """On a worker: refine keyframes ``start:stop`` of a project's refine step into the chunk's folder."""
+    from .project import load_project, run_prepared_step
+
+    project = load_project(project_path)
+    chunk = chunk_step(project, _step(project, label), start, stop)
+    prepare(project, chunk)
+    return run_prepared_step(chunk, _chunk_folder(project, _step(project, label), start, stop) / "refine.log",
+                             blender)
+
+
+def merge_chunks_task(project_path: str, label: str, ranges: list[tuple[int, int]], blender) -> dict:
+    """On a worker: the refine step's outputs from its chunks' reports, as a serial run writes them (one
+    transaction: all or none); its log is the chunks' logs one after the other; the chunks' folder goes."""
+    from .fileio import output_transaction, read_json, write_text
+    from .project import load_project
+    from .vp.refine_run import write_merged
+
+    t0 = time.perf_counter()
+    project = load_project(project_path)
+    step = _step(project, label)
+    options = resolved_options(project, step)
+    folders = [_chunk_folder(project, step, a, b) for a, b in ranges]
+    try:
+        reports = [read_json(f / "REPORT.json", "refine chunk report") for f in folders]
+        with output_transaction():
+            write_merged(reports, options["poses"], options["intrinsics"], options["out"],
+                         options.get("report"), options.get("colmap"))
+            logs = [f / "refine.log" for f in folders]
+            write_text(project.out / "logs" / f"{label}.log",
+                       "".join(p.read_text(encoding="utf-8") for p in logs if p.is_file()))
+    except BimlocError as exc:
+        return {"status": "failed", "seconds": time.perf_counter() - t0,
+                "error": f"step[{step.index}] ({step.command}): merging its keyframe chunks: {exc}"}
+    shutil.rmtree(_chunk_folder(project, step), ignore_errors=True)
+    with contextlib.suppress(OSError):  # another refine step's chunks may still be there
+        (project.out / CHUNK_DIR).rmdir()
+    return {"status": "ran", "seconds": time.perf_counter() - t0, "ran_at": time.time(), "returncode": 0}
 
 
 def _remote(function_name: str):
@@ -163,10 +248,12 @@ def dashboard_address(client) -> str | None:
 def run_batch(
     paths, workers: int | None = None, scheduler: str | None = None, force: bool = False,
     only: list[str] | None = None, echo=print, client=None, stop: threading.Event | None = None,
+    refine_chunk: int | None = None,
 ) -> list[dict]:
     """Run every project's steps on Dask workers; returns each project's PROJECT.json summary (with its
     ``status``: done, failed or cancelled). ``client``: an existing ``dask.distributed.Client`` (tests);
-    ``stop``: once set, no further step is submitted and those in flight are cancelled.
+    ``stop``: once set, no further step is submitted and those in flight are cancelled; ``refine_chunk``:
+    keyframes per task of a refine step (None: one task per step).
     """
     projects = []
     for path in paths:
@@ -185,7 +272,7 @@ def run_batch(
         echo(f"batch: {len(projects)} project(s) on {n_workers} worker(s) at {client.scheduler.address}"
              + (f", dashboard {link}" if link else ""))
         return _Driver(client, BatchProgress(projects, n_workers), force, echo,
-                       stop or threading.Event()).run(projects)
+                       stop or threading.Event(), refine_chunk).run(projects)
     finally:
         if own:
             client.close()
@@ -193,18 +280,33 @@ def run_batch(
                 cluster.close()
 
 
+@dataclass
+class _Task:
+    """What a future belongs to: a project's ``step`` (position ``j``, its PROJECT.json ``entry``), one
+    ``chunk`` of a split refine step (``record``: its entry in the step's ``chunks``), the ``merge`` of
+    those chunks, or the project's ``finish``."""
+
+    kind: str
+    tasks: _ProjectTasks
+    j: int | None = None
+    entry: dict | None = None
+    record: dict | None = None
+
+
 class _Driver:
     """The batch driver's loop: submit every project's ready steps, record each result as it comes back,
-    submit what it unblocks (the futures of step and finish tasks, and what each belongs to)."""
+    submit what it unblocks (``owner``: each future's ``_Task``)."""
 
-    def __init__(self, client, progress: BatchProgress, force: bool, echo, stop: threading.Event):
+    def __init__(self, client, progress: BatchProgress, force: bool, echo, stop: threading.Event,
+                 refine_chunk: int | None = None):
         from dask.distributed import as_completed
 
         self.client, self.progress, self.force, self.echo, self.stop = client, progress, force, echo, stop
-        self.run_step, self.finish = _remote("run_step_task"), _remote("finish_task")
+        self.refine_chunk = refine_chunk
+        self.remote = {name: _remote(name) for name in
+                       ("run_step_task", "run_chunk_task", "merge_chunks_task", "finish_task")}
         self.pending = as_completed()
-        # future -> (project tasks, step position, entry), or (project tasks, None, None) for its finish
-        self.owner = {}
+        self.owner: dict = {}
 
     def run(self, projects: list[_ProjectTasks]) -> list[dict]:
         for tasks in projects:
@@ -213,18 +315,25 @@ class _Driver:
         for future in self.pending:
             if self.stop.is_set():
                 self.client.cancel([f for f in self.owner if f is not future])
-            tasks, j, entry = self.owner.pop(future)
+            task = self.owner.pop(future)
             result = self._result(future)
-            if j is None:
-                self._finished(tasks, result)
+            if task.kind == "finish":
+                self._finished(task.tasks, result)
                 continue
-            self._step_finished(tasks, j, entry, result)
-            self.submit_ready(tasks)
-            self.echo(self.progress.line(tasks) + " · " + self.progress.line())
+            if task.kind == "chunk":
+                self._chunk_finished(task, result)
+                continue
+            if task.kind == "merge":  # the step's time is its chunks' and the merge's
+                result["seconds"] = result.get("seconds", 0.0) + sum(
+                    c.get("seconds", 0.0) for c in task.entry["chunks"] if c["status"] == "ran")
+            self._step_finished(task.tasks, task.j, task.entry, result)
+            self.submit_ready(task.tasks)
+            self.echo(self.progress.line(task.tasks) + " · " + self.progress.line())
         return [t.run.summary for t in projects]
 
-    def _submit(self, function, key: str, *args, owner) -> None:
-        future = self.client.submit(function, *args, pure=False, key=f"{key}-{time.monotonic_ns()}")
+    def _submit(self, function_name: str, key: str, *args, owner: _Task) -> None:
+        future = self.client.submit(self.remote[function_name], *args, pure=False,
+                                    key=f"{key}-{time.monotonic_ns()}")
         self.owner[future] = owner
         self.pending.add(future)
 
@@ -240,16 +349,21 @@ class _Driver:
                 tasks.run.summary["finished_at"] = time.time()
                 self._close(tasks, {"status": "cancelled"})
             return
+        project = tasks.run.project
         for j in tasks.ready():
-            step: Step = tasks.run.project.steps[j]
+            step: Step = project.steps[j]
             entry, skip = tasks.run.plan(step)
             if skip:
                 tasks.state[j] = "skipped"
                 tasks.run.record(step, entry)
                 continue
             tasks.state[j] = "running"
-            self._submit(self.run_step, f"{tasks.name}-{step.label}", str(tasks.run.project.path), step.label,
-                         self.force, owner=(tasks, j, entry))
+            ranges = refine_chunks(project, step, self.refine_chunk)
+            if ranges:
+                self._submit_chunks(tasks, j, entry, ranges)
+                continue
+            self._submit("run_step_task", f"{tasks.name}-{step.label}", str(project.path), step.label,
+                         self.force, owner=_Task("step", tasks, j, entry))
         if tasks.ready():  # skipping made more steps ready
             self.submit_ready(tasks)
         elif tasks.finished and not tasks.run.summary.get("finished_at"):
@@ -257,8 +371,53 @@ class _Driver:
             if tasks.count("failed", "blocked"):  # as a serial run: no .blend or report after a failure
                 self._close(tasks, {"status": "failed"})
                 return
-            self._submit(self.finish, f"{tasks.name}-finish", str(tasks.run.project.path), tasks.run.summary,
-                         owner=(tasks, None, None))
+            self._submit("finish_task", f"{tasks.name}-finish", str(project.path), tasks.run.summary,
+                         owner=_Task("finish", tasks))
+
+    def _submit_chunks(self, tasks: _ProjectTasks, j: int, entry: dict, ranges) -> None:
+        """A refine step as one task per keyframe chunk (a chunk still fresh from an earlier run is
+        skipped); the step's entry, ``running`` with its ``chunks``, goes to PROJECT.json now."""
+        project, step = tasks.run.project, tasks.run.project.steps[j]
+        previous = {c.get("keyframes"): c for c in tasks.run.previous.get(step.label, {}).get("chunks", [])}
+        entry.update(status="running", chunks=[])
+        for start, stop in ranges:
+            chunk = chunk_step(project, step, start, stop)
+            prepare(project, chunk)
+            record = {"keyframes": f"{start}:{stop}", "digest": step_digest(chunk), "status": "running"}
+            old = previous.get(record["keyframes"])
+            if not self.force and is_fresh(chunk, old):
+                record.update(status="skipped", seconds=old.get("seconds", 0.0), ran_at=old.get("ran_at"))
+            else:
+                self._submit("run_chunk_task", f"{tasks.name}-{chunk.label}", str(project.path), step.label,
+                             start, stop, owner=_Task("chunk", tasks, j, entry, record))
+            entry["chunks"].append(record)
+        tasks.run.record(step, entry)
+        self._merge_when_done(tasks, j, entry)
+
+    def _chunk_finished(self, task: _Task, result: dict) -> None:
+        """A chunk came back: recorded in its step's entry (PROJECT.json); the last one starts the merge."""
+        task.record.update(result)
+        task.record.pop("returncode", None)
+        task.tasks.run.record(task.tasks.run.project.steps[task.j], task.entry)
+        self._merge_when_done(task.tasks, task.j, task.entry)
+
+    def _merge_when_done(self, tasks: _ProjectTasks, j: int, entry: dict) -> None:
+        chunks = entry["chunks"]
+        if any(c["status"] == "running" for c in chunks):
+            return
+        step = tasks.run.project.steps[j]
+        bad = next((c for c in chunks if c["status"] == "failed"), None) or next(
+            (c for c in chunks if c["status"] == "cancelled"), None)
+        if bad is None:
+            ranges = [tuple(int(v) for v in c["keyframes"].split(":")) for c in chunks]
+            self._submit("merge_chunks_task", f"{tasks.name}-{step.label}-merge", str(tasks.run.project.path),
+                         step.label, ranges, owner=_Task("merge", tasks, j, entry))
+            return
+        seconds = sum(c.get("seconds", 0.0) for c in chunks if c["status"] == "ran")
+        error = f"keyframes {bad['keyframes']}: {bad.get('error', bad['status'])}"
+        self._step_finished(tasks, j, entry, {"status": bad["status"], "seconds": seconds, "error": error})
+        self.submit_ready(tasks)
+        self.echo(self.progress.line(tasks) + " · " + self.progress.line())
 
     @staticmethod
     def _result(future) -> dict:

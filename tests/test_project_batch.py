@@ -1,6 +1,7 @@
 """Batch projects on Dask: step order from paths, sequences, serial-identical outputs, failures that leave
 the rest going, worker loss, and resuming a run."""
 
+import contextlib
 import filecmp
 import json
 import math
@@ -174,6 +175,10 @@ def test_cli_needs_workers_for_several_projects_and_dask_for_workers(tmp_path, c
     assert "several projects run on Dask workers: add --workers N" in capsys.readouterr().err
     assert main(["run", str(a), "--workers", "0"]) == 1
     assert "--workers 0: expected 1 or more" in capsys.readouterr().err
+    assert main(["run", str(a), "--refine-chunk", "4"]) == 1
+    assert "--refine-chunk splits refine steps across Dask workers" in capsys.readouterr().err
+    assert main(["run", str(a), "--workers", "1", "--refine-chunk", "0"]) == 1
+    assert "--refine-chunk 0: expected 1 or more keyframes" in capsys.readouterr().err
 
 
 @needs_data
@@ -333,3 +338,105 @@ def test_a_run_killed_midway_skips_its_finished_tasks_when_started_again(tmp_pat
     assert again.returncode == 0, again.stderr[-2000:]
     statuses = {e["label"]: e["status"] for e in json.loads(state.read_text())["steps"]}
     assert statuses == {"01-bim-map": "ran", "02-camera-info": "skipped"}
+
+
+REFINE = """
+[project]
+name = "{name}"
+out = "out-{name}"
+report = false
+
+[[step]]
+run = "refine"
+model = "{scene}/model.ifc"
+frames = "{scene}"
+poses = "{scene}/poses_rough.txt"
+intrinsics = "{scene}/intrinsics.json"
+out = "refined/REFINED.txt"
+report = "refined/REPORT.json"
+colmap = "refined/colmap"
+"""
+
+
+def _without_timings(report: dict) -> dict:
+    """REPORT.json less what differs between any two runs: the per-keyframe and median milliseconds."""
+    for frame in report["frames"]:
+        del frame["ms"], frame["cpu_ms"]
+    del report["summary"]["median_ms_per_keyframe"]
+    return report
+
+
+@pytest.mark.slow
+@pytest.mark.blender  # the synthetic corridor's keyframes are rendered with bpy
+def test_refine_chunks_merge_into_the_serial_outputs_and_a_rerun_skips_finished_chunks(
+        tmp_path, client, synth_corridor_small):
+    def project(name):
+        path = tmp_path / f"{name}.toml"
+        path.write_text(textwrap.dedent(REFINE).format(name=name, scene=synth_corridor_small))
+        return path
+
+    run_project(project("serial"))
+    path = project("chunked")
+    state, out = tmp_path / "out-chunked" / "PROJECT.json", tmp_path / "out-chunked"
+    # Stopped once a chunk is recorded: finished chunks stay in PROJECT.json, the step has no outputs.
+    stop, result = threading.Event(), {}
+    runner = threading.Thread(target=lambda: result.update(
+        s=run_batch([path], client=client, refine_chunk=2, stop=stop, echo=lambda _t: None)))
+    runner.start()
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and not stop.is_set():
+        with contextlib.suppress(OSError, ValueError, KeyError, IndexError):
+            if any(c["status"] == "ran" for c in json.loads(state.read_text())["steps"][0]["chunks"]):
+                stop.set()
+        time.sleep(0.05)
+    runner.join(timeout=120)
+    assert stop.is_set() and not runner.is_alive()
+    (summary,) = result["s"]
+    assert summary["status"] == "cancelled" and not (out / "refined" / "REFINED.txt").exists()
+    chunks = json.loads(state.read_text())["steps"][0]["chunks"]
+    assert [c["keyframes"] for c in chunks] == ["0:2", "2:4", "4:6", "6:8", "8:10", "10:12", "12:14", "14:15"]
+    finished = {c["keyframes"] for c in chunks if c["status"] == "ran"}
+    assert finished and len(finished) < len(chunks)
+    # Started again: the finished chunks are skipped, the others run, the merge writes the serial outputs.
+    (summary,) = run_batch([path], client=client, refine_chunk=2)
+    assert summary["status"] == "done"
+    (entry,) = summary["steps"]
+    assert entry["status"] == "ran"
+    assert {c["keyframes"]: c["status"] for c in entry["chunks"]} == {
+        c["keyframes"]: "skipped" if c["keyframes"] in finished else "ran" for c in chunks}
+    serial = tmp_path / "out-serial"
+    for rel in ("refined/REFINED.txt", "refined/colmap/cameras.txt", "refined/colmap/images.txt",
+                "refined/colmap/points3D.txt"):
+        assert filecmp.cmp(serial / rel, out / rel, shallow=False), rel
+    merged = json.loads((out / "refined" / "REPORT.json").read_text())
+    expected = json.loads((serial / "refined" / "REPORT.json").read_text())
+    assert merged["summary"]["n_keyframes"] == 15
+    assert _without_timings(merged) == _without_timings(expected)
+    assert not (out / ".chunks").exists()
+    assert "refine (direct):" in (out / "logs" / "01-refine.log").read_text()
+    # A third run finds the step fresh (chunking is not one of its options: a serial run skips it too).
+    assert run_project(path)["steps"][0]["status"] == "skipped"
+
+
+def test_refine_chunk_ranges_cover_the_keyframes_once(tmp_path):
+    from bimloc_addon.project_batch import refine_chunks
+    from bimloc_addon.vp.refine_run import keyframe_range
+
+    frames = tmp_path / "frames"
+    frames.mkdir()
+    (frames / "rgb.txt").write_text("".join(f"{i}.0 {i}.png\n" for i in range(7)))
+    for i in range(7):
+        (frames / f"{i}.png").touch()
+    text = REFINE.replace('frames = "{scene}"', f'frames = "{frames}"')
+    path = tmp_path / "p.toml"
+    path.write_text(textwrap.dedent(text).format(name="p", scene=tmp_path))
+    project = load_project(path)
+    (step,) = project.steps
+    assert refine_chunks(project, step, 3) == [(0, 3), (3, 6), (6, 7)]
+    assert refine_chunks(project, step, 7) == [] and refine_chunks(project, step, None) == []
+    step.options["keyframes"] = "0:4"  # a step that picks its keyframes itself runs as one task
+    assert refine_chunks(project, step, 3) == []
+    assert keyframe_range("3:") == slice(3, None) and keyframe_range(":5") == slice(None, 5)
+    for bad in ("3", "a:b", "-1:4"):
+        with pytest.raises(InputError, match="--keyframes"):
+            keyframe_range(bad)

@@ -1,4 +1,5 @@
-"""``run PROJECT.toml [PROJECT.toml …] [--force] [--only STEP …] [--workers N | --scheduler ADDRESS]``:
+"""``run PROJECT.toml [PROJECT.toml …] [--force] [--only STEP …] [--workers N | --scheduler ADDRESS]
+[--refine-chunk K]``:
 batch projects (bimloc_addon/project.py), serially here or on Dask workers (project_batch.py)."""
 
 from __future__ import annotations
@@ -22,6 +23,9 @@ def add_arguments(p):
                    help="run on an embedded Dask LocalCluster of N worker processes (one thread each)")
     p.add_argument("--scheduler", metavar="ADDRESS",
                    help="run on an existing Dask cluster, e.g. tcp://host:8786 (workers import bimloc_addon)")
+    p.add_argument("--refine-chunk", type=int, metavar="K",
+                   help="with --workers/--scheduler: split each refine step into tasks of K keyframes, "
+                   "merged into the outputs a serial run writes (default: one task per refine step)")
     p.add_argument("--batch-out", metavar="DIR", default="out/batch",
                    help="with --workers/--scheduler: BATCH.json and batch.html here (default out/batch)")
 
@@ -44,17 +48,22 @@ def run(args, blender) -> int:
     if args.workers is None and args.scheduler is None:
         from ..project import run_project
 
+        if args.refine_chunk is not None:
+            raise InputError("--refine-chunk splits refine steps across Dask workers: add --workers N or "
+                             "--scheduler ADDRESS")
         if len(args.project) > 1:
             raise InputError("several projects run on Dask workers: add --workers N or --scheduler ADDRESS")
         _print_summary(run_project(args.project[0], force=args.force, only=args.only, blender=blender))
         return 0
     if args.workers is not None and args.workers < 1:
         raise InputError(f"--workers {args.workers}: expected 1 or more")
+    if args.refine_chunk is not None and args.refine_chunk < 1:
+        raise InputError(f"--refine-chunk {args.refine_chunk}: expected 1 or more keyframes")
     from ..project_batch import run_batch
     from ..report.batch_page import write_batch_page
 
     summaries = run_batch(args.project, workers=args.workers, scheduler=args.scheduler,
-                          force=args.force, only=args.only)
+                          force=args.force, only=args.only, refine_chunk=args.refine_chunk)
     for summary in summaries:
         _print_summary(summary)
     page = write_batch_page(Path(args.batch_out), summaries)
