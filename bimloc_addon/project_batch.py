@@ -24,6 +24,7 @@ import logging
 import shutil
 import threading
 import time
+from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -53,19 +54,29 @@ def step_dependencies(project: Project) -> dict[int, set[int]]:
 
 @dataclass
 class _ProjectTasks:
-    """One project's run in the batch: its ProjectRun (state, PROJECT.json) and where each step stands."""
+    """One project's run in the batch: its ProjectRun (state, PROJECT.json) and where each step stands;
+    ``counts`` of its steps per state and ``overall``, the counts of the whole batch (shared by its
+    projects), kept as states change so that a progress line costs the same for 10 or 1,000 projects."""
 
     run: ProjectRun
     deps: dict[int, set[int]]
+    overall: Counter = field(default_factory=Counter)
     state: dict[int, str] = field(default_factory=dict)  # position -> running|ran|skipped|failed|blocked
-    seconds: float = 0.0
+    counts: Counter = field(default_factory=Counter)
+
+    def mark(self, j: int, status: str) -> None:
+        for counter in (self.counts, self.overall):
+            if j in self.state:
+                counter[self.state[j]] -= 1
+            counter[status] += 1
+        self.state[j] = status
 
     @property
     def name(self) -> str:
         return self.run.project.name
 
     def count(self, *states) -> int:
-        return sum(s in states for s in self.state.values())
+        return sum(self.counts[s] for s in states)
 
     @property
     def finished(self) -> bool:
@@ -83,7 +94,7 @@ class _ProjectTasks:
         blocked = []
         for j in range(self.run.total):
             if j not in self.state and any(self.state.get(i) in ("failed", "blocked") for i in self.deps[j]):
-                self.state[j] = "blocked"
+                self.mark(j, "blocked")
                 blocked.append(j)
         return blocked
 
@@ -95,6 +106,10 @@ def run_step_task(project_path: str, label: str, force: bool, blender) -> dict:
 
     project = load_project(project_path)
     step = _step(project, label)
+    if step.command == "refine":
+        from .vp.refine_run import keep_last_refiner
+
+        keep_last_refiner()  # the worker's next refine of this model (a sequence, a chunk) skips loading it
     prepare(project, step)
     return run_prepared_step(step, project.out / "logs" / f"{step.label}.log", blender)
 
@@ -144,7 +159,9 @@ def _step(project: Project, label: str) -> Step:
 def run_chunk_task(project_path: str, label: str, start: int, stop: int, blender) -> dict:
     """On a worker: refine keyframes ``start:stop`` of a project's refine step into the chunk's folder."""
     from .project import load_project, run_prepared_step
+    from .vp.refine_run import keep_last_refiner
 
+    keep_last_refiner()  # the worker's other chunks of this model skip loading it
     project = load_project(project_path)
     chunk = chunk_step(project, _step(project, label), start, stop)
     prepare(project, chunk)
@@ -198,22 +215,22 @@ def _remote(function_name: str):
 
 
 class BatchProgress:
-    """Counts of the batch's steps and an ETA, as one line per project and one overall."""
+    """Counts of the batch's steps and an ETA, as one line per project and one overall (``seconds``: the
+    steps' time so far, added by the driver)."""
 
     def __init__(self, projects: list[_ProjectTasks], workers: int):
-        self.projects, self.workers, self.t0 = projects, max(1, workers), time.perf_counter()
+        self.workers, self.t0, self.seconds = max(1, workers), time.perf_counter(), 0.0
+        self.total = sum(t.run.total for t in projects)
+        self.overall = projects[0].overall if projects else Counter()
 
     def line(self, tasks: _ProjectTasks | None = None) -> str:
-        group = [tasks] if tasks else self.projects
-        total = sum(t.run.total for t in group)
-        ran, skipped = sum(t.count("ran") for t in group), sum(t.count("skipped") for t in group)
-        running = sum(t.count("running") for t in group)
-        failed = sum(t.count("failed", "blocked") for t in group)
+        counts, total = (tasks.counts, tasks.run.total) if tasks else (self.overall, self.total)
+        ran, skipped, running = counts["ran"], counts["skipped"], counts["running"]
+        failed = counts["failed"] + counts["blocked"]
         left = total - ran - skipped - failed
         text = f"{ran + skipped}/{total} done ({skipped} up to date), {running} running, {failed} failed"
         if tasks is None and ran and left:
-            per_step = sum(t.seconds for t in self.projects) / ran
-            text += f", ETA {per_step * left / self.workers:.0f} s"
+            text += f", ETA {self.seconds / ran * left / self.workers:.0f} s"
         return f"batch {tasks.name if tasks else 'all'}: {text}"
 
 
@@ -255,10 +272,10 @@ def run_batch(
     ``stop``: once set, no further step is submitted and those in flight are cancelled; ``refine_chunk``:
     keyframes per task of a refine step (None: one task per step).
     """
-    projects = []
+    projects, overall = [], Counter()
     for path in paths:
         run = ProjectRun(path, force, only, echo=lambda _text: None)
-        projects.append(_ProjectTasks(run, step_dependencies(run.project)))
+        projects.append(_ProjectTasks(run, step_dependencies(run.project), overall))
     outs = [p.run.project.out for p in projects]
     if len(set(outs)) != len(outs):
         raise InputError("two projects write to the same out folder: " + ", ".join(map(str, outs)))
@@ -354,10 +371,10 @@ class _Driver:
             step: Step = project.steps[j]
             entry, skip = tasks.run.plan(step)
             if skip:
-                tasks.state[j] = "skipped"
+                tasks.mark(j, "skipped")
                 tasks.run.record(step, entry)
                 continue
-            tasks.state[j] = "running"
+            tasks.mark(j, "running")
             ranges = refine_chunks(project, step, self.refine_chunk)
             if ranges:
                 self._submit_chunks(tasks, j, entry, ranges)
@@ -370,6 +387,9 @@ class _Driver:
             tasks.run.summary["finished_at"] = time.time()  # once per project
             if tasks.count("failed", "blocked"):  # as a serial run: no .blend or report after a failure
                 self._close(tasks, {"status": "failed"})
+                return
+            if not project.blend and not project.report:  # nothing to build: no round trip to a worker
+                self._close(tasks, {"status": "done"})
                 return
             self._submit("finish_task", f"{tasks.name}-finish", str(project.path), tasks.run.summary,
                          owner=_Task("finish", tasks))
@@ -440,8 +460,8 @@ class _Driver:
         """A step came back: record it; a failure blocks the steps that read its outputs."""
         step = tasks.run.project.steps[j]
         entry.update(result)
-        tasks.state[j] = entry["status"]
-        tasks.seconds += entry.get("seconds", 0.0)
+        tasks.mark(j, entry["status"])
+        self.progress.seconds += entry.get("seconds", 0.0)
         tasks.run.record(step, entry)
         if entry["status"] == "failed":
             self.echo(f"batch {tasks.name}: {step.label} failed: {entry['error']}")

@@ -440,3 +440,30 @@ def test_refine_chunk_ranges_cover_the_keyframes_once(tmp_path):
     for bad in ("3", "a:b", "-1:4"):
         with pytest.raises(InputError, match="--keyframes"):
             keyframe_range(bad)
+
+
+@needs_data
+@pytest.mark.slow
+def test_a_worker_keeps_the_last_refine_model_until_its_file_changes(tmp_path):
+    from bimloc_addon.vp import refine_run
+
+    frames = tmp_path / "frames"
+    frames.mkdir()
+    (frames / "0.0.png").touch()
+    (tmp_path / "poses.txt").write_text("0.0 0 0 1.5 0 0 0 1\n")
+    (tmp_path / "K.json").write_text('{"width": 64, "height": 48, "fx": 50, "fy": 50, "cx": 31.5, "cy": 23.5}')
+    model = tmp_path / "model.ifc"
+    shutil.copy(IFC / "SmallModelIfc2x3.ifc", model)
+
+    def refiner():
+        return refine_run.prepare(model, frames, tmp_path / "poses.txt", tmp_path / "K.json").refiner
+
+    try:
+        assert refiner() is not refiner()  # off by default: every run loads its model
+        refine_run.keep_last_refiner()
+        first = refiner()
+        assert refiner() is first
+        os.utime(model, ns=(model.stat().st_atime_ns, model.stat().st_mtime_ns + 10**9))
+        assert refiner() is not first
+    finally:
+        refine_run.keep_last_refiner(False)

@@ -205,6 +205,25 @@ def keyframe_range(text: str) -> slice:
     return slice(start, stop)
 
 
+# The last Refiner built by ``prepare`` and what it was built from, kept once ``keep_last_refiner()`` was
+# called (a batch worker: the keyframe chunks and sequences of one model then load it once per worker).
+_KEPT: dict = {"on": False, "key": None, "refiner": None}
+
+
+def keep_last_refiner(on: bool = True) -> None:
+    """Keep the last model loaded by ``prepare`` (as its Refiner) for the next ``prepare`` of the same model
+    and intrinsics files (same path, size and modification time); off by default, so a UI session does not
+    hold a model it has finished with."""
+    if _KEPT["on"] != on:
+        _KEPT.update(on=on, key=None, refiner=None)
+
+
+def _file_key(path) -> tuple:
+    p = Path(path).resolve()
+    st = p.stat()
+    return str(p), st.st_size, st.st_mtime_ns
+
+
 def prepare(model_path, frames_dir, poses_path, intrinsics_path, method: str = "direct", depth_dir=None,
             depth_scale: float = 1000.0, progress: ProgressFn = no_progress,
             cancelled: CancelFn | None = None,
@@ -226,8 +245,14 @@ def prepare(model_path, frames_dir, poses_path, intrinsics_path, method: str = "
     if depth_dir and not depth:
         raise InputError(f"{depth_dir}: no depth images match the keyframes (depth.txt or same file names)")
     if refiner is None:
-        model = load_model(model_path, progress=progress, cancelled=cancelled)
-        refiner = Refiner.from_model(model, intr)
+        key = (_file_key(model_path), _file_key(intrinsics_path)) if _KEPT["on"] else None
+        if key is not None and key == _KEPT["key"]:
+            refiner = _KEPT["refiner"]
+        else:
+            model = load_model(model_path, progress=progress, cancelled=cancelled)
+            refiner = Refiner.from_model(model, intr)
+            if key is not None:
+                _KEPT.update(key=key, refiner=refiner)
     return RefineRun(refiner, frames, rough, method, depth, depth_scale)
 
 
