@@ -418,7 +418,11 @@ class _Driver:
         """A chunk came back: recorded in its step's entry (PROJECT.json); the last one starts the merge."""
         task.record.update(result)
         task.record.pop("returncode", None)
-        task.tasks.run.record(task.tasks.run.project.steps[task.j], task.entry)
+        step = task.tasks.run.project.steps[task.j]
+        task.tasks.run.record(step, task.entry)
+        chunks = task.entry["chunks"]
+        done = sum(c["status"] in ("ran", "skipped") for c in chunks)
+        self.echo(f"batch {task.tasks.name}: {step.label} keyframe chunks {done}/{len(chunks)} done")
         self._merge_when_done(task.tasks, task.j, task.entry)
 
     def _merge_when_done(self, tasks: _ProjectTasks, j: int, entry: dict) -> None:

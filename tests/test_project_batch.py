@@ -418,10 +418,8 @@ def test_refine_chunks_merge_into_the_serial_outputs_and_a_rerun_skips_finished_
     assert run_project(path)["steps"][0]["status"] == "skipped"
 
 
-def test_refine_chunk_ranges_cover_the_keyframes_once(tmp_path):
-    from bimloc_addon.project_batch import refine_chunks
-    from bimloc_addon.vp.refine_run import keyframe_range
-
+def _refine_project_of_blank_frames(tmp_path: Path) -> Path:
+    """A refine step over 7 keyframes (empty files) whose intrinsics and model do not exist."""
     frames = tmp_path / "frames"
     frames.mkdir()
     (frames / "rgb.txt").write_text("".join(f"{i}.0 {i}.png\n" for i in range(7)))
@@ -430,6 +428,14 @@ def test_refine_chunk_ranges_cover_the_keyframes_once(tmp_path):
     text = REFINE.replace('frames = "{scene}"', f'frames = "{frames}"')
     path = tmp_path / "p.toml"
     path.write_text(textwrap.dedent(text).format(name="p", scene=tmp_path))
+    return path
+
+
+def test_refine_chunk_ranges_cover_the_keyframes_once(tmp_path):
+    from bimloc_addon.project_batch import refine_chunks
+    from bimloc_addon.vp.refine_run import keyframe_range
+
+    path = _refine_project_of_blank_frames(tmp_path)
     project = load_project(path)
     (step,) = project.steps
     assert refine_chunks(project, step, 3) == [(0, 3), (3, 6), (6, 7)]
@@ -440,6 +446,19 @@ def test_refine_chunk_ranges_cover_the_keyframes_once(tmp_path):
     for bad in ("3", "a:b", "-1:4"):
         with pytest.raises(InputError, match="--keyframes"):
             keyframe_range(bad)
+
+
+@pytest.mark.slow
+def test_a_failing_chunk_fails_its_step_with_its_keyframes_and_message(tmp_path, client):
+    path = _refine_project_of_blank_frames(tmp_path)
+    lines = []
+    (summary,) = run_batch([path], client=client, refine_chunk=3, echo=lines.append)
+    (entry,) = summary["steps"]
+    assert summary["status"] == "failed" and entry["status"] == "failed"
+    assert [c["status"] for c in entry["chunks"]] == ["failed"] * 3
+    assert entry["error"].startswith("keyframes 0:3: step[1] (refine): "), entry["error"]
+    assert "intrinsics.json" in entry["error"], entry["error"]
+    assert any("01-refine keyframe chunks 0/3 done" in line for line in lines)
 
 
 @needs_data
