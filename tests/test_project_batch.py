@@ -15,6 +15,7 @@ from pathlib import Path
 
 import pytest
 
+from bench.bench_batch import REFINE, _projects
 from bimloc_addon.cli import main
 from bimloc_addon.errors import InputError
 from bimloc_addon.project import load_project, run_project
@@ -340,24 +341,6 @@ def test_a_run_killed_midway_skips_its_finished_tasks_when_started_again(tmp_pat
     assert statuses == {"01-bim-map": "ran", "02-camera-info": "skipped"}
 
 
-REFINE = """
-[project]
-name = "{name}"
-out = "out-{name}"
-report = false
-
-[[step]]
-run = "refine"
-model = "{scene}/model.ifc"
-frames = "{scene}"
-poses = "{scene}/poses_rough.txt"
-intrinsics = "{scene}/intrinsics.json"
-out = "refined/REFINED.txt"
-report = "refined/REPORT.json"
-colmap = "refined/colmap"
-"""
-
-
 def _without_timings(report: dict) -> dict:
     """REPORT.json less what differs between any two runs: the per-keyframe and median milliseconds."""
     for frame in report["frames"]:
@@ -370,14 +353,11 @@ def _without_timings(report: dict) -> dict:
 @pytest.mark.blender  # the synthetic corridor's keyframes are rendered with bpy
 def test_refine_chunks_merge_into_the_serial_outputs_and_a_rerun_skips_finished_chunks(
         tmp_path, client, synth_corridor_small):
-    def project(name):
-        path = tmp_path / f"{name}.toml"
-        path.write_text(textwrap.dedent(REFINE).format(name=name, scene=synth_corridor_small))
-        return path
-
-    run_project(project("serial"))
-    path = project("chunked")
-    state, out = tmp_path / "out-chunked" / "PROJECT.json", tmp_path / "out-chunked"
+    (serial_project,) = _projects(tmp_path / "serial", REFINE, 1, scene=synth_corridor_small)
+    run_project(serial_project)
+    (path,) = _projects(tmp_path / "chunked", REFINE, 1, scene=synth_corridor_small)
+    out = path.parent / "out"
+    state = out / "PROJECT.json"
     # Stopped once a chunk is recorded: finished chunks stay in PROJECT.json, the step has no outputs.
     stop, result = threading.Event(), {}
     runner = threading.Thread(target=lambda: result.update(
@@ -404,7 +384,7 @@ def test_refine_chunks_merge_into_the_serial_outputs_and_a_rerun_skips_finished_
     assert entry["status"] == "ran"
     assert {c["keyframes"]: c["status"] for c in entry["chunks"]} == {
         c["keyframes"]: "skipped" if c["keyframes"] in finished else "ran" for c in chunks}
-    serial = tmp_path / "out-serial"
+    serial = serial_project.parent / "out"
     for rel in ("refined/REFINED.txt", "refined/colmap/cameras.txt", "refined/colmap/images.txt",
                 "refined/colmap/points3D.txt"):
         assert filecmp.cmp(serial / rel, out / rel, shallow=False), rel
@@ -425,9 +405,8 @@ def _refine_project_of_blank_frames(tmp_path: Path) -> Path:
     (frames / "rgb.txt").write_text("".join(f"{i}.0 {i}.png\n" for i in range(7)))
     for i in range(7):
         (frames / f"{i}.png").touch()
-    text = REFINE.replace('frames = "{scene}"', f'frames = "{frames}"')
-    path = tmp_path / "p.toml"
-    path.write_text(textwrap.dedent(text).format(name="p", scene=tmp_path))
+    (path,) = _projects(tmp_path / "p", REFINE.replace('frames = "{scene}"', f'frames = "{frames}"'), 1,
+                        scene=tmp_path)
     return path
 
 
