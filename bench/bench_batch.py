@@ -235,7 +235,8 @@ def main() -> None:
         tiny_serial, tiny_serial_cpu, tiny_tasks = _serial(_projects(root / "tiny-serial", TINY, 100))
         tiny = _on_workers(_projects(root / "tiny", TINY, 100), 2)
         load_dry_after = os.getloadavg()
-        refine = _refine_part(root / "refine") if os.environ.get("BIMLOC_BENCH_BATCH_REFINE", "1") != "0" else None
+        with_refine = os.environ.get("BIMLOC_BENCH_BATCH_REFINE", "1") != "0"
+        refine = _refine_part(root / "refine") if with_refine else None
     finally:
         shutil.rmtree(root, ignore_errors=True)
     load_after = os.getloadavg()
@@ -254,11 +255,12 @@ def main() -> None:
         one, chunked = refine["one_task"], refine["chunked"]
         refine_md = f"""
 Refine chunks: one refine step over {refine['keyframes']} keyframes (the synthetic corridor's, --small,
-{refine['copies']} times over with shifted timestamps): serially here {refine['serial_wall_s']:.1f} s wall /
-{refine['serial_cpu_s']:.1f} s CPU; on 2 workers (refine code imported first) as one task {one['wall_s']:.1f} s /
-{one['cpu_s']:.1f} s CPU; as `--refine-chunk {refine['refine_chunk']}` ({refine['chunks']} chunks and a merge)
-{chunked['wall_s']:.1f} s / {chunked['cpu_s']:.1f} s CPU, **speed-up {one['wall_s'] / chunked['wall_s']:.2f}** over one
-task (each worker loads the model once, `keep_last_refiner`, then refines its chunks' keyframes).
+{refine['copies']} times over with shifted timestamps): serially here {refine['serial_wall_s']:.1f} s wall
+/ {refine['serial_cpu_s']:.1f} s CPU; on 2 workers (refine code imported first) as one task
+{one['wall_s']:.1f} s / {one['cpu_s']:.1f} s CPU; as `--refine-chunk {refine['refine_chunk']}`
+({refine['chunks']} chunks and a merge) {chunked['wall_s']:.1f} s / {chunked['cpu_s']:.1f} s CPU,
+**speed-up {one['wall_s'] / chunked['wall_s']:.2f}** over one task (each worker loads the model once,
+`keep_last_refiner`, then refines its chunks' keyframes).
 """
     per_day = serial_wall / n * 1000 / 3600
     markdown = f"""
@@ -282,9 +284,10 @@ overhead above and the bundled steps' start-up stay as measured.
 """
     write_section("batch", "Batch projects on Dask (1, 2, 4 workers)", markdown,
                   {"kind": kind, "projects": n, "serial_wall_s": serial_wall, "serial_cpu_s": serial_cpu,
-                   "runs": runs, "tiny": {**tiny, "serial_wall_s": tiny_serial, "serial_cpu_s": tiny_serial_cpu,
-                                          "per_task_ms": per_task_ms, "per_task_cpu_ms": per_task_cpu_ms,
-                                          "load": [load_dry, load_dry_after]},
+                   "runs": runs,
+                   "tiny": {**tiny, "serial_wall_s": tiny_serial, "serial_cpu_s": tiny_serial_cpu,
+                            "per_task_ms": per_task_ms, "per_task_cpu_ms": per_task_cpu_ms,
+                            "load": [load_dry, load_dry_after]},
                    "refine": refine, "load": [load, load_after]})
     print(markdown)
 

@@ -30,8 +30,17 @@ from pathlib import Path
 
 from .errors import BimlocError, InputError
 from .fileio import write_json
-from .project import (Project, ProjectRun, Step, finish_project, is_fresh, prepare, referenced_paths,
-                      resolved_options, step_digest)
+from .project import (
+    Project,
+    ProjectRun,
+    Step,
+    finish_project,
+    is_fresh,
+    prepare,
+    referenced_paths,
+    resolved_options,
+    step_digest,
+)
 
 CHUNK_DIR = ".chunks"  # under a project's out folder: the keyframe chunks of its refine steps, until merged
 

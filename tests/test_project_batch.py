@@ -449,7 +449,8 @@ def test_a_worker_keeps_the_last_refine_model_until_its_file_changes(tmp_path):
     frames.mkdir()
     (frames / "0.0.png").touch()
     (tmp_path / "poses.txt").write_text("0.0 0 0 1.5 0 0 0 1\n")
-    (tmp_path / "K.json").write_text('{"width": 64, "height": 48, "fx": 50, "fy": 50, "cx": 31.5, "cy": 23.5}')
+    (tmp_path / "K.json").write_text('{"width": 64, "height": 48, "fx": 50, "fy": 50, "cx": 31.5, '
+                                     '"cy": 23.5}')
     model = tmp_path / "model.ifc"
     shutil.copy(IFC / "SmallModelIfc2x3.ifc", model)
 
