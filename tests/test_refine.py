@@ -112,6 +112,27 @@ def test_depth_icp_recovers_translation(refiner):
     assert errors(T_gt, res.T_refined)[1] < 0.03
 
 
+def test_a_turn_beyond_the_expected_rough_error_needs_the_bim_s_backing(refiner):
+    rng = np.random.default_rng(5)
+    T_gt = corridor_pose(4, rng)
+    img = shaded_image(refiner.scene.render(INTR, T_gt))
+    T_r = perturb(T_gt, rng)
+    turn = np.degrees(rotation_error_rad(T_gt[:3, :3], T_r[:3, :3]))
+    stages = []
+    for expected in (6.0, 0.5):
+        refiner.expected_rotation_error_deg = expected
+        try:
+            res = refiner.refine(img, T_r)
+        finally:
+            refiner.expected_rotation_error_deg = 6.0
+        stages.append(res.stages["rotation"])
+        assert not res.flagged and errors(T_gt, res.T_refined)[0] < 0.3
+    # within the expected error the turn is taken on the VPs' word; beyond it (here 2-5 deg > 0.5) the
+    # BIM's edges must explain the lines better than at the rough rotation, and in this corridor they do
+    assert 2 < turn < 5.5 and "bim_cost_before_px" not in stages[0]
+    assert stages[1]["accepted"] and stages[1]["bim_cost_after_px"] < stages[1]["bim_cost_before_px"]
+
+
 @pytest.mark.parametrize("what", ["blank wall", "black frame"])
 def test_degenerate_frames_are_flagged_and_kept(refiner, what):
     rng = np.random.default_rng(11)

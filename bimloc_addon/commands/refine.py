@@ -15,6 +15,9 @@ def add_arguments(p):
     p.add_argument("--depth-scale", type=float, default=1000.0, help="depth units per metre (1000: mm)")
     p.add_argument("--report", help="REPORT.json with per-frame figures and a summary")
     p.add_argument("--colmap", help="also write a COLMAP text model (cameras.txt, images.txt) here")
+    p.add_argument("--rough-rotation-error-deg", type=float, default=6.0,
+                   help="the rough poses' expected rotation error: a VP correction turning the camera "
+                   "further is kept only when the BIM's edges back it (default 6)")
     p.add_argument("--keyframes", metavar="START:STOP",
                    help="refine only these keyframes (0-based, in time order, STOP excluded; the output "
                    "still holds every input pose): how `run --refine-chunk` splits a refine step")
@@ -28,6 +31,7 @@ def run(args) -> int:
     keyframes = keyframe_range(args.keyframes) if args.keyframes else None
     run_ = prepare(args.model, args.frames, args.poses, args.intrinsics, args.method, args.depth,
                    args.depth_scale, progress=progress, keyframes=keyframes)
+    run_.refiner.expected_rotation_error_deg = args.rough_rotation_error_deg
     run_.run(progress)
     _, report = write_outputs(run_, args.out, args.report, args.colmap)
     s = report["summary"]

@@ -223,7 +223,7 @@ class Refiner:
         if cost1 <= cost0:
             bim1 = self._bim_fit_cost(maps, samples, pe, make_pose(R_new, T_rough[:3, 3]))
         turn = key.prior_change_deg or 0.0
-        suspicious = False
+        suspicious, bim0 = False, None
         if bim1 is not None and partial is None and turn > self.expected_rotation_error_deg:
             bim0 = self._bim_fit_cost(maps, samples, pe, T_rough)
             suspicious = bim1 >= WEAKLY_EXPLAINED_PX or bim1 >= bim0
@@ -236,6 +236,7 @@ class Refiner:
                               f"{bim1:.2f} px >= {UNEXPLAINED_PX}); rotation corrected, translation kept")
             res.stages["rotation"] = {"accepted": True, "cost_before": cost0, "cost_after": cost1,
                                       "bim_cost_after_px": bim1, "turn_deg": turn,
+                                      **({} if bim0 is None else {"bim_cost_before_px": bim0}),
                                       "why": f"segment cost {cost0:.3f} -> {cost1:.3f}, turn {turn:.2f}°, "
                                              f"segments -> BIM edges {bim1:.2f} px"}
         elif bim1 is not None:
