@@ -40,6 +40,7 @@ Z_BIN_M = 0.05
 AZ_BIN_DEG = 0.5
 AMBIGUOUS_MARGIN = 0.05  # score units (fitness share)
 MIN_FITNESS = 0.7
+HEIGHT_DROP = 0.02  # score units: fix_height's "the edges fix the height"
 INSIDE_DEPTH_M = 0.1
 # Elements a cloud point (or the sensor path) cannot be inside of; doors, windows and stairs can be passed.
 SOLID_CLASSES = ("IfcWall", "IfcWallStandardCase", "IfcWallElementedCase", "IfcColumn",
@@ -364,6 +365,15 @@ def _same(A: np.ndarray, B: np.ndarray, at: np.ndarray, tol_m: float = 0.3, tol_
     return d < tol_m and ang < tol_deg
 
 
+def _distinct(hyps: list[Hypothesis], at: np.ndarray) -> list[Hypothesis]:
+    """The first of every group of hypotheses that place the points ``at`` alike (``_same``)."""
+    out: list[Hypothesis] = []
+    for h in hyps:
+        if not any(_same(h.matrix, d.matrix, at) for d in out):
+            out.append(h)
+    return out
+
+
 def score(gm: GlobalMap, T: np.ndarray, probe: np.ndarray, sensor: np.ndarray | None,
           probe_normals: np.ndarray | None = None) -> tuple:
     """(score, fitness, inside share, blocked share or None) of the similarity T for cloud points
@@ -403,6 +413,39 @@ def weak_directions(gm: GlobalMap, T: np.ndarray, probe: np.ndarray, probe_norma
             out.append("up/down" if abs(v[2]) > 0.9 else
                        f"horizontal at {np.degrees(np.arctan2(v[1], v[0])) % 180:.0f}° (BIM frame)")
     return out
+
+
+def fix_height(gm: GlobalMap, T: np.ndarray, probe: np.ndarray, probe_normals: np.ndarray,
+               sensor: np.ndarray | None, span_m: float = 0.6) -> tuple[np.ndarray, float, bool]:
+    """Height by the score alone, for a match ICP cannot hold up or down (a cloud with no floor or
+    ceiling on the BIM: point-to-plane ICP leaves the height free, and furniture tops pull it onto a
+    slab): the offset within ``span_m`` that maximises fitness minus the free-space penalty (the walls'
+    top and foot edges: too high and wall points leave the BIM, too low and they enter the slab),
+    coarse to fine (10, 2 cm), then to 0.5 cm by the exact distance to the solids. Returns (T moved, its score, sharp): sharp when the score falls by
+    at least ``HEIGHT_DROP`` 20 cm either side (the edges fix the height)."""
+    def at(dz):
+        D = T.copy()
+        D[2, 3] += dz
+        return score(gm, D, probe, sensor, probe_normals)[0]
+
+    best, cache = 0.0, {}
+    for step, half in ((0.1, span_m), (0.02, 0.08)) if gm.has_solids else \
+            ((0.1, span_m), (0.02, 0.08), (0.005, 0.015)):
+        for dz in best + np.arange(-half, half + 1e-9, step):
+            key = round(float(dz), 4)
+            if key not in cache:
+                cache[key] = at(key)
+        best = max(cache, key=cache.get)
+    sharp = all(at(best + d) <= cache[best] - HEIGHT_DROP for d in (-0.2, 0.2))
+    if gm.has_solids:  # the score is flat within its 10 cm tolerances: the last centimetres by the exact
+        # distance to the solids (truncated at 10 cm), which grows as wall points pass the top or foot edge
+        q = align.transform_points(T, probe)
+        fine = best + np.arange(-0.03, 0.03 + 1e-9, 0.005)
+        cost = [np.minimum(np.abs(gm.depth_inside(q + [0.0, 0.0, dz])), 0.1).mean() for dz in fine]
+        best = float(fine[int(np.argmin(cost))])
+    D = T.copy()
+    D[2, 3] += best
+    return D, score(gm, D, probe, sensor, probe_normals)[0], sharp
 
 
 def global_align(source: np.ndarray, gm: GlobalMap, sensor: np.ndarray | None = None, scales=(1.0,),
@@ -483,31 +526,48 @@ def global_align(source: np.ndarray, gm: GlobalMap, sensor: np.ndarray | None = 
     if not hyps:
         raise GeometryError("global alignment: ICP converged for no hypothesis")
     hyps.sort(key=lambda h: -h.score)
-    distinct: list[Hypothesis] = []
-    for h in hyps:
-        if not any(_same(h.matrix, d.matrix, at) for d in distinct):
-            distinct.append(h)
+    distinct = _distinct(hyps, at)
     progress(3, 5, "refining the best")
-    best = distinct[0]
-    fine = align.icp(cf.points, gm.levels, init=best.matrix, voxels_m=(0.1,), max_iterations=30,
-                     tolerance=1e-6)
-    s, fit, ins, blk = score(gm, fine.matrix, probe, sen, probe_n)
-    distinct[0] = Hypothesis(fine.matrix, s, fit, ins, blk, best.plan_score, fine.rmse_m)
+    # The rivals close to the best are refined as the best is (at 5 cm on the probe points), so that
+    # they are compared on equal terms; where ICP leaves the height free, the score fixes it.
+    top = distinct[0].score
+    height_fixed = {}
+    for k, h in enumerate(distinct[:4]):
+        if k and h.score < top - 2 * AMBIGUOUS_MARGIN:
+            break
+        check_cancel(cancelled)
+        try:
+            fine = align.icp(cf.points if k == 0 else probe, gm.levels, init=h.matrix, voxels_m=(0.1,),
+                             max_iterations=30, tolerance=1e-6)
+        except Exception:  # noqa: BLE001 - keep the coarse result
+            fine = align.AlignResult(h.matrix, "icp", h.rmse_m)
+        M = fine.matrix
+        if any(w == "up/down" for w in weak_directions(gm, M, probe, probe_n)):
+            M, _, height_fixed[k] = fix_height(gm, M, probe, probe_n, sen)
+        s, fit, ins, blk = score(gm, M, probe, sen, probe_n)
+        distinct[k] = Hypothesis(M, s, fit, ins, blk, h.plan_score, fine.rmse_m)
+    order = sorted(range(len(distinct)), key=lambda k: -distinct[k].score)
+    sharp_height = height_fixed.get(order[0])
+    distinct = _distinct([distinct[k] for k in order], at)  # refined rivals may have met
     times["refine"] = time.perf_counter() - t0 - sum(times.values())
-    margin = distinct[0].score - (distinct[1].score if len(distinct) > 1 else 0.0)
+    best = distinct[0]
+    fit = best.fitness
+    margin = best.score - (distinct[1].score if len(distinct) > 1 else 0.0)
     reasons = []
     if margin < AMBIGUOUS_MARGIN:
         reasons.append(f"the second-best alignment scores within {margin:.3f} of the best")
     if fit < MIN_FITNESS:
         reasons.append(f"only {fit * 100:.0f}% of the cloud lies on the BIM")
-    weak = weak_directions(gm, fine.matrix, probe, probe_n)
+    weak = weak_directions(gm, best.matrix, probe, probe_n)
+    if sharp_height:  # the walls' top and foot edges and the free-space test fix the height
+        weak = [w for w in weak if w != "up/down"]
     if weak:
         reasons.append("the position is not constrained " + " and ".join(weak) +
                        " (no surfaces facing that way in the matched cloud)")
     M = distinct[0].matrix @ L
     for h in distinct:
         h.matrix = h.matrix @ L
-    res = align.AlignResult(M, "global4dof+icp", fine.rmse_m, fitness=fit)
+    res = align.AlignResult(M, "global4dof+icp", best.rmse_m, fitness=fit)
     res.confidence = float(margin)
     res.ambiguous = bool(reasons)
     res.ambiguity = "; ".join(reasons)
