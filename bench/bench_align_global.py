@@ -81,6 +81,12 @@ def run_model(name, model, rng) -> dict:
             "success": int(sum(succ)), "n": len(rows), "wrong_unambiguous": int(sum(wrong_sure)),
             "ambiguous": int(sum(r["ambiguous"] for r in rows)),
             "ambiguous_correct_in_top": int(sum(r["ambiguous"] and r["rank_of_correct"] >= 0 for r in rows)),
+            # the outcomes that matter besides success: wrong first but flagged, with and without the
+            # right alignment among the reported hypotheses
+            "wrong_flagged_correct_in_top": int(sum(not r["success"] and r["ambiguous"] and
+                                                    r["rank_of_correct"] >= 0 for r in rows)),
+            "wrong_flagged_missed": int(sum(not r["success"] and r["ambiguous"] and r["rank_of_correct"] < 0
+                                            for r in rows)),
             "success_unflagged": int(sum(r["success"] and not r["ambiguous"] for r in rows)),
             "median_points": float(np.median([r["points"] for r in rows])),
             "median_wall_s": float(np.median([r["wall_s"] for r in rows])),
@@ -134,7 +140,8 @@ def main():
 def report(results, big):
     """Write the section with the models done so far (the run is long on a shared machine)."""
     rows = [f"| {r['model']} | {r['n']} | {r['success']} ({r['success'] / r['n'] * 100:.0f}%) | "
-            f"{r['success_unflagged']} | {r['ambiguous']} ({r['ambiguous_correct_in_top']}) | "
+            f"{r['success_unflagged']} | {r['ambiguous']} | {r['wrong_flagged_correct_in_top']} | "
+            f"{r['wrong_flagged_missed']} | "
             f"**{r['wrong_unambiguous']}** | {r['median_err_cm']:.1f} | {r['median_points']:,.0f} | "
             f"{r['median_cpu_s']:.1f} / {r['max_cpu_s']:.1f} | {r['median_wall_s']:.1f} | "
             f"{r['median_load']:.1f} |"
@@ -143,17 +150,19 @@ def report(results, big):
     table = "\n".join([
         "`align_global.global_align` (`align --global`): gravity-aware 4-DOF search (storey height, wall "
         "directions, plan-view wall correlation), ICP of up to 8 hypotheses, scored by fitness and the "
-        "free-space test, best refined. Walks from `bench/align_world.py`: raycast omnidirectional scans "
+        "free-space test (inside a solid: by the nearest face's normal and by ray parity), the rivals within "
+        "0.1 of the best refined alike; where ICP leaves the height free (no floor or ceiling on the BIM) the "
+        "height is searched by the score and the exact distance to the solids. Walks from `bench/align_world.py`: raycast omnidirectional scans "
         "(3° × 4° rays, 10 m range, 1 cm noise) every 0.6 m along a random path (≤ 40 m) on a random "
         "walkable storey, furniture boxes not in the BIM, floor points removed; moved by a random heading, "
         "≤ 20 m horizontal offset, ≤ 1 m height, ≤ 0.3° tilt. Success: < 5 cm at the walk's centroid and "
         "< 1°. Times per alignment (map prepared once per model, not included); the machine was shared "
         "(load column: 1-min load average on 2 cores), so judge by CPU time.",
         "",
-        "| model | trials | success | success, unflagged | flagged ambiguous (correct among its hypotheses) "
-        "| wrong, reported unambiguous | median error cm | median points | CPU s median / max | wall s "
-        "| load |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "| model | trials | success (best right) | success, unflagged | flagged ambiguous | wrong best, flagged, "
+        "right one among its hypotheses | wrong best, flagged, right one missing | wrong, reported "
+        "unambiguous | median error cm | median points | CPU s median / max | wall s | load |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
         *rows,
         "",
         f"- 1,000,000-point cloud (corridor building walk, {big['scan_points_unique']:,} distinct scan "

@@ -138,6 +138,19 @@ class GlobalMap:
         outward = np.einsum("ij,ij->i", off, r["primitive_normals"].numpy())
         return np.where(outward < 0, -d, d).astype(np.float64)
 
+    def inside(self, points: np.ndarray, depth_m: float = INSIDE_DEPTH_M) -> np.ndarray:
+        """True for points more than ``depth_m`` inside a solid: by the nearest face's outward normal
+        (``depth_inside``) and confirmed by ray parity (open3d occupancy, 3 rays voting). Either test
+        alone misleads on real IFCs: elements with mixed winding flip the normal (duplex.ifc's party
+        wall puts the ceiling's points 0.1-0.4 m "inside" it), coincident and open faces break parity."""
+        import open3d as o3d
+
+        out = self.depth_inside(points) < -depth_m
+        if out.any():
+            q = (np.asarray(points)[out] - self._centre).astype(np.float32)
+            out[out] = self._solids.compute_occupancy(o3d.core.Tensor(q), nsamples=3).numpy() > 0.5
+        return out
+
     def blocked_steps(self, sensor: np.ndarray) -> np.ndarray:
         """For consecutive sensor positions, True where the straight step passes through a solid."""
         import open3d as o3d
@@ -387,7 +400,7 @@ def score(gm: GlobalMap, T: np.ndarray, probe: np.ndarray, sensor: np.ndarray | 
         # with mixed winding inside one element (duplex.ifc) leave outward normals untrustworthy
         R = T[:3, :3] / np.cbrt(np.linalg.det(T[:3, :3]))
         fitness = float(np.mean((d < 0.1) & (np.abs(np.einsum("ij,ij->i", n, probe_normals @ R.T)) > 0.7)))
-    inside = float(np.mean(gm.depth_inside(q) < -INSIDE_DEPTH_M)) if gm.has_solids else 0.0
+    inside = float(np.mean(gm.inside(q))) if gm.has_solids else 0.0
     blocked = None
     if sensor is not None and len(sensor) > 1 and gm.has_solids:
         blocked = float(np.mean(gm.blocked_steps(align.transform_points(T, sensor))))

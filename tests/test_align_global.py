@@ -149,3 +149,49 @@ def test_scale_searched_for_monocular_slam():
     assert g.result.scale == pytest.approx(0.8, abs=1e-3)
     d, a = error(g.result.matrix @ S, T, walk.points.mean(axis=0))
     assert d < 0.05 and a < 1.0
+
+
+def real_walk(name: str, seed: int, storey: int | None = None):
+    """(model's GlobalMap, walk, T, source, sensor) for a raycast walk through a dev IFC, or skip."""
+    ifc = DATA / "ifc" / f"{name}.ifc"
+    if not ifc.exists():
+        pytest.skip(f"{ifc} not found (shared data)")
+    from bench.align_world import building_from_model
+    from bimloc_addon.bim.model import load_model
+
+    model = load_model(ifc)
+    rng = np.random.default_rng(seed)
+    walk = scan_walk(building_from_model(model, name), rng, storey=storey, step_m=1.0, az_step_deg=4.0,
+                     el_step_deg=5.0, max_len_m=20.0)
+    T = random_slam_frame(rng)
+    return align_global.GlobalMap.from_model(model), walk, T, *moved(walk, T)
+
+
+@pytest.mark.slow
+def test_height_without_floor_or_ceiling_is_fixed_by_the_walls_edges():
+    # SmallModelIfc2x3: four walls on a slab, no roof; the floor is missing from the cloud, so no surface
+    # faces up or down on the BIM and ICP lets the furniture tops pull the walk onto the slab (40 cm low).
+    gm, walk, T, src, sensor = real_walk("SmallModelIfc2x3", 5)
+    res = align_global.global_align(src, gm, sensor=sensor).result
+    errs = [error(np.array(h["matrix"]), T, walk.points.mean(axis=0)) for h in res.hypotheses]
+    right = [k for k, (d, a) in enumerate(errs) if d < 0.05 and a < 1.0]
+    assert right, f"the right alignment is among the hypotheses: {errs}"
+    # the one room is symmetric under a half turn: the rival fits as well and the result says so
+    half_turn = [k for k, (d, a) in enumerate(errs) if abs(a - 180.0) < 1.0]
+    assert half_turn and res.ambiguous and "second-best" in res.ambiguity
+    assert "up/down" not in res.ambiguity  # the walls' top and foot edges fix the height
+    M = np.array(res.hypotheses[right[0]]["matrix"])
+    assert abs((M @ T)[2, 3]) < 0.03
+
+
+@pytest.mark.slow
+def test_inside_a_solid_needs_the_normal_and_ray_parity():
+    # duplex.ifc's party wall has mixed winding: by its faces' normals alone, points on the Level 2
+    # ceiling lie 0.1-0.4 m inside it, which cost the true alignment its lead over the mirror flat.
+    gm, walk, *_ = real_walk("duplex", 11, storey=2)
+    pts = walk.points[::5]
+    by_normal = np.mean(gm.depth_inside(pts) < -align_global.INSIDE_DEPTH_M)
+    assert by_normal > 0.003
+    assert np.mean(gm.inside(pts)) < 0.1 * by_normal
+    for shift in ([0.3, 0, 0], [0, 0, -0.75]):  # into the walls, into the slab: still seen
+        assert np.mean(gm.inside(pts + shift)) > 0.01
