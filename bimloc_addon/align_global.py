@@ -429,36 +429,39 @@ def weak_directions(gm: GlobalMap, T: np.ndarray, probe: np.ndarray, probe_norma
 
 
 def fix_height(gm: GlobalMap, T: np.ndarray, probe: np.ndarray, probe_normals: np.ndarray,
-               sensor: np.ndarray | None, span_m: float = 0.6) -> tuple[np.ndarray, float, bool]:
-    """Height by the score alone, for a match ICP cannot hold up or down (a cloud with no floor or
-    ceiling on the BIM: point-to-plane ICP leaves the height free, and furniture tops pull it onto a
-    slab): the offset within ``span_m`` that maximises fitness minus the free-space penalty (the walls'
-    top and foot edges: too high and wall points leave the BIM, too low and they enter the slab),
-    coarse to fine (10, 2 cm), then to 0.5 cm by the exact distance to the solids. Returns (T moved, its score, sharp): sharp when the score falls by
-    at least ``HEIGHT_DROP`` 20 cm either side (the edges fix the height)."""
+               sensor: np.ndarray | None, free: bool, span_m: float = 0.5) -> tuple[np.ndarray, bool]:
+    """The height offset within ``span_m`` that maximises the score (fitness minus the free-space
+    penalty), coarse to fine (10, 2 cm; half the probe points). ICP can lock a few decimetres off (House:
+    27 cm up, ceiling points on a slab's other face), and where it leaves the height ``free`` (a cloud
+    with no floor or ceiling on the BIM, SmallModelIfc2x3: furniture tops pull the walk onto the slab)
+    the score alone holds it: too high and wall points leave the BIM past the walls' tops, too low and
+    they enter the slab; there the last centimetres (0.5 cm steps) come from the exact distance to the
+    solids (truncated at 10 cm), as the score is flat within its 10 cm tolerances. Returns (T moved,
+    sharp): sharp when the score falls by at least ``HEIGHT_DROP`` 20 cm either side."""
+    half_probe, half_normals = probe[: len(probe) // 2], probe_normals[: len(probe) // 2]
+
     def at(dz):
         D = T.copy()
         D[2, 3] += dz
-        return score(gm, D, probe, sensor, probe_normals)[0]
+        return score(gm, D, half_probe, sensor, half_normals)[0]
 
     best, cache = 0.0, {}
-    for step, half in ((0.1, span_m), (0.02, 0.08)) if gm.has_solids else \
-            ((0.1, span_m), (0.02, 0.08), (0.005, 0.015)):
+    stages = ((0.1, span_m), (0.02, 0.06)) + (((0.005, 0.015),) if free and not gm.has_solids else ())
+    for step, half in stages:
         for dz in best + np.arange(-half, half + 1e-9, step):
             key = round(float(dz), 4)
             if key not in cache:
                 cache[key] = at(key)
         best = max(cache, key=cache.get)
     sharp = all(at(best + d) <= cache[best] - HEIGHT_DROP for d in (-0.2, 0.2))
-    if gm.has_solids:  # the score is flat within its 10 cm tolerances: the last centimetres by the exact
-        # distance to the solids (truncated at 10 cm), which grows as wall points pass the top or foot edge
+    if free and gm.has_solids:
         q = align.transform_points(T, probe)
         fine = best + np.arange(-0.03, 0.03 + 1e-9, 0.005)
         cost = [np.minimum(np.abs(gm.depth_inside(q + [0.0, 0.0, dz])), 0.1).mean() for dz in fine]
         best = float(fine[int(np.argmin(cost))])
     D = T.copy()
     D[2, 3] += best
-    return D, score(gm, D, probe, sensor, probe_normals)[0], sharp
+    return D, sharp
 
 
 def global_align(source: np.ndarray, gm: GlobalMap, sensor: np.ndarray | None = None, scales=(1.0,),
@@ -555,8 +558,18 @@ def global_align(source: np.ndarray, gm: GlobalMap, sensor: np.ndarray | None = 
         except Exception:  # noqa: BLE001 - keep the coarse result
             fine = align.AlignResult(h.matrix, "icp", h.rmse_m)
         M = fine.matrix
-        if any(w == "up/down" for w in weak_directions(gm, M, probe, probe_n)):
-            M, _, height_fixed[k] = fix_height(gm, M, probe, probe_n, sen)
+        free = "up/down" in weak_directions(gm, M, probe, probe_n)
+        D, sharp = fix_height(gm, M, probe, probe_n, sen, free)
+        if free:
+            M, height_fixed[k] = D, sharp
+        elif abs(D[2, 3] - M[2, 3]) > 0.03:  # ICP locked off in height: ICP again from the better height
+            try:
+                D = align.icp(probe, gm.levels, init=D, voxels_m=(0.1,), max_iterations=30,
+                              tolerance=1e-6).matrix
+            except Exception:  # noqa: BLE001
+                pass
+            if score(gm, D, probe, sen, probe_n)[0] > score(gm, M, probe, sen, probe_n)[0]:
+                M = D
         s, fit, ins, blk = score(gm, M, probe, sen, probe_n)
         distinct[k] = Hypothesis(M, s, fit, ins, blk, h.plan_score, fine.rmse_m)
     order = sorted(range(len(distinct)), key=lambda k: -distinct[k].score)
