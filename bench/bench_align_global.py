@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bench.align_world import building_from_model, moved, random_slam_frame, scan_walk
+from bench.align_world import building_from_model, random_slam_frame, scan_walk
 from bench.common import write_section
 from bimloc_addon import align, align_global
 from bimloc_addon.bim.model import load_model
@@ -47,34 +47,27 @@ def corridor_model(tmp: Path):
     return load_model(tmp / "corridor.ifc")
 
 
-def run_model(name, model, rng) -> dict:
-    b = building_from_model(model, name)
-    t0 = time.perf_counter()
-    gm = align_global.GlobalMap.from_model(model)
-    t_map = time.perf_counter() - t0
-    rows = []
-    for k in range(TRIALS):
-        walk = scan_walk(b, rng, az_step_deg=3.0, el_step_deg=4.0, max_len_m=40.0)
-        T = random_slam_frame(rng)
-        src, sensor = moved(walk, T)
-        w0, c0, load = time.perf_counter(), cpu_s(), os.getloadavg()[0]
-        try:
-            g = align_global.global_align(src, gm, sensor=sensor)
-            res = g.result
-            e = errors(res.matrix @ T, walk.points.mean(axis=0))
-            in_top = [errors(np.array(h["matrix"]) @ T, walk.points.mean(axis=0)) for h in res.hypotheses]
-            ok_any = int(np.argmax([a < 0.05 and b_ < 1.0 for a, b_ in in_top])) \
-                if any(a < 0.05 and b_ < 1.0 for a, b_ in in_top) else -1
-            row = {"err_m": e[0], "err_deg": e[1], "ambiguous": res.ambiguous, "confidence": res.confidence,
-                   "fitness": res.fitness, "why": res.ambiguity, "rank_of_correct": ok_any}
-        except Exception as exc:  # noqa: BLE001 - a refusal is a result too (counted as flagged)
-            row = {"err_m": float("inf"), "err_deg": float("inf"), "ambiguous": True, "confidence": None,
-                   "fitness": None, "why": f"error: {exc}", "rank_of_correct": -1}
-        row.update(wall_s=time.perf_counter() - w0, cpu_s=cpu_s() - c0, load=load, points=len(src),
-                   storey=walk.storey, stops=len(walk.sensor))
-        row["success"] = bool(row["err_m"] < 0.05 and row["err_deg"] < 1.0)
-        rows.append(row)
-        print(name, k, {x: (round(v, 3) if isinstance(v, float) else v) for x, v in row.items()}, flush=True)
+def trial(gm, points, sensor, T) -> dict:
+    """One alignment of ``points``/``sensor`` (BIM frame) moved by ``T`` (BIM -> SLAM): its row."""
+    src, sen = align.transform_points(T, points), align.transform_points(T, sensor)
+    at = points.mean(axis=0)
+    w0, c0, load = time.perf_counter(), cpu_s(), os.getloadavg()[0]
+    try:
+        res = align_global.global_align(src, gm, sensor=sen).result
+        e = errors(res.matrix @ T, at)
+        in_top = [errors(np.array(h["matrix"]) @ T, at) for h in res.hypotheses]
+        right = [k for k, (a, b_) in enumerate(in_top) if a < 0.05 and b_ < 1.0]
+        row = {"err_m": e[0], "err_deg": e[1], "ambiguous": res.ambiguous, "confidence": res.confidence,
+               "fitness": res.fitness, "why": res.ambiguity, "rank_of_correct": right[0] if right else -1}
+    except Exception as exc:  # noqa: BLE001 - a refusal is a result too (counted as flagged)
+        row = {"err_m": float("inf"), "err_deg": float("inf"), "ambiguous": True, "confidence": None,
+               "fitness": None, "why": f"error: {exc}", "rank_of_correct": -1}
+    row.update(wall_s=time.perf_counter() - w0, cpu_s=cpu_s() - c0, load=load, points=len(src))
+    row["success"] = bool(row["err_m"] < 0.05 and row["err_deg"] < 1.0)
+    return row
+
+
+def summary(name: str, gm, rows: list, t_map: float) -> dict:
     succ = [r["success"] for r in rows]
     wrong_sure = [not r["success"] and not r["ambiguous"] for r in rows]
     return {"model": name, "map_points": len(gm.points), "map_s": t_map, "trials": rows,
@@ -94,6 +87,52 @@ def run_model(name, model, rng) -> dict:
             "max_cpu_s": float(np.max([r["cpu_s"] for r in rows])),
             "median_load": float(np.median([r["load"] for r in rows])),
             "median_err_cm": float(np.median([r["err_m"] for r in rows if r["success"]] or [np.nan]) * 100)}
+
+
+def print_row(name, k, row):
+    print(name, k, {x: (round(v, 3) if isinstance(v, float) else v) for x, v in row.items()}, flush=True)
+
+
+def run_model(name, model, rng) -> dict:
+    b = building_from_model(model, name)
+    t0 = time.perf_counter()
+    gm = align_global.GlobalMap.from_model(model)
+    t_map = time.perf_counter() - t0
+    rows = []
+    for k in range(TRIALS):
+        walk = scan_walk(b, rng, az_step_deg=3.0, el_step_deg=4.0, max_len_m=40.0)
+        row = trial(gm, walk.points, walk.sensor, random_slam_frame(rng))
+        row.update(storey=walk.storey, stops=len(walk.sensor))
+        rows.append(row)
+        print_row(name, k, row)
+    return summary(name, gm, rows, t_map)
+
+
+def table_rows(results) -> list[str]:
+    """The table's rows (header: TABLE_HEAD)."""
+    return [f"| {r['model']} | {r['n']} | {r['success']} ({r['success'] / r['n'] * 100:.0f}%) | "
+            f"{r['success_unflagged']} | {r['ambiguous']} | {r['wrong_flagged_correct_in_top']} | "
+            f"{r['wrong_flagged_missed']} | "
+            f"**{r['wrong_unambiguous']}** | {r['median_err_cm']:.1f} | {r['median_points']:,.0f} | "
+            f"{r['median_cpu_s']:.1f} / {r['max_cpu_s']:.1f} | {r['median_wall_s']:.1f} | "
+            f"{r['median_load']:.1f} |"
+            for r in results]
+
+
+DESCRIPTION = (
+    "`align_global.global_align` (`align --global`): gravity-aware 4-DOF search (storey height, wall "
+    "directions, plan-view wall correlation), ICP of up to 8 hypotheses, scored by fitness and the "
+    "free-space test (a point is inside a solid where the nearest face's normal and ray parity agree); the "
+    "rivals within 0.1 of the best are refined alike and their height searched by the score (where ICP "
+    "leaves the height free, to 0.5 cm by the exact distance to the solids).")
+SUCCESS = (
+    "Success: < 5 cm at the walk's centroid and < 1°. Times per alignment (map prepared once per model, not "
+    "included); the machine was shared (load column: 1-min load average on 2 cores), so judge by CPU time.")
+TABLE_HEAD = [
+    "| model | trials | success (best right) | success, unflagged | flagged ambiguous | wrong best, flagged, "
+    "right one among its hypotheses | wrong best, flagged, right one missing | wrong, reported "
+    "unambiguous | median error cm | median points | CPU s median / max | wall s | load |",
+    "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
 
 
 def one_million(model, rng) -> dict:
@@ -139,30 +178,15 @@ def main():
 
 def report(results, big):
     """Write the section with the models done so far (the run is long on a shared machine)."""
-    rows = [f"| {r['model']} | {r['n']} | {r['success']} ({r['success'] / r['n'] * 100:.0f}%) | "
-            f"{r['success_unflagged']} | {r['ambiguous']} | {r['wrong_flagged_correct_in_top']} | "
-            f"{r['wrong_flagged_missed']} | "
-            f"**{r['wrong_unambiguous']}** | {r['median_err_cm']:.1f} | {r['median_points']:,.0f} | "
-            f"{r['median_cpu_s']:.1f} / {r['max_cpu_s']:.1f} | {r['median_wall_s']:.1f} | "
-            f"{r['median_load']:.1f} |"
-            for r in results]
+    rows = table_rows(results)
     t = big["timings_s"]
     table = "\n".join([
-        "`align_global.global_align` (`align --global`): gravity-aware 4-DOF search (storey height, wall "
-        "directions, plan-view wall correlation), ICP of up to 8 hypotheses, scored by fitness and the "
-        "free-space test (inside a solid: by the nearest face's normal and by ray parity), the rivals within "
-        "0.1 of the best refined alike; where ICP leaves the height free (no floor or ceiling on the BIM) the "
-        "height is searched by the score and the exact distance to the solids. Walks from `bench/align_world.py`: raycast omnidirectional scans "
-        "(3° × 4° rays, 10 m range, 1 cm noise) every 0.6 m along a random path (≤ 40 m) on a random "
-        "walkable storey, furniture boxes not in the BIM, floor points removed; moved by a random heading, "
-        "≤ 20 m horizontal offset, ≤ 1 m height, ≤ 0.3° tilt. Success: < 5 cm at the walk's centroid and "
-        "< 1°. Times per alignment (map prepared once per model, not included); the machine was shared "
-        "(load column: 1-min load average on 2 cores), so judge by CPU time.",
+        DESCRIPTION + " Walks from `bench/align_world.py`: raycast omnidirectional scans (3° × 4° rays, 10 m "
+        "range, 1 cm noise) every 0.6 m along a random path (≤ 40 m) on a random walkable storey, furniture "
+        "boxes not in the BIM, floor points removed; moved by a random heading, ≤ 20 m horizontal offset, "
+        "≤ 1 m height, ≤ 0.3° tilt. " + SUCCESS,
         "",
-        "| model | trials | success (best right) | success, unflagged | flagged ambiguous | wrong best, flagged, "
-        "right one among its hypotheses | wrong best, flagged, right one missing | wrong, reported "
-        "unambiguous | median error cm | median points | CPU s median / max | wall s | load |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        *TABLE_HEAD,
         *rows,
         "",
         f"- 1,000,000-point cloud (corridor building walk, {big['scan_points_unique']:,} distinct scan "
