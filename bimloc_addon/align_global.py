@@ -12,11 +12,14 @@ BIM's up direction, so only heading, position and (monocular SLAM) scale are unk
    band; the best local maxima are hypotheses;
 4. each hypothesis is refined by point-to-plane ICP (align.icp) and scored by fitness (share of cloud
    points within 10 cm of the map) minus the free-space penalties: twice the share of cloud points more
-   than 10 cm inside the BIM's solids (walls, columns, slabs) and the share of sensor steps that pass
-   through a solid (when the trajectory is given);
-5. the best distinct hypothesis is refined at 5 cm; ``confidence`` is its score minus the second's, and
-   the result is ``ambiguous`` when that margin is under ``AMBIGUOUS_MARGIN`` or the best fitness is under
-   ``MIN_FITNESS`` (a repeated room, a symmetric model, or a poor match).
+   than 10 cm inside the BIM's solids (walls, columns, slabs; ``GlobalMap.inside``) and the share of
+   sensor steps that pass through a solid (when the trajectory is given);
+5. the best distinct hypothesis is refined at 10 cm voxels, and so are its rivals within twice
+   ``AMBIGUOUS_MARGIN`` (on the probe points), each with its height searched by the score
+   (``fix_height``: ICP can lock a few decimetres off, or leave the height free when no floor or ceiling
+   is matched); ``confidence`` is the best score minus the second's, and the result is ``ambiguous``
+   when that margin is under ``AMBIGUOUS_MARGIN``, the best fitness is under ``MIN_FITNESS``, or a
+   direction of the position is not held (a repeated room, a symmetric model, or a poor match).
 
 Frames: source = the SLAM frame (Z up up to a few degrees), target = BIM (Z up), metres. Matrices are 4x4
 similarities source -> target, as in align.py.
