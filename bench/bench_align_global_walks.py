@@ -90,8 +90,8 @@ def report(results: list) -> None:
         DESCRIPTION + f" Clouds: `synth --preset walk` (`write_walk`, as built: {', '.join(AS_BUILT)}), "
         f"{SCANS} VLP-16 scans (16 beams ±15°, 3 cm noise, 1.2 m above the floor) placed at their true "
         f"poses, 5 cm voxels, the scan positions as the trajectory; {WALKS} walks per model "
-        f"(seeds 1–{WALKS}) × {FRAMES} random SLAM frames each (random heading, ≤ 20 m horizontal offset, ≤ 1 m height, "
-        "≤ 0.3° tilt). " + SUCCESS,
+        f"(seeds 1–{WALKS}) × {FRAMES} random SLAM frames each (random heading, ≤ 20 m horizontal "
+        "offset, ≤ 1 m height, ≤ 0.3° tilt). " + SUCCESS,
         "",
         *TABLE_HEAD,
         *table_rows(done),
