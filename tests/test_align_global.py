@@ -195,3 +195,19 @@ def test_inside_a_solid_needs_the_normal_and_ray_parity():
     assert np.mean(gm.inside(pts)) < 0.1 * by_normal
     for shift in ([0.3, 0, 0], [0, 0, -0.75]):  # into the walls, into the slab: still seen
         assert np.mean(gm.inside(pts + shift)) > 0.01
+
+
+def test_height_search_recovers_an_icp_locked_off_in_height():
+    # ICP can settle a few decimetres off in height (House's first storey: 27 cm up); the score's height
+    # search from there finds the true height to its 2 cm step.
+    b = two_rooms(7.5)
+    gm = global_map(b)
+    walk, T, src, sensor = walk_and_frame(b, 3)
+    cf = align_global._features(src, sensor)
+    pick = np.random.default_rng(0).choice(len(cf.points), 4000, replace=False)
+    truth = np.linalg.inv(T)
+    for dz in (0.27, -0.18):
+        off = truth.copy()
+        off[2, 3] += dz
+        found, _ = align_global.fix_height(gm, off, cf.points[pick], cf.normals[pick], sensor, free=False)
+        assert abs(found[2, 3] - truth[2, 3]) <= 0.021
