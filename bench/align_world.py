@@ -11,7 +11,7 @@ floor. BIM frame, metres, Z up. Used by bench/bench_align.py and tests/test_alig
 from __future__ import annotations
 
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -21,7 +21,6 @@ from bimloc_addon.transforms import make_pose, rotvec_to_matrix
 
 OPEN_CLASSES = ("IfcDoor", "IfcSpace", "IfcOpeningElement")  # not in the scanned scene (doors stand open)
 CELL_M = 0.2
-_WALKABLE: dict = {}  # id(Building) -> storey index -> walkable(...)
 
 
 @dataclass
@@ -31,6 +30,9 @@ class Building:
     faces: np.ndarray  # (F, 3)
     face_class: np.ndarray  # (F,) IFC class per face
     storeys: list  # (name, elevation m)
+    # storey index -> walkable(...); kept on the building, not in a module dict keyed by id(): a freed
+    # building's id is reused by the next, which then walked the previous model's floor plan
+    walkable_cache: dict = field(default_factory=dict, repr=False, compare=False)
 
 
 @dataclass
@@ -171,7 +173,7 @@ def scan_walk(b: Building, rng, storey: int | None = None, step_m: float = 0.6, 
               max_len_m: float = 50.0, furniture: bool = True) -> Walk:
     """A walk on one storey (random among the walkable ones when ``storey`` is None) scanned by raycasting."""
     options = []
-    cache = _WALKABLE.setdefault(id(b), {})
+    cache = b.walkable_cache
     for k, (name, elev) in enumerate(b.storeys):
         if storey is not None and k != storey:
             continue

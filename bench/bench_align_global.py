@@ -9,6 +9,7 @@ unambiguous is the failure that matters. Also: one 1 M-point cloud, wall and CPU
 
 from __future__ import annotations
 
+import json
 import os
 import resource
 import tempfile
@@ -152,28 +153,53 @@ def one_million(model, rng) -> dict:
     return out
 
 
+LABELS = ("corridor building (synth, 6 rooms per side)", *MODELS)
+PARTS = Path(__file__).resolve().parent / "results" / "align_global_parts"
+
+
 def main():
-    rng = np.random.default_rng(2027)
-    results = []
-    big = None
+    """All models, or (BIMLOC_BENCH_MODELS=a,b, with "1M" for the 1 M-point case) a share of them; with
+    BIMLOC_BENCH_PART=NAME the share's figures go to results/align_global_parts/NAME.json, and
+    BIMLOC_BENCH_MERGE=1 writes the section from the parts (one run split over processes). Every model has
+    its own random stream, so a split changes no trial."""
+    if os.environ.get("BIMLOC_BENCH_MERGE"):
+        return merge()
     only = os.environ.get("BIMLOC_BENCH_MODELS", "").split(",") if os.environ.get("BIMLOC_BENCH_MODELS") \
         else None
+    part = os.environ.get("BIMLOC_BENCH_PART")
+    results, big = [], None
+
+    def save():
+        if part:
+            PARTS.mkdir(parents=True, exist_ok=True)
+            (PARTS / f"{part}.json").write_text(json.dumps({"models": results, "one_million": big},
+                                                           default=str))
+        else:
+            report(results, big)
+
     with tempfile.TemporaryDirectory() as tmp:
         corridor = corridor_model(Path(tmp))
-        big = one_million(corridor, rng)
-        report(results, big)
-        if not only or "corridor" in only:
-            results.append(run_model("corridor building (synth, 6 rooms per side)", corridor, rng))
-            report(results, big)
-        for name in MODELS:
-            if only and name not in only:
+        if not only or "1M" in only:
+            big = one_million(corridor, np.random.default_rng([2027, 99]))
+            save()
+        for k, name in enumerate(LABELS):
+            if only and name.split(" ")[0] not in only:
                 continue
-            path = IFC_DIR / f"{name}.ifc"
-            if not path.exists():
-                print(f"skip {name}: {path} not found")
-                continue
-            results.append(run_model(name, load_model(path), rng))
-            report(results, big)
+            rng = np.random.default_rng([2027, k])
+            if k == 0:
+                results.append(run_model(name, corridor, rng))
+            elif (IFC_DIR / f"{name}.ifc").exists():
+                results.append(run_model(name, load_model(IFC_DIR / f"{name}.ifc"), rng))
+            else:
+                print(f"skip {name}: {IFC_DIR / name}.ifc not found")
+            save()
+
+
+def merge():
+    parts = [json.loads(f.read_text()) for f in sorted(PARTS.glob("*.json"))]
+    results = sorted((r for p in parts for r in p["models"]), key=lambda r: LABELS.index(r["model"]))
+    big = next(p["one_million"] for p in parts if p["one_million"])
+    report(results, big)
 
 
 def report(results, big):
