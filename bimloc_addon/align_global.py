@@ -12,11 +12,14 @@ BIM's up direction, so only heading, position and (monocular SLAM) scale are unk
    band; the best local maxima are hypotheses;
 4. each hypothesis is refined by point-to-plane ICP (align.icp) and scored by fitness (share of cloud
    points within 10 cm of the map) minus the free-space penalties: twice the share of cloud points more
-   than 10 cm inside the BIM's solids (walls, columns, slabs) and the share of sensor steps that pass
-   through a solid (when the trajectory is given);
-5. the best distinct hypothesis is refined at 5 cm; ``confidence`` is its score minus the second's, and
-   the result is ``ambiguous`` when that margin is under ``AMBIGUOUS_MARGIN`` or the best fitness is under
-   ``MIN_FITNESS`` (a repeated room, a symmetric model, or a poor match).
+   than 10 cm inside the BIM's solids (walls, columns, slabs; ``GlobalMap.inside``) and the share of
+   sensor steps that pass through a solid (when the trajectory is given);
+5. the best distinct hypothesis is refined at 10 cm voxels, and so are its rivals within twice
+   ``AMBIGUOUS_MARGIN`` (on the probe points), each with its height searched by the score
+   (``fix_height``: ICP can lock a few decimetres off, or leave the height free when no floor or ceiling
+   is matched); ``confidence`` is the best score minus the second's, and the result is ``ambiguous``
+   when that margin is under ``AMBIGUOUS_MARGIN``, the best fitness is under ``MIN_FITNESS``, or a
+   direction of the position is not held (a repeated room, a symmetric model, or a poor match).
 
 Frames: source = the SLAM frame (Z up up to a few degrees), target = BIM (Z up), metres. Matrices are 4x4
 similarities source -> target, as in align.py.
@@ -40,6 +43,7 @@ Z_BIN_M = 0.05
 AZ_BIN_DEG = 0.5
 AMBIGUOUS_MARGIN = 0.05  # score units (fitness share)
 MIN_FITNESS = 0.7
+HEIGHT_DROP = 0.02  # score units: fix_height's "the edges fix the height"
 INSIDE_DEPTH_M = 0.1
 # Elements a cloud point (or the sensor path) cannot be inside of; doors, windows and stairs can be passed.
 SOLID_CLASSES = ("IfcWall", "IfcWallStandardCase", "IfcWallElementedCase", "IfcColumn",
@@ -136,6 +140,19 @@ class GlobalMap:
         d = np.linalg.norm(off, axis=1)
         outward = np.einsum("ij,ij->i", off, r["primitive_normals"].numpy())
         return np.where(outward < 0, -d, d).astype(np.float64)
+
+    def inside(self, points: np.ndarray, depth_m: float = INSIDE_DEPTH_M) -> np.ndarray:
+        """True for points more than ``depth_m`` inside a solid: by the nearest face's outward normal
+        (``depth_inside``) and confirmed by ray parity (open3d occupancy, 3 rays voting). Either test
+        alone misleads on real IFCs: elements with mixed winding flip the normal (duplex.ifc's party
+        wall puts the ceiling's points 0.1-0.4 m "inside" it), coincident and open faces break parity."""
+        import open3d as o3d
+
+        out = self.depth_inside(points) < -depth_m
+        if out.any():
+            q = (np.asarray(points)[out] - self._centre).astype(np.float32)
+            out[out] = self._solids.compute_occupancy(o3d.core.Tensor(q), nsamples=3).numpy() > 0.5
+        return out
 
     def blocked_steps(self, sensor: np.ndarray) -> np.ndarray:
         """For consecutive sensor positions, True where the straight step passes through a solid."""
@@ -364,6 +381,15 @@ def _same(A: np.ndarray, B: np.ndarray, at: np.ndarray, tol_m: float = 0.3, tol_
     return d < tol_m and ang < tol_deg
 
 
+def _distinct(hyps: list[Hypothesis], at: np.ndarray) -> list[Hypothesis]:
+    """The first of every group of hypotheses that place the points ``at`` alike (``_same``)."""
+    out: list[Hypothesis] = []
+    for h in hyps:
+        if not any(_same(h.matrix, d.matrix, at) for d in out):
+            out.append(h)
+    return out
+
+
 def score(gm: GlobalMap, T: np.ndarray, probe: np.ndarray, sensor: np.ndarray | None,
           probe_normals: np.ndarray | None = None) -> tuple:
     """(score, fitness, inside share, blocked share or None) of the similarity T for cloud points
@@ -377,7 +403,7 @@ def score(gm: GlobalMap, T: np.ndarray, probe: np.ndarray, sensor: np.ndarray | 
         # with mixed winding inside one element (duplex.ifc) leave outward normals untrustworthy
         R = T[:3, :3] / np.cbrt(np.linalg.det(T[:3, :3]))
         fitness = float(np.mean((d < 0.1) & (np.abs(np.einsum("ij,ij->i", n, probe_normals @ R.T)) > 0.7)))
-    inside = float(np.mean(gm.depth_inside(q) < -INSIDE_DEPTH_M)) if gm.has_solids else 0.0
+    inside = float(np.mean(gm.inside(q))) if gm.has_solids else 0.0
     blocked = None
     if sensor is not None and len(sensor) > 1 and gm.has_solids:
         blocked = float(np.mean(gm.blocked_steps(align.transform_points(T, sensor))))
@@ -403,6 +429,42 @@ def weak_directions(gm: GlobalMap, T: np.ndarray, probe: np.ndarray, probe_norma
             out.append("up/down" if abs(v[2]) > 0.9 else
                        f"horizontal at {np.degrees(np.arctan2(v[1], v[0])) % 180:.0f}° (BIM frame)")
     return out
+
+
+def fix_height(gm: GlobalMap, T: np.ndarray, probe: np.ndarray, probe_normals: np.ndarray,
+               sensor: np.ndarray | None, free: bool, span_m: float = 0.5) -> tuple[np.ndarray, bool]:
+    """The height offset within ``span_m`` that maximises the score (fitness minus the free-space
+    penalty), coarse to fine (10, 2 cm; half the probe points). ICP can lock a few decimetres off (House:
+    27 cm up, ceiling points on a slab's other face), and where it leaves the height ``free`` (a cloud
+    with no floor or ceiling on the BIM, SmallModelIfc2x3: furniture tops pull the walk onto the slab)
+    the score alone holds it: too high and wall points leave the BIM past the walls' tops, too low and
+    they enter the slab; there the last centimetres (0.5 cm steps) come from the exact distance to the
+    solids (truncated at 10 cm), as the score is flat within its 10 cm tolerances. Returns (T moved,
+    sharp): sharp when the score falls by at least ``HEIGHT_DROP`` 20 cm either side."""
+    half_probe, half_normals = probe[: len(probe) // 2], probe_normals[: len(probe) // 2]
+
+    def at(dz):
+        D = T.copy()
+        D[2, 3] += dz
+        return score(gm, D, half_probe, sensor, half_normals)[0]
+
+    best, cache = 0.0, {}
+    stages = ((0.1, span_m), (0.02, 0.06)) + (((0.005, 0.015),) if free and not gm.has_solids else ())
+    for step, half in stages:
+        for dz in best + np.arange(-half, half + 1e-9, step):
+            key = round(float(dz), 4)
+            if key not in cache:
+                cache[key] = at(key)
+        best = max(cache, key=cache.get)
+    sharp = all(at(best + d) <= cache[best] - HEIGHT_DROP for d in (-0.2, 0.2))
+    if free and gm.has_solids:
+        q = align.transform_points(T, probe)
+        fine = best + np.arange(-0.03, 0.03 + 1e-9, 0.005)
+        cost = [np.minimum(np.abs(gm.depth_inside(q + [0.0, 0.0, dz])), 0.1).mean() for dz in fine]
+        best = float(fine[int(np.argmin(cost))])
+    D = T.copy()
+    D[2, 3] += best
+    return D, sharp
 
 
 def global_align(source: np.ndarray, gm: GlobalMap, sensor: np.ndarray | None = None, scales=(1.0,),
@@ -483,31 +545,58 @@ def global_align(source: np.ndarray, gm: GlobalMap, sensor: np.ndarray | None = 
     if not hyps:
         raise GeometryError("global alignment: ICP converged for no hypothesis")
     hyps.sort(key=lambda h: -h.score)
-    distinct: list[Hypothesis] = []
-    for h in hyps:
-        if not any(_same(h.matrix, d.matrix, at) for d in distinct):
-            distinct.append(h)
+    distinct = _distinct(hyps, at)
     progress(3, 5, "refining the best")
-    best = distinct[0]
-    fine = align.icp(cf.points, gm.levels, init=best.matrix, voxels_m=(0.1,), max_iterations=30,
-                     tolerance=1e-6)
-    s, fit, ins, blk = score(gm, fine.matrix, probe, sen, probe_n)
-    distinct[0] = Hypothesis(fine.matrix, s, fit, ins, blk, best.plan_score, fine.rmse_m)
+    # The rivals close to the best are refined as the best is (at 5 cm on the probe points), so that
+    # they are compared on equal terms; where ICP leaves the height free, the score fixes it.
+    top = distinct[0].score
+    height_fixed = {}
+    for k, h in enumerate(distinct[:4]):
+        if k and h.score < top - 2 * AMBIGUOUS_MARGIN:
+            break
+        check_cancel(cancelled)
+        try:
+            fine = align.icp(cf.points if k == 0 else probe, gm.levels, init=h.matrix, voxels_m=(0.1,),
+                             max_iterations=30, tolerance=1e-6)
+        except Exception:  # noqa: BLE001 - keep the coarse result
+            fine = align.AlignResult(h.matrix, "icp", h.rmse_m)
+        M = fine.matrix
+        free = "up/down" in weak_directions(gm, M, probe, probe_n)
+        D, sharp = fix_height(gm, M, probe, probe_n, sen, free)
+        if free:
+            M, height_fixed[k] = D, sharp
+        elif abs(D[2, 3] - M[2, 3]) > 0.03:  # ICP locked off in height: ICP again from the better height
+            try:
+                D = align.icp(probe, gm.levels, init=D, voxels_m=(0.1,), max_iterations=30,
+                              tolerance=1e-6).matrix
+            except Exception:  # noqa: BLE001
+                pass
+            if score(gm, D, probe, sen, probe_n)[0] > score(gm, M, probe, sen, probe_n)[0]:
+                M = D
+        s, fit, ins, blk = score(gm, M, probe, sen, probe_n)
+        distinct[k] = Hypothesis(M, s, fit, ins, blk, h.plan_score, fine.rmse_m)
+    order = sorted(range(len(distinct)), key=lambda k: -distinct[k].score)
+    sharp_height = height_fixed.get(order[0])
+    distinct = _distinct([distinct[k] for k in order], at)  # refined rivals may have met
     times["refine"] = time.perf_counter() - t0 - sum(times.values())
-    margin = distinct[0].score - (distinct[1].score if len(distinct) > 1 else 0.0)
+    best = distinct[0]
+    fit = best.fitness
+    margin = best.score - (distinct[1].score if len(distinct) > 1 else 0.0)
     reasons = []
     if margin < AMBIGUOUS_MARGIN:
         reasons.append(f"the second-best alignment scores within {margin:.3f} of the best")
     if fit < MIN_FITNESS:
         reasons.append(f"only {fit * 100:.0f}% of the cloud lies on the BIM")
-    weak = weak_directions(gm, fine.matrix, probe, probe_n)
+    weak = weak_directions(gm, best.matrix, probe, probe_n)
+    if sharp_height:  # the walls' top and foot edges and the free-space test fix the height
+        weak = [w for w in weak if w != "up/down"]
     if weak:
         reasons.append("the position is not constrained " + " and ".join(weak) +
                        " (no surfaces facing that way in the matched cloud)")
     M = distinct[0].matrix @ L
     for h in distinct:
         h.matrix = h.matrix @ L
-    res = align.AlignResult(M, "global4dof+icp", fine.rmse_m, fitness=fit)
+    res = align.AlignResult(M, "global4dof+icp", best.rmse_m, fitness=fit)
     res.confidence = float(margin)
     res.ambiguous = bool(reasons)
     res.ambiguity = "; ".join(reasons)
