@@ -206,10 +206,6 @@ class Refiner:
         # (1) rotation
         t0, c0 = time.perf_counter(), time.process_time()
         R_cmn = key.R_cam_from_manhattan if partial is None else partial
-        R_new = rotation_wc_from_manhattan(R_cmn, self.M)
-        cost0 = _rotation_cost(segs, T_rough[:3, :3].T @ self.M)
-        cost1 = _rotation_cost(segs, R_cmn)
-        T = T_rough.copy()
         if partial is not None:
             res.partial = True
             res.reason = (f"partial: {key.flag_reason}; only the supported direction is aligned (the "
@@ -219,47 +215,12 @@ class Refiner:
         # the corrections move it by decimetres; samples that leave the image are dropped when projected
         pe = self.visible_edges(T_rough)
         samples = segment_samples(segs, key.assignment)
-        bim1 = None
-        if cost1 <= cost0:
-            bim1 = self._bim_fit_cost(maps, samples, pe, make_pose(R_new, T_rough[:3, 3]))
-        turn = key.prior_change_deg or 0.0
-        suspicious, bim0 = False, None
-        if bim1 is not None and partial is None and turn > self.expected_rotation_error_deg:
-            bim0 = self._bim_fit_cost(maps, samples, pe, T_rough)
-            suspicious = bim1 >= WEAKLY_EXPLAINED_PX or bim1 >= bim0
-        if bim1 is not None and not suspicious:
-            T = make_pose(R_new, T_rough[:3, 3])
-            if bim1 >= UNEXPLAINED_PX and partial is None:
-                partial = R_cmn  # rotation only: the lines are not the BIM's enough to place the camera
-                res.partial = True
-                res.reason = (f"partial: the BIM's edges explain few of the lines (segments -> BIM edges "
-                              f"{bim1:.2f} px >= {UNEXPLAINED_PX}); rotation corrected, translation kept")
-            res.stages["rotation"] = {"accepted": True, "cost_before": cost0, "cost_after": cost1,
-                                      "bim_cost_after_px": bim1, "turn_deg": turn,
-                                      **({} if bim0 is None else {"bim_cost_before_px": bim0}),
-                                      "why": f"segment cost {cost0:.3f} -> {cost1:.3f}, turn {turn:.2f}°, "
-                                             f"segments -> BIM edges {bim1:.2f} px"}
-        elif bim1 is not None:
-            # a larger turn than rough poses need, and the BIM's edges do not back it: the segments locked
-            # onto things the BIM does not have (furniture, people) or onto the wrong structure
-            res.stages["rotation"] = {"accepted": False, "cost_before": cost0, "cost_after": cost1,
-                                      "bim_cost_after_px": bim1, "bim_cost_before_px": bim0, "turn_deg": turn,
-                                      "why": f"turn {turn:.2f}° > {self.expected_rotation_error_deg:.1f}° "
-                                             f"not backed by the BIM (segments -> BIM edges {bim0:.2f} -> "
-                                             f"{bim1:.2f} px)"}
-            res.flagged, res.partial = True, False
-            res.reason = (f"rotation not trusted: a {turn:.1f}° turn (rough poses are expected within "
-                          f"{self.expected_rotation_error_deg:.0f}°) that the BIM's edges do not explain "
-                          "better (clutter, people or as-built changes)")
-            res.ms["rotation"] = 1e3 * (time.perf_counter() - t0)
-            res.ms["rotation_cpu"] = 1e3 * (time.process_time() - c0)
-            res.agreement_after = res.agreement_before
-            return res
-        else:
-            res.stages["rotation"] = {"accepted": False, "cost_before": cost0, "cost_after": cost1,
-                                      "why": f"segment cost would rise {cost0:.3f} -> {cost1:.3f}"}
+        T, partial, bim1 = self._rotation(res, key, segs, maps, samples, pe, T_rough, R_cmn, partial)
         res.ms["rotation"] = 1e3 * (time.perf_counter() - t0)
         res.ms["rotation_cpu"] = 1e3 * (time.process_time() - c0)
+        if res.flagged:
+            res.agreement_after = res.agreement_before
+            return res
         # (2) translation, rotation held: from the edges and, with depth, by ICP; judged by both cues
         if partial is None:
             max_move = self.max_translation_change_m
@@ -269,6 +230,44 @@ class Refiner:
         res.T_refined = T
         res.agreement_after = self.measure(key, T, res)
         return res
+
+    def _rotation(self, res, key, segs, maps, samples, pe, T_rough, R_cmn, partial):
+        """Judge the VP rotation ``R_cmn`` (camera from Manhattan) against the rough one; records the
+        stage in ``res`` (flagging it when a turn beyond ``expected_rotation_error_deg`` is not backed by
+        the BIM). Returns (pose with the kept rotation, the partial rotation or None, the segments -> BIM
+        edge cost at the new rotation or None)."""
+        R_new = rotation_wc_from_manhattan(R_cmn, self.M)
+        cost0 = _rotation_cost(segs, T_rough[:3, :3].T @ self.M)
+        cost1 = _rotation_cost(segs, R_cmn)
+        if cost1 > cost0:
+            res.stages["rotation"] = {"accepted": False, "cost_before": cost0, "cost_after": cost1,
+                                      "why": f"segment cost would rise {cost0:.3f} -> {cost1:.3f}"}
+            return T_rough.copy(), partial, None
+        bim1 = self._bim_fit_cost(maps, samples, pe, make_pose(R_new, T_rough[:3, 3]))
+        turn = key.prior_change_deg or 0.0
+        stage = {"cost_before": cost0, "cost_after": cost1, "bim_cost_after_px": bim1, "turn_deg": turn}
+        if partial is None and turn > self.expected_rotation_error_deg:
+            bim0 = stage["bim_cost_before_px"] = self._bim_fit_cost(maps, samples, pe, T_rough)
+            if bim1 >= WEAKLY_EXPLAINED_PX or bim1 >= bim0:
+                # a larger turn than rough poses need, and the BIM's edges do not back it: the segments
+                # locked onto things the BIM does not have (furniture, people) or onto the wrong structure
+                why = (f"turn {turn:.2f}° > {self.expected_rotation_error_deg:.1f}° not backed by the BIM "
+                       f"(segments -> BIM edges {bim0:.2f} -> {bim1:.2f} px)")
+                res.stages["rotation"] = {"accepted": False, **stage, "why": why}
+                res.flagged, res.partial = True, False
+                res.reason = (f"rotation not trusted: a {turn:.1f}° turn (rough poses are expected within "
+                              f"{self.expected_rotation_error_deg:.0f}°) that the BIM's edges do not explain "
+                              "better (clutter, people or as-built changes)")
+                return T_rough.copy(), partial, bim1
+        if bim1 >= UNEXPLAINED_PX and partial is None:
+            partial = R_cmn  # rotation only: the lines are not the BIM's enough to place the camera
+            res.partial = True
+            res.reason = (f"partial: the BIM's edges explain few of the lines (segments -> BIM edges "
+                          f"{bim1:.2f} px >= {UNEXPLAINED_PX}); rotation corrected, translation kept")
+        res.stages["rotation"] = {"accepted": True, **stage,
+                                  "why": f"segment cost {cost0:.3f} -> {cost1:.3f}, turn {turn:.2f}°, "
+                                         f"segments -> BIM edges {bim1:.2f} px"}
+        return make_pose(R_new, T_rough[:3, 3]), partial, bim1
 
     def _one_direction(self, key: ManhattanResult, T_rough: np.ndarray) -> np.ndarray | None:
         """For a frame flagged because only one direction is supported: the prior's Manhattan frame
@@ -352,14 +351,7 @@ class Refiner:
         pts = None
         if depth is not None:
             pts = depth_points(depth, self.intr, depth_scale, step=12)
-            fit = align_depth(self.scene, pts, T)
-            cands["depth_icp"] = fit.T_wc
-            cands["depth_icp+edges"] = align_edges(maps, self.edge_axes, pe, self.pin, fit.T_wc,
-                                                   score=score).T_wc
-            planes = align_planes(self.scene, self.M, *depth_points_normals(depth, self.intr, depth_scale), T,
-                                  self.pin.scaled(0.25))
-            cands["depth_planes"] = planes.T_wc
-            res.stages["depth_planes"] = {"axes": planes.axes}
+            cands.update(self._depth_candidates(depth, depth_scale, pts, T, maps, pe, score, res))
         scores = {}
         for name, C in cands.items():
             e, n = two_way(C)
@@ -369,20 +361,7 @@ class Refiner:
         for name, C in cands.items():  # rough poses are off by decimetres: a metre means other structure
             scores[name]["moved_m"] = float(np.linalg.norm(C[:3, 3] - T[:3, 3]))
             scores[name]["t_m"] = C[:3, 3].tolist()
-        best, best_score = "rough", 2.0 if pts is not None else 1.0
-        for name, sc in scores.items():
-            worse_edges = (sc["edge_cost_px"] > MIN_EDGE_GAIN * base["edge_cost_px"]
-                           or sc["n_matched"] < 0.5 * base["n_matched"])
-            if (name == "rough" or worse_edges or name in ambiguous
-                    or sc["moved_m"] > max_move_m):
-                continue
-            total = sc["edge_cost_px"] / max(base["edge_cost_px"], 1e-9)
-            if pts is not None:
-                if sc["depth_rms_m"] > base["depth_rms_m"]:
-                    continue
-                total += sc["depth_rms_m"] / max(base["depth_rms_m"], 1e-9)
-            if total < best_score:
-                best, best_score = name, total
+        best = _pick_candidate(scores, ambiguous, max_move_m, pts is not None)
         why = ", ".join(f"{n}: {sc['edge_cost_px']:.2f} px"
                         + (f" / {sc['depth_rms_m']:.4f} m" if pts is not None else "")
                         for n, sc in scores.items())
@@ -404,3 +383,35 @@ class Refiner:
         res.ms["translation"] = 1e3 * (time.perf_counter() - t0)
         res.ms["translation_cpu"] = 1e3 * (time.process_time() - c0)
         return cands[best]
+
+    def _depth_candidates(self, depth, depth_scale, pts, T, maps, pe, score, res) -> dict:
+        """Translation candidates from the depth image: ICP of ``pts`` (camera frame) against the mesh,
+        the edge fit started from it and the per-direction plane offsets (recorded in ``res``)."""
+        fit = align_depth(self.scene, pts, T)
+        planes = align_planes(self.scene, self.M, *depth_points_normals(depth, self.intr, depth_scale), T,
+                              self.pin.scaled(0.25))
+        res.stages["depth_planes"] = {"axes": planes.axes}
+        from_icp = align_edges(maps, self.edge_axes, pe, self.pin, fit.T_wc, score=score).T_wc
+        return {"depth_icp": fit.T_wc, "depth_icp+edges": from_icp, "depth_planes": planes.T_wc}
+
+
+def _pick_candidate(scores: dict, ambiguous: list, max_move_m: float, with_depth: bool) -> str:
+    """The translation candidate kept (see ``Refiner._translation``): among those that cut the two-way
+    edge cost to ``MIN_EDGE_GAIN`` of the rough pose's, keep half its matched samples, are not ambiguous,
+    move at most ``max_move_m`` and (with depth) do not raise the depth residual, the lowest sum of
+    residuals relative to the rough pose's; "rough" when none qualifies."""
+    base = scores["rough"]
+    best, best_score = "rough", 2.0 if with_depth else 1.0
+    for name, sc in scores.items():
+        worse_edges = (sc["edge_cost_px"] > MIN_EDGE_GAIN * base["edge_cost_px"]
+                       or sc["n_matched"] < 0.5 * base["n_matched"])
+        if name == "rough" or worse_edges or name in ambiguous or sc["moved_m"] > max_move_m:
+            continue
+        total = sc["edge_cost_px"] / max(base["edge_cost_px"], 1e-9)
+        if with_depth:
+            if sc["depth_rms_m"] > base["depth_rms_m"]:
+                continue
+            total += sc["depth_rms_m"] / max(base["depth_rms_m"], 1e-9)
+        if total < best_score:
+            best, best_score = name, total
+    return best
