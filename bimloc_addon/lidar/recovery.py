@@ -153,3 +153,82 @@ def _wrap(a: float) -> float:
 
 def heading_error_rad(R_a: np.ndarray, R_b: np.ndarray) -> float:
     return float(np.linalg.norm(matrix_to_rotvec(R_a @ R_b.T)))
+
+
+@dataclass
+class VerifyConfig:
+    min_scans: int = 2  # scans after the search that every surviving candidate is carried through
+    max_scans: int = 50  # still ambiguous after this many: given up (a new search follows)
+    max_candidates: int = 5
+    max_correction_m: float = 0.2  # a candidate whose registration moves it farther from its odometry
+    max_correction_deg: float = 3.0  # ... prediction than this is inconsistent with the motion: dropped
+    share_margin: float = 0.04  # mean BIM-matched share ahead of the runner-up by this much: chosen
+    drop_margin: float = 0.1  # mean share behind the best by this much: dropped
+    prior_margin: float = 9.0  # Mahalanobis^2 from the prediction ahead of every other by this: chosen
+
+
+@dataclass
+class Hypothesis:
+    T: np.ndarray  # sensor-to-world at the last scan seen
+    shares: list  # BIM-matched share of the used points, per scan
+    prior_d2: float  # Mahalanobis^2 of its position from the prediction at the search
+
+    @property
+    def mean_share(self) -> float:
+        return float(np.mean(self.shares))
+
+
+class Verifier:
+    """Candidate poses of a recovery search, verified over the next scans before one is reported.
+
+    Each candidate (a pose in the BIM frame) is carried from scan to scan by the scan-to-scan odometry
+    and registered again on the map (``evaluate(T_guess) -> (IcpResult, why)``, the tracker's evidence
+    test). A candidate drops out when the map no longer supports it or its registration corrects the
+    odometry by more than ``max_correction_m`` / ``_deg`` (it does not move as the sensor moves). After
+    ``min_scans``, one survivor, or one clearly ahead in BIM matches, or one the prediction clearly
+    prefers, is chosen; several look-alikes keep the scan ``lost`` (a wrong pose is worse than none)."""
+
+    def __init__(self, candidates, cfg: VerifyConfig):
+        self.cfg = cfg
+        self.hyps = [Hypothesis(T, [share], d2) for T, share, d2 in candidates[: cfg.max_candidates]]
+        self.n = 0
+
+    def advance(self, D_step: np.ndarray, evaluate) -> tuple[object | None, str]:
+        """Move every candidate by ``D_step`` (the sensor's motion, previous scan's frame) and register it;
+        (the chosen IcpResult or None, why none was chosen)."""
+        from ..transforms import rotation_error_rad
+
+        self.n += 1
+        alive, results = [], []
+        for h in self.hyps:
+            guess = h.T @ D_step
+            res, why = evaluate(guess)
+            if res is None or why:
+                continue
+            corr = np.linalg.norm(res.T[:3, 3] - guess[:3, 3])
+            rot = np.degrees(rotation_error_rad(res.T[:3, :3], guess[:3, :3]))
+            if corr > self.cfg.max_correction_m or rot > self.cfg.max_correction_deg:
+                continue
+            h.T = res.T
+            h.shares.append(res.n_matched / max(res.n_points, 1))
+            alive.append(h)
+            results.append(res)
+        if alive:
+            best = max(h.mean_share for h in alive)
+            keep = [i for i, h in enumerate(alive) if h.mean_share >= best - self.cfg.drop_margin]
+            alive, results = [alive[i] for i in keep], [results[i] for i in keep]
+        self.hyps = alive
+        if not alive:
+            return None, "no candidate pose of the search held over the following scans"
+        if self.n < self.cfg.min_scans:
+            return None, f"verifying {len(alive)} candidate pose(s) (scan {self.n} of {self.cfg.min_scans})"
+        order = np.argsort([-h.mean_share for h in alive])
+        if len(alive) == 1 or alive[order[0]].mean_share >= alive[order[1]].mean_share + self.cfg.share_margin:
+            return results[order[0]], ""
+        d2 = np.array([h.prior_d2 for h in alive])
+        k = int(np.argmin(d2))
+        if np.all(np.delete(d2, k) >= d2[k] + self.cfg.prior_margin):
+            return results[k], ""
+        if self.n >= self.cfg.max_scans:
+            self.hyps = []
+        return None, f"{len(alive)} look-alike poses match as well after {self.n} scans: not reported"

@@ -28,10 +28,11 @@ import numpy as np
 
 from ..errors import ConvergenceError
 from ..progress import CancelFn, ProgressFn, check_cancel, no_progress
-from ..transforms import invert, make_pose, matrix_to_rotvec, rotvec_to_matrix
+from ..transforms import invert, make_pose, matrix_to_rotvec, rotation_error_rad, rotvec_to_matrix
 from .icp import AXES, IcpConfig, IcpResult, pose_delta, register
 from .map import BimMap
-from .recovery import PlanField, RecoveryConfig, level_rotation, plan_search
+from .odometry import OdometryConfig, ScanOdometry, narrow
+from .recovery import PlanField, RecoveryConfig, Verifier, VerifyConfig, _wrap, level_rotation, plan_search
 from .surfaces import SurfaceConfig, SurfaceLearner
 
 TRACKING, DEGRADED, RECOVERED, LOST = "tracking", "degraded", "recovered", "lost"
@@ -72,6 +73,21 @@ class TrackerConfig:
     surfaces: SurfaceConfig = field(default_factory=SurfaceConfig)
     deskew: bool = True
     deskew_iterations: int = 2  # re-deskew with the registered pose's motion, then re-register
+    # scan-to-scan odometry (``odometry.ScanOdometry``): the prediction when no odometry prior is given
+    scan_odometry: bool = True
+    odometry_cfg: OdometryConfig = field(default_factory=OdometryConfig)
+    odo_floor_m: float = 0.005  # per-step noise added to the odometry's own covariance (optimistic)
+    odo_floor_deg: float = 0.1
+    narrow_corr_m: float = 0.3  # map ICP from an odometry prediction: radius and kernel from the start
+    narrow_tukey_m: float = 0.1
+    # consistency of map poses with the odometry chain since an anchor (a pose that agreed)
+    chain_scans: int = 10  # the anchor moves on after this many consistent scans
+    chain_tol_m: float = 0.05  # disagreement above tol + per_m x path: the map pose is suspect
+    chain_tol_per_m: float = 0.02
+    chain_tol_deg: float = 1.0
+    chain_max_m: float = 10.0  # a disagreement that lasts this far: the anchor is dropped
+    max_yaw_rate_deg_s: float = 90.0  # bounds the heading search after a gap
+    verify: VerifyConfig = field(default_factory=VerifyConfig)
     seed: int = 0
 
 
@@ -180,6 +196,17 @@ class Tracker:
         self.shares: list[float] = []  # BIM-matched share of the last tracked scans
         self.surfaces = SurfaceLearner(self.cfg.surfaces, dict(bim_map.storey_elevations),
                                        {})
+        use_odo = self.cfg.scan_odometry and odometry is None
+        self.scan_odo = ScanOdometry(self.cfg.odometry_cfg) if use_odo else None
+        self.seen_t: float | None = None  # the previous scan's time (any state)
+        self.odo_last = None  # (motion, dt) of the last odometry step
+        self.D_acc: np.ndarray | None = np.eye(4)  # motion from the last localized scan to the previous scan
+        self.P_acc = np.zeros((6, 6))
+        self.anchor = None  # (pose, odometry since, scans, path m): the chain the map poses are checked on
+        self._next_anchor = None
+        self.lost_streak = 0
+        self.verifier: Verifier | None = None
+        self.v_cov = self.P
 
     # --- prediction -----------------------------------------------------------------------------
     def _relative_motion(self, t: float) -> np.ndarray | None:
@@ -222,14 +249,94 @@ class Tracker:
                   [(k * c.sigma_trans_m_s) ** 2] * 2, (k * c.sigma_z_m_s) ** 2]
         return self.P + np.diag(q * dt)
 
+    # --- scan-to-scan odometry and its chain ------------------------------------------------------
+    def _q(self, dt: float, k: float = 1.0) -> np.ndarray:
+        """Random-walk noise (6,) of the constant-velocity model over ``dt`` s (world axes)."""
+        c = self.cfg
+        return dt * np.r_[[np.deg2rad(k * c.sigma_tilt_deg_s) ** 2] * 2, np.deg2rad(k * c.sigma_rot_deg_s) ** 2,
+                          [(k * c.sigma_trans_m_s) ** 2] * 2, (k * c.sigma_z_m_s) ** 2]
+
+    def _odometry_step(self, t: float, pts: np.ndarray, target: np.ndarray):
+        """(motion from the previous scan seen to this one, in the previous sensor frame (4x4); its
+        covariance in world axes (6x6)), or (None, None): first scan, a gap, or no evidence."""
+        if self.scan_odo is None:
+            return None, None
+        prev_t, self.seen_t = self.seen_t, t
+        if prev_t is None or not 0 < t - prev_t <= self.cfg.gap_s:
+            self.scan_odo.reset()
+            self.scan_odo.set_target(target)
+            self.odo_last = None
+            return None, None
+        dt = t - prev_t
+        guess = np.eye(4) if self.odo_last is None else scale_motion(self.odo_last[0], dt / self.odo_last[1])
+        if self.last is not None:
+            R = (self.last[1] @ self.D_acc)[:3, :3] if self.D_acc is not None else self.last[1][:3, :3]
+        else:
+            R = self.T_init[:3, :3]
+        Rb = np.kron(np.eye(2), R)
+        Q_loc = Rb.T @ np.diag(self._q(dt)) @ Rb
+        D, res = self.scan_odo.step(pts, guess, np.linalg.inv(Q_loc), target)
+        if D is None:
+            self.odo_last = None
+            return None, None
+        self.odo_last = (D, dt)
+        floor = np.diag([np.deg2rad(self.cfg.odo_floor_deg) ** 2] * 3 + [self.cfg.odo_floor_m ** 2] * 3)
+        P_loc = np.linalg.inv(res.info_phys + np.linalg.inv(Q_loc)) + floor
+        return D, Rb @ P_loc @ Rb.T
+
+    def _level(self, T: np.ndarray, P_rel: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """The odometry's prediction with the height, roll and pitch of the last pose and their random-walk
+        noise: scan-to-scan ICP of a 16-beam sensor biases the tilt (its rings sample the floor and walls
+        differently from two poses) and the map may not pin it (no floor); a carried sensor stays level."""
+        T1 = self.last[1]
+        T = T.copy()
+        T[2, 3] = T1[2, 3]
+        T[:3, :3] = rotvec_to_matrix([0.0, 0.0, level_rotation(T[:3, :3])[1]]) @ level_rotation(T1[:3, :3])[0]
+        P = P_rel.copy()
+        tilt = [0, 1, 5]
+        P[tilt, :] = 0.0
+        P[:, tilt] = 0.0
+        P[tilt, tilt] = self._q(max(t - self.last[0], 1e-3))[tilt]
+        return T, self.P + P
+
+    def _chain_check(self, T: np.ndarray, D_rel: np.ndarray) -> tuple[str, np.ndarray | None]:
+        """('' or why the map pose ``T`` disagrees with the odometry chain from the anchor, the chain's
+        pose); the anchor is the last pose that agreed, carried by the odometry since."""
+        cfg = self.cfg
+        if self.anchor is None:
+            return "", None
+        T_a, D_a, n, path = self.anchor
+        D = D_a @ D_rel
+        T_c = T_a @ D
+        path = path + float(np.linalg.norm(D_rel[:3, 3]))
+        self._next_anchor = (T_a, D, n + 1, path)
+        d_m = float(np.linalg.norm(T_c[:2, 3] - T[:2, 3]))  # horizontal position and heading only (the
+        d_deg = abs(float(np.degrees(_wrap(level_rotation(T_c[:3, :3])[1] - level_rotation(T[:3, :3])[1]))))
+        # odometry's tilt drifts, see _level)
+        tol = cfg.chain_tol_m + cfg.chain_tol_per_m * path
+        if d_m > tol or d_deg > cfg.chain_tol_deg:
+            return (f"the map pose is {d_m:.2f} m / {d_deg:.1f} deg from the scan-to-scan odometry over "
+                    f"{path:.1f} m since scan {self.index - n - 1}"), T_c
+        return "", T_c
+
+    def _move_anchor(self, T: np.ndarray, consistent: bool, reset: bool):
+        if reset or self._next_anchor is None:
+            self.anchor = (T, np.eye(4), 0, 0.0)
+        else:
+            _, _, n, path = self._next_anchor
+            if (consistent and n >= self.cfg.chain_scans) or path > self.cfg.chain_max_m:
+                self.anchor = (T, np.eye(4), 0, 0.0)
+            else:
+                self.anchor = self._next_anchor
+        self._next_anchor = None
+
     # --- one scan ---------------------------------------------------------------------------------
     def step(self, scan) -> tuple[ScanReport, np.ndarray | None]:
         t_start, c_start = time.perf_counter(), time.process_time()
         cfg = self.cfg
         gap = None if self.last is None else scan.timestamp - self.last[0]
-        T_pred = self.predict(scan.timestamp)
-        P_pred = self.predicted_covariance(scan.timestamp)
-        info_pred = np.linalg.inv(P_pred)
+        first = self.last is None
+        lost_gap = gap is not None and gap > cfg.gap_s
         sel = subsample(scan.points, cfg.voxel_m, cfg.max_points, self.rng)
         if len(sel) < cfg.min_points:  # a small room: a finer grid (a few hundred points pin nothing)
             sel = subsample(scan.points, 0.5 * cfg.voxel_m, cfg.max_points, self.rng)
@@ -239,12 +346,30 @@ class Tracker:
         if skewed:
             D = scale_motion(self._relative_motion(scan.timestamp), span / gap)
             pts = deskew(raw, scan.times[sel], D, span)
+        D_step, P_step = self._odometry_step(scan.timestamp, pts, pts if skewed else scan.points)
+        D_rel = P_rel = None
+        if D_step is not None and self.D_acc is not None and not first and not lost_gap:
+            D_rel, P_rel = self.D_acc @ D_step, self.P_acc + P_step
+        ctx = dict(scan=scan, t_start=t_start, c_start=c_start, pts=pts, gap=gap, lost_gap=lost_gap,
+                   D_step=D_step, P_step=P_step, D_rel=D_rel, P_rel=P_rel)
+        if self.verifier is not None:
+            if D_step is None:
+                self.verifier = None  # the odometry broke: the candidates cannot be carried; search again
+            else:
+                return self._verify(ctx)
+        if D_rel is not None:
+            (T_pred, P_pred), predicted_by = self._level(self.last[1] @ D_rel, P_rel, scan.timestamp), "scan odometry"
+            icp_cfg = narrow(cfg.icp, cfg.narrow_corr_m, cfg.narrow_tukey_m)
+        else:
+            T_pred, P_pred = self.predict(scan.timestamp), self.predicted_covariance(scan.timestamp)
+            predicted_by = "initial pose" if first else (
+                "odometry prior" if self.odometry is not None else "constant velocity")
+            icp_cfg = cfg.icp
+        info_pred = np.linalg.inv(P_pred)
         storey = self.map.storey_at(T_pred[2, 3])
         mp, mn, _, tree = self.map.submap(storey)
         planes = self.surfaces.planes(storey)
-        first = self.last is None
-        lost_gap = gap is not None and gap > cfg.gap_s
-        res = register(pts, T_pred, tree, mp, mn, cfg.icp,
+        res = register(pts, T_pred, tree, mp, mn, icp_cfg,
                        corr_start_m=2.0 * cfg.icp.corr_start_m if first else None,
                        planes=planes, T_prior=T_pred, prior_info_phys=info_pred)
         for _ in range(cfg.deskew_iterations if skewed else 0):
@@ -252,8 +377,9 @@ class Tracker:
             # two noisy poses alone makes the deskew, and so the next pose, oscillate)
             D = scale_motion(invert(self.last[1]) @ res.T, span / gap)
             pts = deskew(raw, scan.times[sel], D, span)
-            res = register(pts, res.T, tree, mp, mn, cfg.icp, corr_start_m=cfg.icp.corr_end_m, planes=planes,
+            res = register(pts, res.T, tree, mp, mn, icp_cfg, corr_start_m=icp_cfg.corr_end_m, planes=planes,
                            T_prior=T_pred, prior_info_phys=info_pred)
+        ctx["pts"] = pts
         radius = float(np.clip(cfg.max_speed_m_s * (gap or 0.0), cfg.recovery_min_radius_m,
                                cfg.recovery_max_radius_m))
         reach = radius + 0.5  # no result may move farther than this from the prediction
@@ -269,8 +395,14 @@ class Tracker:
                 T_seed[2, 3] = self.last[1][2, 3]
                 T_seed[:3, :3] = rotvec_to_matrix([0.0, 0.0, level_rotation(T_pred[:3, :3])[1]]) @ \
                     level_rotation(self.last[1][:3, :3])[0]
-            yaw_range = min(180.0, 3.0 * np.degrees(np.sqrt(P_pred[2, 2])) + 10.0)
-            cand = self._search(pts, T_seed, P_pred, radius, storey, tree, mp, mn, planes, yaw_range)
+            yaw_range = 3.0 * np.degrees(np.sqrt(P_pred[2, 2])) + 10.0
+            if lost_gap:  # the sensor may have turned round unseen
+                yaw_range = max(yaw_range, cfg.max_yaw_rate_deg_s * gap)
+            verify = not first and (lost_gap or (self.lost_streak > 0 and D_rel is None))
+            cand, alts = self._search(pts, T_seed, P_pred, radius, storey, tree, mp, mn, planes,
+                                      min(180.0, yaw_range), n_icp=cfg.verify.max_candidates if verify else None)
+            if verify:
+                return self._start_verify(ctx, alts, T_pred, P_pred, reach, res)
             cwhy = self._why_not(cand, T_pred, reach, pts, recovery=True)
             better = cand is not None and cand.n_matched > res.n_matched + 0.02 * len(pts)
             if cand is not None and not cwhy and (why or jump or better
@@ -287,11 +419,34 @@ class Tracker:
                 state = RECOVERED
                 if self.look_alikes:
                     why = f"{self.look_alikes} look-alike pose(s) matched as well; the prediction chose"
+        map_info = True
+        chain_why = ""
+        if state in (TRACKING, DEGRADED) and how is None and D_rel is not None:
+            chain_why, T_c = self._chain_check(res.T, D_rel)
+            if chain_why:  # the odometry is the better-constrained over a few scans: try the map from there
+                alt = register(pts, T_c, tree, mp, mn, icp_cfg, corr_start_m=icp_cfg.corr_end_m, planes=planes,
+                               T_prior=T_c, prior_info_phys=info_pred)
+                again, _ = self._chain_check(alt.T, D_rel)
+                if not again and not self._why_not(alt, T_c, reach, pts):
+                    res, why = alt, chain_why + "; registered again from the odometry chain"
+                else:
+                    res, why, map_info = replace(res, T=T_c), chain_why + "; the odometry chain's pose", False
+                state = DEGRADED
+        return self._finish(ctx, res, state, how, why, T_pred, P_pred, info_pred, storey, mp,
+                            predicted_by, map_info, consistent=not chain_why)
+
+    def _finish(self, ctx, res, state, how, why, T_pred, P_pred, info_pred, storey, mp, predicted_by,
+                map_info=True, consistent=True):
+        """The covariance update, the state from the sigmas, the report and the bookkeeping of a scan."""
+        cfg, scan, pts = self.cfg, ctx["scan"], ctx["pts"]
+        lost_gap = ctx["lost_gap"]
         if state == LOST:
             P_post = P_pred
         elif how == "search":
             reset = np.diag([1 / np.deg2rad(2.0) ** 2] * 3 + [1 / 0.3 ** 2] * 3)  # a search forgets the past
             P_post = np.linalg.inv(res.info_phys + reset)
+        elif not map_info:
+            P_post = P_pred
         else:
             P_post = np.linalg.inv(res.info_phys + info_pred)
         sig_m, sig_deg = _sigmas(P_post)
@@ -304,17 +459,18 @@ class Tracker:
         if state in (DEGRADED, TRACKING) and sig_m > cfg.lost_sigma_m:
             state, why = LOST, f"position sigma {sig_m:.2f} m: the prediction has nothing left to say"
         report = ScanReport(self.index, scan.timestamp, scan.source, state, res.fitness, res.rmse_m,
-                            1e3 * (time.perf_counter() - t_start), len(scan.points), len(pts),
+                            1e3 * (time.perf_counter() - ctx["t_start"]), len(scan.points), len(pts),
                             res.iterations, res.condition, res.degenerate, storey,
-                            gap_s=gap if lost_gap else None, recovery=how, n_matched=res.n_matched,
+                            gap_s=ctx["gap"] if lost_gap else None, recovery=how, n_matched=res.n_matched,
                             n_not_in_bim=res.n_plane,
-                            constrained_by={"map": [a for a in AXES if a not in held], "prediction": held},
+                            constrained_by={"map": [a for a in AXES if a not in held], "prediction": held,
+                                            "predicted_by": predicted_by},
                             min_eigenvalue=float(res.eigenvalues[0]) if res.eigenvalues is not None else 0.0,
                             sigma_m=sig_m, sigma_deg=sig_deg, reason=why or "")
         self.index += 1
         if state == LOST:
-            self.P = P_pred
-            report.cpu_ms = 1e3 * (time.process_time() - c_start)
+            self._lost(ctx, P_pred)
+            report.cpu_ms = 1e3 * (time.process_time() - ctx["c_start"])
             return report, None
         if sig_m <= 0.05 and cfg.learn_surfaces and res.unmatched is not None and len(res.unmatched):
             if storey not in self.surfaces.footprints:
@@ -329,9 +485,83 @@ class Tracker:
             self.prev = None
         self.last = (scan.timestamp, res.T)
         self.P = P_post
-        report.time_ms = 1e3 * (time.perf_counter() - t_start)
-        report.cpu_ms = 1e3 * (time.process_time() - c_start)
+        self.D_acc, self.P_acc = np.eye(4), np.zeros((6, 6))
+        self.lost_streak = 0
+        self._move_anchor(res.T, consistent, reset=how is not None or ctx["D_rel"] is None)
+        report.time_ms = 1e3 * (time.perf_counter() - ctx["t_start"])
+        report.cpu_ms = 1e3 * (time.process_time() - ctx["c_start"])
         return report, res.T
+
+    def _lost(self, ctx, P_pred):
+        """Bookkeeping of a lost scan: the odometry since the last localized scan goes on if it can."""
+        self.P = P_pred
+        self.lost_streak += 1
+        self._next_anchor = None
+        if ctx["D_rel"] is not None:
+            self.D_acc, self.P_acc = ctx["D_rel"], ctx["P_rel"]
+        elif not ctx["lost_gap"] and ctx["D_step"] is not None and self.D_acc is not None:
+            self.D_acc, self.P_acc = self.D_acc @ ctx["D_step"], self.P_acc + ctx["P_step"]
+        else:
+            self.D_acc = None
+
+    def _lost_report(self, ctx, why: str, res: IcpResult | None = None, how: str | None = None):
+        scan = ctx["scan"]
+        fit, rmse, n_m = (res.fitness, res.rmse_m, res.n_matched) if res is not None else (0.0, float("inf"), 0)
+        report = ScanReport(self.index, scan.timestamp, scan.source, LOST, fit, rmse, 0.0, len(scan.points),
+                            len(ctx["pts"]), 0, 0.0, list(AXES), None,
+                            gap_s=ctx["gap"] if ctx["lost_gap"] else None, recovery=how, n_matched=n_m,
+                            constrained_by={"map": [], "prediction": list(AXES), "predicted_by": "search"},
+                            reason=why)
+        self.index += 1
+        self.lost_streak += 1
+        self._next_anchor = None
+        self.D_acc = None  # the candidates carry their own poses
+        report.time_ms = 1e3 * (time.perf_counter() - ctx["t_start"])
+        report.cpu_ms = 1e3 * (time.process_time() - ctx["c_start"])
+        return report, None
+
+    # --- recovery verification -------------------------------------------------------------------
+    def _start_verify(self, ctx, alts, T_pred, P_pred, reach, res):
+        """Keep the search's candidates that pass as evidence; report the scan lost while they are verified."""
+        pts = ctx["pts"]
+        P_t = P_pred[3:5, 3:5]
+        cands = []
+        for r in alts:
+            if self._why_not(r, T_pred, reach, pts, recovery=True):
+                continue
+            d = r.T[:2, 3] - T_pred[:2, 3]
+            cands.append((r.T, r.n_matched / max(len(pts), 1), float(d @ np.linalg.solve(P_t, d))))
+        self.verifier = Verifier(cands, self.cfg.verify) if cands else None
+        self.v_cov = P_pred
+        why = (f"searched: {len(cands)} candidate pose(s) to verify over the next scans" if cands
+               else f"searched: no candidate pose ({res.n_matched} BIM matches at the prediction)")
+        return self._lost_report(ctx, why, res, how="search")
+
+    def _verify(self, ctx):
+        cfg, pts = self.cfg, ctx["pts"]
+        T0 = self.verifier.hyps[0].T
+        storey = self.map.storey_at(T0[2, 3])
+        mp, mn, _, tree = self.map.submap(storey)
+        planes = self.surfaces.planes(storey)
+        icp_cfg = narrow(cfg.icp, cfg.narrow_corr_m, cfg.narrow_tukey_m)
+        info = np.linalg.inv(np.diag([np.deg2rad(1.0) ** 2] * 3 + [0.05 ** 2] * 3))
+
+        def evaluate(T):
+            r = register(pts, T, tree, mp, mn, icp_cfg, planes=planes, T_prior=T, prior_info_phys=info)
+            return r, self._why_not(r, T, 0.5, pts, recovery=True)
+
+        res, why = self.verifier.advance(ctx["D_step"], evaluate)
+        if res is None:
+            if not self.verifier.hyps:
+                self.verifier = None
+            return self._lost_report(ctx, why)
+        n = self.verifier.n
+        self.verifier = None
+        ctx["lost_gap"] = False
+        P_pred = self.v_cov
+        return self._finish(ctx, res, RECOVERED, "search", f"verified over {n} scans", res.T, P_pred,
+                            np.linalg.inv(P_pred), storey, mp, "search, verified")
+
 
     def _why_not(self, res: IcpResult | None, T_pred, reach, pts, recovery: bool = False) -> str:
         """Why a registration is not evidence for its pose ('' when it is). A search result must match
@@ -370,13 +600,15 @@ class Tracker:
         return self.fields[key]
 
     def _search(self, pts, T_pred, P_pred, radius, storey, tree, mp, mn, planes,
-                yaw_range_deg: float = 180.0):
-        """Plan correlation within ``radius`` of the prediction, the best candidates refined by ICP; the
-        refined candidate with the most BIM matches (None when there is none)."""
+                yaw_range_deg: float = 180.0, n_icp: int | None = None):
+        """Plan correlation within ``radius`` of the prediction, the best candidates refined by ICP: (the
+        refined candidate with the most BIM matches or None, every distinct refined candidate on all
+        points when ``n_icp`` asks for that many, else [])."""
         field_ = self._field(storey, T_pred[2, 3], mp, mn)
-        cands = plan_search(pts, T_pred, radius, field_, self.cfg.recovery, self.rng, yaw_range_deg)
+        rcfg = self.cfg.recovery if n_icp is None else replace(self.cfg.recovery, n_icp=n_icp)
+        cands = plan_search(pts, T_pred, radius, field_, rcfg, self.rng, yaw_range_deg)
         if not cands:
-            return None
+            return None, []
         # each candidate refined on a few hundred points (from 0.2 m / 3 deg), the best one on all
         icp = replace(self.cfg.icp, max_iterations=2 * self.cfg.icp.max_iterations)
         sub = pts[:: max(1, len(pts) // 400)]
@@ -387,10 +619,18 @@ class Tracker:
         P_t = P_pred[3:5, 3:5]
         ties = [r for r in refined if r.n_matched >= 0.95 * top]
         best = min(ties, key=lambda r: float((d := r.T[:2, 3] - T_pred[:2, 3]) @ np.linalg.solve(P_t, d)))
-        best = register(pts, best.T, tree, mp, mn, self.cfg.icp, corr_start_m=self.cfg.icp.corr_end_m,
-                        planes=planes)
         self.look_alikes = sum(np.linalg.norm(r.T[:2, 3] - best.T[:2, 3]) > 1.0 for r in ties)
-        return best
+        full = lambda r: register(pts, r.T, tree, mp, mn, self.cfg.icp,  # noqa: E731
+                                  corr_start_m=self.cfg.icp.corr_end_m, planes=planes)
+        if n_icp is None:
+            return full(best), []
+        out = []
+        for r in sorted(refined, key=lambda r: -r.n_matched):  # distinct: 0.3 m or 10 deg apart
+            f = full(r)
+            if all(np.linalg.norm(f.T[:3, 3] - o.T[:3, 3]) > 0.3
+                   or rotation_error_rad(f.T[:3, :3], o.T[:3, :3]) > np.deg2rad(10.0) for o in out):
+                out.append(f)
+        return (max(out, key=lambda r: r.n_matched) if out else full(best)), out
 
 
 def search_poses(pts, positions, R_base, yaws, tree, mp, mn, cfg: TrackerConfig, rng, prefer=None,
