@@ -30,6 +30,7 @@ class DeviationConfig:
     max_planned_support: float = 0.5  # planned-surface voxels seen, relative to the cluster's voxels
     min_moved_area_m2: float = 0.1  # a smaller cluster is reported as clutter, never as a moved element
     max_vertical_offset_m: float = 0.3  # elements move sideways on site; a door 2.4 m down is a look-alike
+    behind_m: float = 0.06  # a point this far behind a planned face (nearest to a face turned away) is far
     max_points_per_scan: int = 20000
     max_range_m: float = 20.0  # farther points carry the pose's rotation error x range (0.5 deg: 17 cm)
     max_tangential_m: float = 0.2  # a flat cluster says how far its plane moved along its normal only:
@@ -110,9 +111,12 @@ class DeviationCollector:
         if len(points_w) > cfg.max_points_per_scan:
             points_w = points_w[self.rng.choice(len(points_w), cfg.max_points_per_scan, replace=False)]
         d, el, normal = self.surface.nearest(points_w)
-        el = np.where(np.einsum("ij,ij->i", normal, np.asarray(sensor_xyz) - points_w) > 0, el, -1)
+        facing = np.einsum("ij,ij->i", normal, np.asarray(sensor_xyz) - points_w) > 0
+        el = np.where(facing, el, -1)
         keys = _voxel_keys(points_w, cfg.voxel_m)
-        far = d > cfg.far_m
+        # far from every surface, or nearest to one the sensor cannot see (inside a planned wall: the
+        # face of a wall moved by less than its thickness lies nearer the planned wall's back face)
+        far = (d > cfg.far_m) | (~facing & (d > cfg.behind_m))
         self._far_keys.append(keys[far])
         self._far_scans.append(np.full(int(far.sum()), scan_index, dtype=np.int32))
         self._far_points.append(points_w[far])

@@ -2,21 +2,22 @@
 
 The previous scan is kept as a target: its points on a ``voxel_m`` grid (sensor frame of that scan, m)
 with normals (open3d, k nearest neighbours) turned towards its sensor. The new scan's points are
-registered on it by the same robust point-to-plane ICP as the map (``icp.register``), starting from the
-constant-velocity guess and with that guess as a prior (``prior_info_phys``, 6x6, rotation rad and
-translation m, axes of the previous sensor frame): the directions two scans do not constrain (a
-featureless corridor) keep the guess and its uncertainty. What the map cannot say wrongly (a moved wall,
+registered on it by open3d's point-to-plane ICP with a Tukey loss, from the constant-velocity guess;
+the result is judged and its information computed as for the map (``icp.evaluate_pose``), and the
+directions two scans do not constrain (a featureless corridor) keep the guess (the tracker adds the
+guess's uncertainty there). What the map cannot say wrongly (a moved wall,
 a look-alike) this cannot say either: a 10 Hz VLP-16 gives a few millimetres per step, so a map pose
 that disagrees with the odometry chain is suspect (``Tracker``'s consistency check).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from .icp import IcpConfig, IcpResult, register
+from ..transforms import make_pose, rotvec_to_matrix
+from .icp import IcpConfig, IcpResult, evaluate_pose, pose_delta
 
 
 @dataclass
@@ -26,15 +27,14 @@ class OdometryConfig:
     knn: int = 12  # normals
     min_fitness: float = 0.5  # share of source points with an inlier on the previous scan, at least
     max_rmse_m: float = 0.06
-    icp: IcpConfig = None  # None: the map's ICP with a 1 m start radius
-
-    def __post_init__(self):
-        if self.icp is None:
-            self.icp = IcpConfig(corr_start_m=1.0, corr_end_m=0.3, max_iterations=15)
+    max_corr_m: float = 1.0  # open3d ICP: correspondence distance, Tukey width, iterations
+    tukey_m: float = 0.1
+    max_iterations: int = 30
+    icp: IcpConfig = field(default_factory=IcpConfig)  # evidence and information at the result
 
 
 class ScanOdometry:
-    """``step(points, guess, prior_info)``: the current scan's pose in the previous scan's sensor frame
+    """``step(points, guess)``: the current scan's pose in the previous scan's sensor frame
     (4x4) with its IcpResult, or (None, None) on the first scan or when the registration is no evidence
     (fitness, RMSE); the current scan becomes the next target either way."""
 
@@ -60,19 +60,42 @@ class ScanOdometry:
         pc.orient_normals_towards_camera_location(np.zeros(3))
         self.target = (p, np.asarray(pc.normals), cKDTree(p))
 
-    def step(self, source: np.ndarray, guess: np.ndarray, prior_info: np.ndarray | None,
-             target_points: np.ndarray | None = None) -> tuple[np.ndarray | None, IcpResult | None]:
+    def step(self, source: np.ndarray, guess: np.ndarray, target_points: np.ndarray | None = None) -> tuple[np.ndarray | None, IcpResult | None]:
         """Register ``source`` (sensor frame, m) on the previous target from ``guess`` (4x4, the current
-        pose in the previous frame); then make ``target_points`` (or ``source``) the next target."""
+        pose in the previous frame); then make ``target_points`` (or ``source``) the next target.
+
+        open3d's point-to-plane ICP (Tukey loss) finds the motion; its evidence and information come from
+        ``icp.evaluate_pose`` at that motion, and along the directions the two scans leave unconstrained
+        (eigenvectors of the information below ``icp.degenerate_*``) the motion is the guess's."""
         out = (None, None)
         if self.target is not None:
-            tp, tn, tree = self.target
-            res = register(source, guess, tree, tp, tn, self.cfg.icp, T_prior=guess,
-                           prior_info_phys=prior_info)
-            if res.fitness >= self.cfg.min_fitness and res.rmse_m <= self.cfg.max_rmse_m:
-                out = (res.T, res)
+            out = self._register(np.asarray(source, dtype=np.float64), np.asarray(guess, dtype=np.float64))
         self.set_target(source if target_points is None else target_points)
         return out
+
+    def _register(self, source, guess):
+        import open3d as o3d
+
+        reg = o3d.pipelines.registration
+        tp, tn, tree = self.target
+        src = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(source))
+        tgt = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(tp))
+        tgt.normals = o3d.utility.Vector3dVector(tn)
+        r = reg.registration_icp(src, tgt, self.cfg.max_corr_m, guess,
+                                 reg.TransformationEstimationPointToPlane(reg.TukeyLoss(k=self.cfg.tukey_m)),
+                                 reg.ICPConvergenceCriteria(max_iteration=self.cfg.max_iterations))
+        T = np.asarray(r.transformation, dtype=np.float64)
+        res = evaluate_pose(source, T, tree, tp, tn, self.cfg.icp)
+        if res.fitness < self.cfg.min_fitness or res.rmse_m > self.cfg.max_rmse_m or res.eigenvalues is None:
+            return None, None
+        H = res.info * self.cfg.icp.residual_sigma_m ** 2
+        evals, evecs = np.linalg.eigh(H)
+        keep = (evals >= self.cfg.icp.degenerate_ratio * max(evals[-1], 1e-12)) & (
+            evals >= self.cfg.icp.degenerate_min_pts)
+        d = pose_delta(T, guess, res.scale)
+        d = evecs[:, keep] @ (evecs[:, keep].T @ d)  # no motion along unconstrained directions
+        T = make_pose(rotvec_to_matrix(d[:3] / res.scale) @ guess[:3, :3], guess[:3, 3] + d[3:])
+        return T, replace(res, T=T)
 
 
 def narrow(cfg: IcpConfig, corr_m: float, tukey_m: float) -> IcpConfig:

@@ -76,7 +76,8 @@ class TrackerConfig:
     # scan-to-scan odometry (``odometry.ScanOdometry``): the prediction when no odometry prior is given
     scan_odometry: bool = True
     odometry_cfg: OdometryConfig = field(default_factory=OdometryConfig)
-    odo_floor_m: float = 0.005  # per-step noise added to the odometry's own covariance (optimistic)
+    odo_floor_m: float = 0.005  # per-step noise added to the odometry's own covariance (optimistic: in a
+    # small room of duplex.ifc its steps erred by 0.1-0.9 deg, its eigenvalues near the degenerate bound)
     odo_floor_deg: float = 0.1
     narrow_corr_m: float = 0.3  # map ICP from an odometry prediction: radius and kernel from the start
     narrow_tukey_m: float = 0.1
@@ -275,7 +276,7 @@ class Tracker:
             R = self.T_init[:3, :3]
         Rb = np.kron(np.eye(2), R)
         Q_loc = Rb.T @ np.diag(self._q(dt)) @ Rb
-        D, res = self.scan_odo.step(pts, guess, np.linalg.inv(Q_loc), target)
+        D, res = self.scan_odo.step(pts, guess, target)
         if D is None:
             self.odo_last = None
             return None, None
@@ -314,6 +315,10 @@ class Tracker:
         d_deg = abs(float(np.degrees(_wrap(level_rotation(T_c[:3, :3])[1] - level_rotation(T[:3, :3])[1]))))
         # odometry's tilt drifts, see _level)
         tol = cfg.chain_tol_m + cfg.chain_tol_per_m * path
+        # the chain says the horizontal position and the heading; height and tilt stay the map pose's
+        T_c = T_c.copy()
+        T_c[2, 3] = T[2, 3]
+        T_c[:3, :3] = rotvec_to_matrix([0.0, 0.0, level_rotation(T_c[:3, :3])[1]]) @ level_rotation(T[:3, :3])[0]
         if d_m > tol or d_deg > cfg.chain_tol_deg:
             return (f"the map pose is {d_m:.2f} m / {d_deg:.1f} deg from the scan-to-scan odometry over "
                     f"{path:.1f} m since scan {self.index - n - 1}"), T_c
@@ -423,15 +428,9 @@ class Tracker:
         chain_why = ""
         if state in (TRACKING, DEGRADED) and how is None and D_rel is not None:
             chain_why, T_c = self._chain_check(res.T, D_rel)
-            if chain_why:  # the odometry is the better-constrained over a few scans: try the map from there
-                alt = register(pts, T_c, tree, mp, mn, icp_cfg, corr_start_m=icp_cfg.corr_end_m, planes=planes,
-                               T_prior=T_c, prior_info_phys=info_pred)
-                again, _ = self._chain_check(alt.T, D_rel)
-                if not again and not self._why_not(alt, T_c, reach, pts):
-                    res, why = alt, chain_why + "; registered again from the odometry chain"
-                else:
-                    res, why, map_info = replace(res, T=T_c), chain_why + "; the odometry chain's pose", False
-                state = DEGRADED
+            if chain_why:  # the map pose is kept (the odometry may be the one that drifted: duplex's small
+                # rooms), but not vouched for until the two agree again
+                state, why = DEGRADED, chain_why
         return self._finish(ctx, res, state, how, why, T_pred, P_pred, info_pred, storey, mp,
                             predicted_by, map_info, consistent=not chain_why)
 
