@@ -205,6 +205,7 @@ class Tracker:
         self.P_acc = np.zeros((6, 6))
         self.anchor = None  # (pose, odometry since, scans, path m): the chain the map poses are checked on
         self._next_anchor = None
+        self.chain_bad = 0  # consecutive scans the map pose disagreed with the odometry chain
         self.lost_streak = 0
         self.verifier: Verifier | None = None
         self.v_cov = self.P
@@ -325,12 +326,17 @@ class Tracker:
         return "", T_c
 
     def _move_anchor(self, T: np.ndarray, consistent: bool, reset: bool):
+        """The anchor moves to ``T`` after ``chain_scans`` consistent scans; a disagreement lasting
+        ``chain_scans`` scans or ``chain_max_m`` is the odometry's (one bad step): the map's pose is taken."""
+        self.chain_bad = 0 if consistent else self.chain_bad + 1
         if reset or self._next_anchor is None:
             self.anchor = (T, np.eye(4), 0, 0.0)
         else:
             _, _, n, path = self._next_anchor
-            if (consistent and n >= self.cfg.chain_scans) or path > self.cfg.chain_max_m:
+            if ((consistent and n >= self.cfg.chain_scans) or path > self.cfg.chain_max_m
+                    or self.chain_bad > self.cfg.chain_scans):
                 self.anchor = (T, np.eye(4), 0, 0.0)
+                self.chain_bad = 0
             else:
                 self.anchor = self._next_anchor
         self._next_anchor = None
