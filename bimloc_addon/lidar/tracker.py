@@ -79,6 +79,8 @@ class TrackerConfig:
     odo_floor_m: float = 0.005  # per-step noise added to the odometry's own covariance (optimistic: in a
     # small room of duplex.ifc its steps erred by 0.1-0.9 deg, its eigenvalues near the degenerate bound)
     odo_floor_deg: float = 0.1
+    odo_info_scale: float = 0.1  # on the odometry's information: its steps err by more than it says,
+    # and systematically along weak directions (a plain corridor: ~1 cm per 12 cm step, scan after scan)
     narrow_corr_m: float = 0.3  # map ICP from an odometry prediction: radius and kernel from the start
     narrow_tukey_m: float = 0.1
     # consistency of map poses with the odometry chain since an anchor (a pose that agreed)
@@ -283,7 +285,7 @@ class Tracker:
             return None, None
         self.odo_last = (D, dt)
         floor = np.diag([np.deg2rad(self.cfg.odo_floor_deg) ** 2] * 3 + [self.cfg.odo_floor_m ** 2] * 3)
-        P_loc = np.linalg.inv(res.info_phys + np.linalg.inv(Q_loc)) + floor
+        P_loc = np.linalg.inv(self.cfg.odo_info_scale * res.info_phys + np.linalg.inv(Q_loc)) + floor
         return D, Rb @ P_loc @ Rb.T
 
     def _level(self, T: np.ndarray, P_rel: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray]:
@@ -301,26 +303,31 @@ class Tracker:
         P[tilt, tilt] = self._q(max(t - self.last[0], 1e-3))[tilt]
         return T, self.P + P
 
-    def _chain_check(self, T: np.ndarray, D_rel: np.ndarray) -> tuple[str, np.ndarray | None]:
+    def _chain_check(self, T: np.ndarray, D_rel: np.ndarray, P_rel: np.ndarray) -> tuple[str, np.ndarray | None]:
         """('' or why the map pose ``T`` disagrees with the odometry chain from the anchor, the chain's
-        pose); the anchor is the last pose that agreed, carried by the odometry since."""
+        pose); the anchor is the last pose that agreed, carried by the odometry since. The tolerance is
+        the larger of ``chain_tol_m`` + ``chain_tol_per_m`` x path and 3 sigma of the chain (its steps'
+        covariances summed: along a corridor the odometry knows little and says so)."""
         cfg = self.cfg
         if self.anchor is None:
             return "", None
-        T_a, D_a, n, path = self.anchor
+        T_a, D_a, n, path, P_a = self.anchor
         D = D_a @ D_rel
         T_c = T_a @ D
         path = path + float(np.linalg.norm(D_rel[:3, 3]))
-        self._next_anchor = (T_a, D, n + 1, path)
+        P_c = P_a + P_rel
+        self._next_anchor = (T_a, D, n + 1, path, P_c)
         d_m = float(np.linalg.norm(T_c[:2, 3] - T[:2, 3]))  # horizontal position and heading only (the
         d_deg = abs(float(np.degrees(_wrap(level_rotation(T_c[:3, :3])[1] - level_rotation(T[:3, :3])[1]))))
         # odometry's tilt drifts, see _level)
-        tol = cfg.chain_tol_m + cfg.chain_tol_per_m * path
+        tol = max(cfg.chain_tol_m + cfg.chain_tol_per_m * path,
+                  3.0 * float(np.sqrt(max(np.linalg.eigvalsh(P_c[3:5, 3:5])[-1], 0.0))))
+        tol_deg = max(cfg.chain_tol_deg, 3.0 * float(np.degrees(np.sqrt(max(P_c[2, 2], 0.0)))))
         # the chain says the horizontal position and the heading; height and tilt stay the map pose's
         T_c = T_c.copy()
         T_c[2, 3] = T[2, 3]
         T_c[:3, :3] = rotvec_to_matrix([0.0, 0.0, level_rotation(T_c[:3, :3])[1]]) @ level_rotation(T[:3, :3])[0]
-        if d_m > tol or d_deg > cfg.chain_tol_deg:
+        if d_m > tol or d_deg > tol_deg:
             return (f"the map pose is {d_m:.2f} m / {d_deg:.1f} deg from the scan-to-scan odometry over "
                     f"{path:.1f} m since scan {self.index - n - 1}"), T_c
         return "", T_c
@@ -329,13 +336,14 @@ class Tracker:
         """The anchor moves to ``T`` after ``chain_scans`` consistent scans; a disagreement lasting
         ``chain_scans`` scans or ``chain_max_m`` is the odometry's (one bad step): the map's pose is taken."""
         self.chain_bad = 0 if consistent else self.chain_bad + 1
+        fresh = (T, np.eye(4), 0, 0.0, np.zeros((6, 6)))
         if reset or self._next_anchor is None:
-            self.anchor = (T, np.eye(4), 0, 0.0)
+            self.anchor = fresh
         else:
-            _, _, n, path = self._next_anchor
+            _, _, n, path, _ = self._next_anchor
             if ((consistent and n >= self.cfg.chain_scans) or path > self.cfg.chain_max_m
                     or self.chain_bad > self.cfg.chain_scans):
-                self.anchor = (T, np.eye(4), 0, 0.0)
+                self.anchor = fresh
                 self.chain_bad = 0
             else:
                 self.anchor = self._next_anchor
@@ -433,7 +441,8 @@ class Tracker:
         map_info = True
         chain_why = ""
         if state in (TRACKING, DEGRADED) and how is None and D_rel is not None:
-            chain_why, T_c = self._chain_check(res.T, D_rel)
+            # the step's covariance only: the accumulated part since the last localized scan is in the chain
+            chain_why, T_c = self._chain_check(res.T, D_rel, ctx["P_step"])
             if chain_why:  # the map pose is kept (the odometry may be the one that drifted: duplex's small
                 # rooms), but not vouched for until the two agree again
                 state, why = DEGRADED, chain_why
