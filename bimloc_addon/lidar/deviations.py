@@ -30,7 +30,7 @@ class DeviationConfig:
     max_planned_support: float = 0.5  # planned-surface voxels seen, relative to the cluster's voxels
     min_moved_area_m2: float = 0.1  # a smaller cluster is reported as clutter, never as a moved element
     max_vertical_offset_m: float = 0.3  # elements move sideways on site; a door 2.4 m down is a look-alike
-    behind_m: float = 0.06  # a point this far behind a planned face (nearest to a face turned away) is far
+    behind_m: float = 0.06  # a point this far inside a planned solid (behind a face turned away) is far
     max_points_per_scan: int = 20000
     max_range_m: float = 20.0  # farther points carry the pose's rotation error x range (0.5 deg: 17 cm)
     max_tangential_m: float = 0.2  # a flat cluster says how far its plane moved along its normal only:
@@ -63,8 +63,9 @@ class _Surface:
             self.tree = cKDTree(bim_map.points)
             self.spacing = float(np.sqrt(_map_area_per_point(bim_map)))
 
-    def nearest(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(distance m, element index, outward surface normal) per point."""
+    def nearest(self, points: np.ndarray, with_points: bool = False):
+        """(distance m, element index, outward surface normal) per point (and the nearest surface point,
+        ``with_points``)."""
         if self.scene is not None:
             import open3d as o3d
 
@@ -72,12 +73,14 @@ class _Surface:
             ans = self.scene.compute_closest_points(query)
             closest = ans["points"].numpy().astype(np.float64) + self.origin
             prim = ans["primitive_ids"].numpy().astype(np.int64)
-            return np.linalg.norm(points - closest, axis=1), self.face_element[prim], self.face_normals[prim]
+            out = np.linalg.norm(points - closest, axis=1), self.face_element[prim], self.face_normals[prim]
+            return (*out, closest) if with_points else out
         d, idx = self.tree.query(points, k=1)
         q, n = self.map.points[idx], self.map.normals[idx]
         plane = np.abs(np.einsum("ij,ij->i", n, points - q))
         lateral = np.sqrt(np.maximum(d * d - plane * plane, 0.0))
-        return np.hypot(plane, np.maximum(lateral - 3.0 * self.spacing, 0.0)), self.map.element[idx], n
+        out = np.hypot(plane, np.maximum(lateral - 3.0 * self.spacing, 0.0)), self.map.element[idx], n
+        return (*out, q) if with_points else out
 
 
 def _map_area_per_point(bim_map: BimMap) -> float:
@@ -110,13 +113,15 @@ class DeviationCollector:
         points_w = points_w[np.linalg.norm(points_w - np.asarray(sensor_xyz), axis=1) < cfg.max_range_m]
         if len(points_w) > cfg.max_points_per_scan:
             points_w = points_w[self.rng.choice(len(points_w), cfg.max_points_per_scan, replace=False)]
-        d, el, normal = self.surface.nearest(points_w)
+        d, el, normal, closest = self.surface.nearest(points_w, with_points=True)
         facing = np.einsum("ij,ij->i", normal, np.asarray(sensor_xyz) - points_w) > 0
         el = np.where(facing, el, -1)
         keys = _voxel_keys(points_w, cfg.voxel_m)
-        # far from every surface, or nearest to one the sensor cannot see (inside a planned wall: the
-        # face of a wall moved by less than its thickness lies nearer the planned wall's back face)
-        far = (d > cfg.far_m) | (~facing & (d > cfg.behind_m))
+        # far from every surface, or inside a planned solid (behind the outward normal of its nearest face,
+        # one the sensor cannot see: the face of a wall moved by less than its thickness lies nearer the
+        # planned wall's back face than its front)
+        inside = np.einsum("ij,ij->i", normal, points_w - closest) < -cfg.behind_m
+        far = (d > cfg.far_m) | (~facing & inside)
         self._far_keys.append(keys[far])
         self._far_scans.append(np.full(int(far.sum()), scan_index, dtype=np.int32))
         self._far_points.append(points_w[far])
@@ -246,7 +251,7 @@ class DeviationCollector:
             if near_support.get(int(e), 0) > cfg.max_planned_support * len(cpts):
                 continue  # the element is seen where it was planned
             tree = cKDTree(epts)
-            for t0 in _translation_starts(cpts, epts):
+            for t0 in _translation_starts(cpts, epts, enrm, plane_normal):
                 t, explained, rmse = _fit_translation(cpts, tree, epts, enrm, t0, cfg.fit_inlier_m,
                                                      self.surface_spacing)
                 offset = float(np.linalg.norm(t))
@@ -296,13 +301,22 @@ def tree_dist(a: np.ndarray, b: np.ndarray):
     return cKDTree(b).query(a, k=1)
 
 
-def _translation_starts(cpts: np.ndarray, epts: np.ndarray) -> list[np.ndarray]:
-    """Starting translations: none, and the horizontal shift between the centres of cluster and element."""
+def _translation_starts(cpts: np.ndarray, epts: np.ndarray, enrm=None, plane_normal=None) -> list[np.ndarray]:
+    """Starting translations: none, the horizontal shift between the centres of cluster and element, and
+    for a flat cluster the shifts along its normal that put each parallel face of the element on it (a
+    wall moved by less than its thickness: from no shift the fit finds the nearer, wrong, face)."""
     d = cpts.mean(axis=0) - epts.mean(axis=0)
     d[2] = 0.0
     box = 0.5 * (cpts.min(axis=0) + cpts.max(axis=0)) - 0.5 * (epts.min(axis=0) + epts.max(axis=0))
     box[2] = 0.0
-    return [np.zeros(3), d, box]
+    out = [np.zeros(3), d, box]
+    if plane_normal is not None and enrm is not None:
+        par = np.abs(enrm @ plane_normal) > 0.9
+        if par.any():
+            offs = (cpts.mean(axis=0) - epts[par]) @ plane_normal
+            for o in np.unique(np.round(offs / 0.02)) * 0.02:
+                out.append(o * plane_normal)
+    return out
 
 
 def _fit_translation(cpts, tree, epts, enrm, t0, inlier_m: float, spacing: float, iterations: int = 30):

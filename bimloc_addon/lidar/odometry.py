@@ -30,7 +30,9 @@ class OdometryConfig:
     max_corr_m: float = 1.0  # open3d ICP: correspondence distance, Tukey width, iterations
     tukey_m: float = 0.1
     max_iterations: int = 30
-    icp: IcpConfig = field(default_factory=IcpConfig)  # evidence and information at the result
+    icp: IcpConfig = field(default_factory=lambda: IcpConfig(degenerate_ratio=0.05))  # evidence and
+    # information at the result; a direction under 5 % of the strongest one keeps the guess (two scans of
+    # a plain corridor show ~30 point-equivalents along it, of ~900 across: ring artefacts, no feature)
 
 
 class ScanOdometry:

@@ -272,7 +272,14 @@ class Tracker:
             self.odo_last = None
             return None, None
         dt = t - prev_t
-        guess = np.eye(4) if self.odo_last is None else scale_motion(self.odo_last[0], dt / self.odo_last[1])
+        if self.last is not None and self.last[0] == prev_t:
+            # constant velocity of the localized poses: along a direction that the scans do not constrain
+            # the odometry keeps its guess, and its own last step would carry any leak on as a velocity
+            guess = self._relative_motion(t)
+        elif self.odo_last is not None:
+            guess = scale_motion(self.odo_last[0], dt / self.odo_last[1])
+        else:
+            guess = np.eye(4)
         if self.last is not None:
             R = (self.last[1] @ self.D_acc)[:3, :3] if self.D_acc is not None else self.last[1][:3, :3]
         else:
