@@ -238,6 +238,7 @@ class DeviationCollector:
         if len(cpts) * cfg.voxel_m ** 2 < cfg.min_moved_area_m2:
             return None
         plane_normal = _flat_normal(cpts, cfg.voxel_m)
+        thin_axis = np.linalg.eigh(np.cov((cpts - cpts.mean(axis=0)).T))[1][:, 0] if len(cpts) >= 10 else None
         lo, hi = cpts.min(axis=0) - cfg.candidate_radius_m, cpts.max(axis=0) + cfg.candidate_radius_m
         inside = np.all((m.points >= lo) & (m.points <= hi), axis=1)
         best = None
@@ -251,7 +252,7 @@ class DeviationCollector:
             if near_support.get(int(e), 0) > cfg.max_planned_support * len(cpts):
                 continue  # the element is seen where it was planned
             tree = cKDTree(epts)
-            for t0 in _translation_starts(cpts, epts, enrm, plane_normal):
+            for t0 in _translation_starts(cpts, epts, enrm, thin_axis):
                 t, explained, rmse = _fit_translation(cpts, tree, epts, enrm, t0, cfg.fit_inlier_m,
                                                      self.surface_spacing)
                 offset = float(np.linalg.norm(t))
@@ -303,7 +304,7 @@ def tree_dist(a: np.ndarray, b: np.ndarray):
 
 def _translation_starts(cpts: np.ndarray, epts: np.ndarray, enrm=None, plane_normal=None) -> list[np.ndarray]:
     """Starting translations: none, the horizontal shift between the centres of cluster and element, and
-    for a flat cluster the shifts along its normal that put each parallel face of the element on it (a
+    the shifts along the cluster's thinnest axis that put each parallel face of the element on it (a
     wall moved by less than its thickness: from no shift the fit finds the nearer, wrong, face)."""
     d = cpts.mean(axis=0) - epts.mean(axis=0)
     d[2] = 0.0
