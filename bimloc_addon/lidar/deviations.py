@@ -252,7 +252,7 @@ class DeviationCollector:
             if near_support.get(int(e), 0) > cfg.max_planned_support * len(cpts):
                 continue  # the element is seen where it was planned
             tree = cKDTree(epts)
-            for t0 in _translation_starts(cpts, epts, enrm, thin_axis):
+            for t0 in _translation_starts(cpts, epts, enrm, thin_axis, cfg.candidate_radius_m):
                 t, explained, rmse = _fit_translation(cpts, tree, epts, enrm, t0, cfg.fit_inlier_m,
                                                      self.surface_spacing)
                 offset = float(np.linalg.norm(t))
@@ -302,7 +302,8 @@ def tree_dist(a: np.ndarray, b: np.ndarray):
     return cKDTree(b).query(a, k=1)
 
 
-def _translation_starts(cpts: np.ndarray, epts: np.ndarray, enrm=None, plane_normal=None) -> list[np.ndarray]:
+def _translation_starts(cpts: np.ndarray, epts: np.ndarray, enrm=None, plane_normal=None,
+                        max_offset_m: float = 1.5) -> list[np.ndarray]:
     """Starting translations: none, the horizontal shift between the centres of cluster and element, and
     the shifts along the cluster's thinnest axis that put each parallel face of the element on it (a
     wall moved by less than its thickness: from no shift the fit finds the nearer, wrong, face)."""
@@ -315,7 +316,9 @@ def _translation_starts(cpts: np.ndarray, epts: np.ndarray, enrm=None, plane_nor
         par = np.abs(enrm @ plane_normal) > 0.9
         if par.any():
             offs = (cpts.mean(axis=0) - epts[par]) @ plane_normal
-            for o in np.unique(np.round(offs / 0.02)) * 0.02:
+            vals, counts = np.unique(np.round(offs / 0.05), return_counts=True)  # one start per face:
+            near = np.abs(vals * 0.05) <= max_offset_m  # its offset on a 5 cm grid, the 4 largest faces
+            for o in vals[near][np.argsort(-counts[near])][:4] * 0.05:
                 out.append(o * plane_normal)
     return out
 
