@@ -146,3 +146,54 @@ def test_walk_through_duplex_with_missing_floor(shared_data, tmp_path):
     assert not tracked.any() or err[tracked].max() < 0.1
     moved = {d["guid"] for d in manifest["deviations"] if d["kind"] == "moved"}
     assert all(e["guid"] in moved for e in res.deviations["elements"])
+
+
+@pytest.mark.slow
+@pytest.mark.blender  # write_walk renders its keyframe with bpy
+def test_walk_through_ac20_turning_on_the_spot(shared_data, tmp_path):
+    """``synth --preset walk`` through AC20-FZK-Haus.ifc (moved exterior wall 0.2 m, furniture, people,
+    missing floor): the walk turns on the spot at 75 deg/s, where the constant-velocity prediction is
+    7.5 deg off and the map ICP fell 3-9 deg behind while reporting `tracking` (0.31 m off before the
+    scan-to-scan odometry). Every `tracking` scan within 0.1 m, 3 cm / 0.3 deg RMSE, the moved wall
+    reported within 5 cm and nothing else; after the 2 s gap the pose is verified and recovered within 5
+    scans."""
+    import json
+
+    from bimloc_addon.formats.trajectory import read_tum
+    from bimloc_addon.lidar.map import map_from_model
+    from bimloc_addon.lidar.pipeline import open_sequence
+    from bimloc_addon.metrics import evaluate
+    from bimloc_addon.synth.walk_preset import write_walk
+
+    sw = ["moved-wall", "furniture", "people", "missing-floor"]
+    write_walk(shared_data / "ifc" / "AC20-FZK-Haus.ifc", tmp_path, seed=0, engine="workbench", keyframes=1,
+               degenerate=False, as_built=sw)
+    manifest = json.loads((tmp_path / "manifest.json").read_text())
+    bim_map = map_from_model(tmp_path / "model.ifc", density_pts_m2=100.0)
+    gt = read_tum(tmp_path / "scans_gt.txt")
+    scans, total = open_sequence(tmp_path / "scans.txt")
+    res = localize(bim_map, scans, init_path=tmp_path / "scans_init.txt", total=total)
+    ev = evaluate(gt, res.trajectory)
+    assert ev["ate_trans_m"]["rmse"] < 0.03 and ev["ate_rot_deg"]["rmse"] < 0.3
+    states = np.array([r.state for r in res.reports])
+    idx = np.searchsorted(gt.timestamps, res.trajectory.timestamps - 1e-6)
+    err = np.linalg.norm(res.trajectory.positions - gt.positions[idx], axis=1)
+    assert (states == "tracking").sum() > 0.8 * len(states)
+    assert err[states[states != "lost"] == "tracking"].max() < 0.1
+    moved = [d for d in manifest["deviations"] if d["kind"] == "moved"]
+    found = res.deviations["elements"]
+    assert [e["guid"] for e in found] == [d["guid"] for d in moved]
+    assert np.allclose(found[0]["offset"], moved[0]["offset_m"], atol=0.05)
+    gap_scans, gap_total = open_sequence(tmp_path / "scans_gap.txt")
+    gap_scans = list(gap_scans)
+    res = localize(bim_map, gap_scans, init_path=tmp_path / "scans_init.txt", deviations=False)
+    losses = [lo for lo in res.losses() if lo["gap_s"]]
+    assert len(losses) == 1
+    t = np.array([s.timestamp for s in gap_scans])
+    first_after = int(np.searchsorted(t, losses[0]["from_t"] + losses[0]["gap_s"] - 1e-6))
+    assert losses[0]["recovered_at"] is not None and losses[0]["recovered_at"] - first_after < 5
+    localized = np.array([r.state != "lost" for r in res.reports])
+    after = np.nonzero(localized)[0] >= losses[0]["recovered_at"]
+    idx = np.searchsorted(gt.timestamps, res.trajectory.timestamps - 1e-6)
+    err = np.linalg.norm(res.trajectory.positions - gt.positions[idx], axis=1)
+    assert err[after].max() < 0.05
