@@ -1,10 +1,19 @@
 """Tracking a sequence of scans in the BIM map: prediction, deskewing, ICP, evidence, recovery.
 
-Per scan: predict the pose (constant velocity, or the relative motion of an odometry/IMU prior) with its
-covariance (the last pose's, grown by a random-walk noise over the time since), subsample the scan
-(voxel grid, then a random cap), deskew it with the predicted motion when it carries per-point times,
-pick the storey map by the sensor's height, and register it (``icp.register``) with the prediction as a
-prior: directions the geometry does not constrain keep the prediction and its growing uncertainty.
+Per scan: subsample the scan (voxel grid, then a random cap), deskew it with the predicted motion when it
+carries per-point times, register it on the previous scan (``odometry.ScanOdometry``: scan-to-scan ICP,
+its unconstrained directions kept at the constant-velocity guess) and predict the pose from that motion
+(heading and horizontal position; height, roll and pitch stay the last pose's) with its covariance (the
+last pose's plus the step's, the odometry's information scaled down by ``odo_info_scale`` and floored;
+without it, or with an odometry/IMU prior given, constant velocity or the prior with a random-walk
+noise). Pick the storey map by the sensor's height and register the scan (``icp.register``) with the
+prediction as a prior, from an odometry prediction with a narrow radius and kernel from the start
+(``narrow_*``: a wall moved 0.2 m, clutter next to a wall, never pulls): directions the geometry does not
+constrain keep the prediction and its growing uncertainty (REPORT.json: ``constrained_by``).
+
+No silent drift: the map poses are checked against the odometry chain since an anchor (the last pose
+that agreed, ``chain_*``, horizontal position and heading); a map pose that disagrees beyond the
+tolerance (and 3 sigma of the chain) is reported ``degraded`` with the disagreement, never ``tracking``.
 
 A registration is judged by its evidence, not by whole-scan fitness (real maps lack floors, furniture,
 people): enough scan points matched on BIM surfaces (``min_matched``), a small inlier RMSE, a pose
@@ -13,7 +22,10 @@ State per scan: ``tracking`` (every direction constrained, position sigma <= ``t
 ``degraded`` (some direction held by the prediction, or the evidence is thin: the pose is the best
 estimate but not vouched for), ``recovered`` (found again by the search after a loss or a gap), ``lost``
 (left out of the trajectory). A loss is searched by 2-D plan correlation (``recovery.plan_search``)
-around the prediction, the best few candidates refined by ICP.
+around the prediction, the best few candidates refined by ICP. After a gap (or a loss the odometry
+cannot bridge) every distinct candidate is carried by the odometry over the next scans and registered
+again (``recovery.Verifier``): the scans stay ``lost`` until one candidate is clearly the pose (a
+look-alike room, a point-symmetric building turned round in the gap: lost rather than a wrong pose).
 
 Surfaces the scans keep seeing but the map lacks (floor, ceiling) join the tracker's map as planes
 marked not-in-BIM (``surfaces.SurfaceLearner``); they are reported, never written into the BIM map.
