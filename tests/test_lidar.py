@@ -89,7 +89,8 @@ def test_a_two_second_gap_is_reported_as_a_loss_and_recovered(world):
     assert after.gap_s == pytest.approx(2.1) and after.state == LOST and after.recovery == "search"
     losses = res.losses()
     assert len(losses) == 1 and losses[0]["gap_s"] == pytest.approx(2.1)
-    assert 25 < losses[0]["recovered_at"] < 25 + 5 and res.reports[losses[0]["recovered_at"]].state == RECOVERED
+    assert 25 < losses[0]["recovered_at"] < 25 + 5
+    assert res.reports[losses[0]["recovered_at"]].state == RECOVERED
     assert all(r.state != LOST for r in res.reports[losses[0]["recovered_at"]:])
     ev = evaluate(Trajectory(ts[keep], gt[keep]), res.trajectory)
     assert ev["ate_trans_m"]["max"] < 0.05

@@ -69,7 +69,8 @@ def _result(T, n_matched, n=1000):
 def test_verifier_drops_a_candidate_that_does_not_move_with_the_sensor():
     """Two candidates after a gap: the map supports both at first; on the next scans the registration of
     the look-alike pulls it 0.5 m from where the odometry carried it: dropped, the other one chosen."""
-    right, wrong = make_pose(np.eye(3), [1.0, 0.0, 1.2]), make_pose(rotvec_to_matrix([0, 0, np.pi]), [6.0, 0.0, 1.2])
+    right = make_pose(np.eye(3), [1.0, 0.0, 1.2])
+    wrong = make_pose(rotvec_to_matrix([0, 0, np.pi]), [6.0, 0.0, 1.2])
     v = Verifier([(right, 0.6, 0.0), (wrong, 0.6, 0.0)], VerifyConfig(min_scans=2))
     step = make_pose(np.eye(3), [0.1, 0.0, 0.0])
 
@@ -119,7 +120,8 @@ def test_a_wall_moved_by_less_than_its_thickness_is_found():
     dev = DeviationCollector(bim_map)
     gy, gz = np.meshgrid(np.arange(-2.5, 2.5, 0.05), np.arange(0.2, 2.5, 0.05))
     for k in range(3):
-        wall = np.column_stack([np.full(gy.size, 5.2), gy.ravel(), gz.ravel()]) + rng.normal(0, 0.01, (gy.size, 3))
+        wall = np.column_stack([np.full(gy.size, 5.2), gy.ravel(), gz.ravel()])
+        wall += rng.normal(0, 0.01, wall.shape)
         floor = np.column_stack([rng.uniform(1, 4.5, 3000), rng.uniform(-2.5, 2.5, 3000), np.zeros(3000)])
         dev.add(k, np.vstack([wall, floor]), (2.0 + 0.1 * k, 0.0, 1.2))
     out = dev.result()

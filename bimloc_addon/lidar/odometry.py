@@ -62,7 +62,8 @@ class ScanOdometry:
         pc.orient_normals_towards_camera_location(np.zeros(3))
         self.target = (p, np.asarray(pc.normals), cKDTree(p))
 
-    def step(self, source: np.ndarray, guess: np.ndarray, target_points: np.ndarray | None = None) -> tuple[np.ndarray | None, IcpResult | None]:
+    def step(self, source: np.ndarray, guess: np.ndarray,
+             target_points: np.ndarray | None = None) -> tuple[np.ndarray | None, IcpResult | None]:
         """Register ``source`` (sensor frame, m) on the previous target from ``guess`` (4x4, the current
         pose in the previous frame); then make ``target_points`` (or ``source``) the next target.
 

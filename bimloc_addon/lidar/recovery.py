@@ -223,7 +223,8 @@ class Verifier:
         if self.n < self.cfg.min_scans:
             return None, f"verifying {len(alive)} candidate pose(s) (scan {self.n} of {self.cfg.min_scans})"
         order = np.argsort([-h.mean_share for h in alive])
-        if len(alive) == 1 or alive[order[0]].mean_share >= alive[order[1]].mean_share + self.cfg.share_margin:
+        margin = self.cfg.share_margin
+        if len(alive) == 1 or alive[order[0]].mean_share >= alive[order[1]].mean_share + margin:
             return results[order[0]], ""
         d2 = np.array([h.prior_d2 for h in alive])
         k = int(np.argmin(d2))

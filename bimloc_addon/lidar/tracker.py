@@ -269,7 +269,8 @@ class Tracker:
     def _q(self, dt: float, k: float = 1.0) -> np.ndarray:
         """Random-walk noise (6,) of the constant-velocity model over ``dt`` s (world axes)."""
         c = self.cfg
-        return dt * np.r_[[np.deg2rad(k * c.sigma_tilt_deg_s) ** 2] * 2, np.deg2rad(k * c.sigma_rot_deg_s) ** 2,
+        return dt * np.r_[[np.deg2rad(k * c.sigma_tilt_deg_s) ** 2] * 2,
+                          np.deg2rad(k * c.sigma_rot_deg_s) ** 2,
                           [(k * c.sigma_trans_m_s) ** 2] * 2, (k * c.sigma_z_m_s) ** 2]
 
     def _odometry_step(self, t: float, pts: np.ndarray, target: np.ndarray):
@@ -322,7 +323,8 @@ class Tracker:
         P[tilt, tilt] = self._q(max(t - self.last[0], 1e-3))[tilt]
         return T, self.P + P
 
-    def _chain_check(self, T: np.ndarray, D_rel: np.ndarray, P_rel: np.ndarray) -> tuple[str, np.ndarray | None]:
+    def _chain_check(self, T: np.ndarray, D_rel: np.ndarray,
+                     P_rel: np.ndarray) -> tuple[str, np.ndarray | None]:
         """('' or why the map pose ``T`` disagrees with the odometry chain from the anchor, the chain's
         pose); the anchor is the last pose that agreed, carried by the odometry since. The tolerance is
         the larger of ``chain_tol_m`` + ``chain_tol_per_m`` x path and 3 sigma of the chain (its steps'
@@ -345,7 +347,8 @@ class Tracker:
         # the chain says the horizontal position and the heading; height and tilt stay the map pose's
         T_c = T_c.copy()
         T_c[2, 3] = T[2, 3]
-        T_c[:3, :3] = rotvec_to_matrix([0.0, 0.0, level_rotation(T_c[:3, :3])[1]]) @ level_rotation(T[:3, :3])[0]
+        heading = rotvec_to_matrix([0.0, 0.0, level_rotation(T_c[:3, :3])[1]])
+        T_c[:3, :3] = heading @ level_rotation(T[:3, :3])[0]
         if d_m > tol or d_deg > tol_deg:
             return (f"the map pose is {d_m:.2f} m / {d_deg:.1f} deg from the scan-to-scan odometry over "
                     f"{path:.1f} m since scan {self.index - n - 1}"), T_c
@@ -396,7 +399,8 @@ class Tracker:
             else:
                 return self._verify(ctx)
         if D_rel is not None:
-            (T_pred, P_pred), predicted_by = self._level(self.last[1] @ D_rel, P_rel, scan.timestamp), "scan odometry"
+            T_pred, P_pred = self._level(self.last[1] @ D_rel, P_rel, scan.timestamp)
+            predicted_by = "scan odometry"
             icp_cfg = narrow(cfg.icp, cfg.narrow_corr_m, cfg.narrow_tukey_m)
         else:
             T_pred, P_pred = self.predict(scan.timestamp), self.predicted_covariance(scan.timestamp)
@@ -438,7 +442,8 @@ class Tracker:
                 yaw_range = max(yaw_range, cfg.max_yaw_rate_deg_s * gap)
             verify = not first and (lost_gap or (self.lost_streak > 0 and D_rel is None))
             cand, alts = self._search(pts, T_seed, P_pred, radius, storey, tree, mp, mn, planes,
-                                      min(180.0, yaw_range), n_icp=cfg.verify.max_candidates if verify else None)
+                                      min(180.0, yaw_range),
+                                      n_icp=cfg.verify.max_candidates if verify else None)
             if verify:
                 return self._start_verify(ctx, alts, T_pred, P_pred, reach, res)
             cwhy = self._why_not(cand, T_pred, reach, pts, recovery=True)
@@ -539,7 +544,8 @@ class Tracker:
 
     def _lost_report(self, ctx, why: str, res: IcpResult | None = None, how: str | None = None):
         scan = ctx["scan"]
-        fit, rmse, n_m = (res.fitness, res.rmse_m, res.n_matched) if res is not None else (0.0, float("inf"), 0)
+        fit, rmse, n_m = ((res.fitness, res.rmse_m, res.n_matched) if res is not None
+                          else (0.0, float("inf"), 0))
         report = ScanReport(self.index, scan.timestamp, scan.source, LOST, fit, rmse, 0.0, len(scan.points),
                             len(ctx["pts"]), 0, 0.0, list(AXES), None,
                             gap_s=ctx["gap"] if ctx["lost_gap"] else None, recovery=how, n_matched=n_m,
@@ -555,7 +561,7 @@ class Tracker:
 
     # --- recovery verification -------------------------------------------------------------------
     def _start_verify(self, ctx, alts, T_pred, P_pred, reach, res):
-        """Keep the search's candidates that pass as evidence; report the scan lost while they are verified."""
+        """Keep the search's candidates that pass as evidence; the scan is lost while they are verified."""
         pts = ctx["pts"]
         P_t = P_pred[3:5, 3:5]
         cands = []
