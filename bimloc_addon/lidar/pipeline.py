@@ -27,6 +27,8 @@ class LocalizationResult:
     preview: dict = field(default_factory=dict)  # scan index -> world points (subsampled), for display
     surfaces: list = field(default_factory=list)  # learned not-in-BIM surfaces (dicts)
     map_cache: dict | None = None
+    left_out: list = field(default_factory=list)  # elements the scans kept seeing off their planned place,
+    # left out of the tracker's map (labels with the scan from which): not deviations, see ``deviations``
 
     def summary(self) -> dict:
         times = [r.time_ms for r in self.reports]
@@ -79,7 +81,7 @@ class LocalizationResult:
 
     def report(self) -> dict:
         return {"summary": self.summary(), "losses": self.losses(), "constraints": self.constraints(),
-                "not_in_bim_surfaces": self.surfaces,
+                "not_in_bim_surfaces": self.surfaces, "left_out_of_tracking_map": self.left_out,
                 "scans": [r.to_dict() for r in self.reports],
                 "deviations": None if self.deviations is None else deviations_json(self.deviations)}
 
@@ -156,7 +158,7 @@ def localize(bim_map: BimMap, scans, init_path=None, pairs_path=None, global_ini
     if dev is not None:
         dev["not_in_bim_surfaces"] = [s.to_dict() for s in surfaces]
     return LocalizationResult(Trajectory(stamps, poses), reports, dev, how, preview,
-                              [s.to_dict() for s in surfaces], bim_map.cache)
+                              [s.to_dict() for s in surfaces], bim_map.cache, list(tracker.suspects.values()))
 
 
 def open_sequence(scans_dir=None, bag=None, topic=None, rate_hz=None):

@@ -162,7 +162,8 @@ class VerifyConfig:
     max_candidates: int = 5
     max_correction_m: float = 0.2  # a candidate whose registration moves it farther from its odometry
     max_correction_deg: float = 3.0  # ... prediction than this is inconsistent with the motion: dropped
-    share_margin: float = 0.04  # mean BIM-matched share ahead of the runner-up by this much: chosen
+    share_margin: float = 0.08  # mean BIM-matched share ahead of the runner-up by this much: chosen (a
+    # point-symmetric building, SmallModelIfc2x3: the mirrored pose matched 0.674 vs 0.634 after 21 scans)
     drop_margin: float = 0.1  # mean share behind the best by this much: dropped
     prior_margin: float = 9.0  # Mahalanobis^2 from the prediction ahead of every other by this: chosen
 

@@ -102,6 +102,13 @@ class TrackerConfig:
     chain_tol_deg: float = 1.0
     chain_max_m: float = 10.0  # a disagreement that lasts this far: the anchor is dropped
     max_yaw_rate_deg_s: float = 90.0  # bounds the heading search after a gap
+    # elements the tracking scans keep seeing off their planned surface (a moved wall): left out of the
+    # tracker's map (still in the BIM map the deviations are measured on), so that no later registration
+    # (a recovery's wide search above all) locks onto them
+    suspect_residual_m: float = 0.1  # a paired point farther than this off the planned face is "off"
+    suspect_share: float = 0.6  # ... a scan sees the element off when this share of its pairs is
+    suspect_min_points: int = 20  # (pairs of one element in one scan, at least)
+    suspect_min_scans: int = 5  # off in this many tracking scans, and in 80 % of those that saw it: left out
     verify: VerifyConfig = field(default_factory=VerifyConfig)
     seed: int = 0
 
@@ -222,6 +229,9 @@ class Tracker:
         self.chain_bad = 0  # consecutive scans the map pose disagreed with the odometry chain
         self.lost_streak = 0
         self.verifier: Verifier | None = None
+        self.watch: dict = {}  # element -> (tracking scans that paired it, scans that saw it off)
+        self.suspects: dict = {}  # element -> label: left out of the tracker's map
+        self._subs: dict = {}
         self.v_cov = self.P
 
     # --- prediction -----------------------------------------------------------------------------
@@ -409,7 +419,7 @@ class Tracker:
             icp_cfg = cfg.icp
         info_pred = np.linalg.inv(P_pred)
         storey = self.map.storey_at(T_pred[2, 3])
-        mp, mn, _, tree = self.map.submap(storey)
+        mp, mn, _, tree = self._submap(storey)
         planes = self.surfaces.planes(storey)
         res = register(pts, T_pred, tree, mp, mn, icp_cfg,
                        corr_start_m=2.0 * cfg.icp.corr_start_m if first else None,
@@ -517,6 +527,8 @@ class Tracker:
             self.surfaces.observe(report.index, storey, pw, res.T[:3, 3], len(pts))
         if state in (TRACKING, DEGRADED, RECOVERED):
             self.shares = (self.shares + [res.n_matched / max(len(pts), 1)])[-20:]
+        if state == TRACKING:
+            self._watch_elements(pts, res.T, storey, report.index)
         if self.last is not None and not lost_gap and how != "search":
             self.prev = self.last
         else:
@@ -559,6 +571,45 @@ class Tracker:
         report.cpu_ms = 1e3 * (time.process_time() - ctx["c_start"])
         return report, None
 
+    # --- elements off their planned place ----------------------------------------------------------
+    def _submap(self, storey):
+        """The storey's map without the elements left out (``suspects``); the BIM map's own when none."""
+        out = self.map.submap(storey)
+        gone = [e for e in self.suspects if self.suspects[e]["storey"] == storey]
+        if not gone:
+            return out
+        key = (storey, tuple(sorted(gone)))
+        if key not in self._subs:
+            from scipy.spatial import cKDTree
+
+            mp, mn, el, _ = out
+            keep = ~np.isin(el, gone)
+            self._subs[key] = (mp[keep], mn[keep], el[keep], cKDTree(mp[keep]))
+        return self._subs[key]
+
+    def _watch_elements(self, pts, T, storey, index: int):
+        """Count, per element, the tracking scans that see it off its planned surface; leave it out of the
+        tracker's map once that is its rule (``suspect_*``)."""
+        cfg = self.cfg
+        mp, mn, el, tree = self._submap(storey)
+        pw = pts @ T[:3, :3].T + T[:3, 3]
+        d, idx = tree.query(pw, k=1, distance_upper_bound=cfg.narrow_corr_m)
+        ok = np.nonzero(np.isfinite(d))[0]
+        q, n, e = mp[idx[ok]], mn[idx[ok]], el[idx[ok]]
+        # off: farther than suspect_residual_m from the planned face, or nearest to a face turned away
+        # (inside the planned wall: moved by less than its thickness)
+        facing = np.einsum("ij,ij->i", n, T[:3, 3] - q) > 0
+        is_off = ~facing | (np.abs(np.einsum("ij,ij->i", n, pw[ok] - q)) > cfg.suspect_residual_m)
+        ids, counts = np.unique(e[e >= 0], return_counts=True)
+        for i in ids[counts >= cfg.suspect_min_points]:
+            off = float(np.mean(is_off[e == i]))
+            seen, bad = self.watch.get(int(i), (0, 0))
+            seen, bad = seen + 1, bad + (off > cfg.suspect_share)
+            self.watch[int(i)] = (seen, bad)
+            if bad >= cfg.suspect_min_scans and bad >= 0.8 * seen and int(i) not in self.suspects:
+                self.suspects[int(i)] = {**self.map.element_label(int(i)), "storey": storey,
+                                         "from_scan": index, "scans_off": bad, "scans_seen": seen}
+
     # --- recovery verification -------------------------------------------------------------------
     def _start_verify(self, ctx, alts, T_pred, P_pred, reach, res):
         """Keep the search's candidates that pass as evidence; the scan is lost while they are verified."""
@@ -580,7 +631,7 @@ class Tracker:
         cfg, pts = self.cfg, ctx["pts"]
         T0 = self.verifier.hyps[0].T
         storey = self.map.storey_at(T0[2, 3])
-        mp, mn, _, tree = self.map.submap(storey)
+        mp, mn, _, tree = self._submap(storey)
         planes = self.surfaces.planes(storey)
         icp_cfg = narrow(cfg.icp, cfg.narrow_corr_m, cfg.narrow_tukey_m)
         info = np.linalg.inv(np.diag([np.deg2rad(1.0) ** 2] * 3 + [0.05 ** 2] * 3))
