@@ -321,16 +321,22 @@ class Tracker:
     def _level(self, T: np.ndarray, P_rel: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray]:
         """The odometry's prediction with the height, roll and pitch of the last pose and their random-walk
         noise: scan-to-scan ICP of a 16-beam sensor biases the tilt (its rings sample the floor and walls
-        differently from two poses) and the map may not pin it (no floor); a carried sensor stays level."""
+        differently from two poses) and the map may not pin it (no floor); a carried sensor stays level.
+        The position is the constant velocity's: only the heading is the odometry's, with its (scaled)
+        covariance."""
         T1 = self.last[1]
         T = T.copy()
-        T[2, 3] = T1[2, 3]
+        T[:3, 3] = self.predict(t)[:3, 3]  # constant velocity of the poses (the last pose's height)
         T[:3, :3] = rotvec_to_matrix([0.0, 0.0, level_rotation(T[:3, :3])[1]]) @ level_rotation(T1[:3, :3])[0]
+        # the odometry's translation is biased along weak directions (1 cm a step along a plain corridor,
+        # 2.3 m over the office's 18 m of plain walls as a prediction): the position is the constant
+        # velocity's, with its uncertainty; the odometry gives the heading (a turn on the spot)
         P = P_rel.copy()
-        tilt = [0, 1, 5]
-        P[tilt, :] = 0.0
-        P[:, tilt] = 0.0
-        P[tilt, tilt] = self._q(max(t - self.last[0], 1e-3))[tilt]
+        loose = [0, 1, 3, 4, 5]
+        P[loose, :] = 0.0
+        P[:, loose] = 0.0
+        q = self._q(max(t - self.last[0], 1e-3))
+        P[loose, loose] = q[loose]
         return T, self.P + P
 
     def _chain_check(self, T: np.ndarray, D_rel: np.ndarray,
