@@ -95,6 +95,7 @@ class TrackerConfig:
     # and systematically along weak directions (a plain corridor: ~1 cm per 12 cm step, scan after scan)
     narrow_corr_m: float = 0.3  # map ICP from an odometry prediction: radius and kernel from the start
     narrow_tukey_m: float = 0.1
+    cv_odo_agree_m: float = 0.05  # constant velocity and odometry positions this close: the prediction
     # consistency of map poses with the odometry chain since an anchor (a pose that agreed)
     chain_scans: int = 10  # the anchor moves on after this many consistent scans
     chain_tol_m: float = 0.05  # disagreement above tol + per_m x path: the map pose is suspect
@@ -318,15 +319,19 @@ class Tracker:
         P_loc = np.linalg.inv(self.cfg.odo_info_scale * res.info_phys + np.linalg.inv(Q_loc)) + floor
         return D, Rb @ P_loc @ Rb.T
 
-    def _level(self, T: np.ndarray, P_rel: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray]:
+    def _level(self, T: np.ndarray, P_rel: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray, bool]:
         """The odometry's prediction with the height, roll and pitch of the last pose and their random-walk
         noise: scan-to-scan ICP of a 16-beam sensor biases the tilt (its rings sample the floor and walls
         differently from two poses) and the map may not pin it (no floor); a carried sensor stays level.
-        The position is the constant velocity's: only the heading is the odometry's, with its (scaled)
+        The position is the constant velocity's where it agrees with the odometry's within
+        ``cv_odo_agree_m`` (then the map ICP starts narrow: True), else the odometry's (no velocity yet, a
+        sudden start: the map ICP starts wide); the heading is the odometry's, with its (scaled)
         covariance."""
         T1 = self.last[1]
         T = T.copy()
-        T[:3, 3] = self.predict(t)[:3, 3]  # constant velocity of the poses (the last pose's height)
+        T_cv = self.predict(t)  # constant velocity of the poses (the last pose's height)
+        agree = self.prev is not None and np.linalg.norm(T_cv[:2, 3] - T[:2, 3]) <= self.cfg.cv_odo_agree_m
+        T[:3, 3] = T_cv[:3, 3] if agree else np.r_[T[:2, 3], T1[2, 3]]
         T[:3, :3] = rotvec_to_matrix([0.0, 0.0, level_rotation(T[:3, :3])[1]]) @ level_rotation(T1[:3, :3])[0]
         # the odometry's translation is biased along weak directions (1 cm a step along a plain corridor,
         # 2.3 m over the office's 18 m of plain walls as a prediction): the position is the constant
@@ -337,7 +342,7 @@ class Tracker:
         P[:, loose] = 0.0
         q = self._q(max(t - self.last[0], 1e-3))
         P[loose, loose] = q[loose]
-        return T, self.P + P
+        return T, self.P + P, agree
 
     def _chain_check(self, T: np.ndarray, D_rel: np.ndarray,
                      P_rel: np.ndarray) -> tuple[str, np.ndarray | None]:
@@ -415,9 +420,9 @@ class Tracker:
             else:
                 return self._verify(ctx)
         if D_rel is not None:
-            T_pred, P_pred = self._level(self.last[1] @ D_rel, P_rel, scan.timestamp)
+            T_pred, P_pred, agree = self._level(self.last[1] @ D_rel, P_rel, scan.timestamp)
             predicted_by = "scan odometry"
-            icp_cfg = narrow(cfg.icp, cfg.narrow_corr_m, cfg.narrow_tukey_m)
+            icp_cfg = narrow(cfg.icp, cfg.narrow_corr_m, cfg.narrow_tukey_m) if agree else cfg.icp
         else:
             T_pred, P_pred = self.predict(scan.timestamp), self.predicted_covariance(scan.timestamp)
             predicted_by = "initial pose" if first else (
