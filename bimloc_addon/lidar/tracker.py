@@ -8,8 +8,9 @@ poses' constant velocity where it agrees with the odometry's within ``cv_odo_agr
 odometry's), height, roll and pitch the last pose's, with the random-walk noise; without odometry, or with
 an odometry/IMU prior given, constant velocity or the prior. Pick the storey map by the sensor's height
 and register the scan (``icp.register``) with the prediction as a prior, from an odometry prediction
-with a narrow radius and kernel from the start (``narrow_*``: a wall moved 0.2 m, clutter next to a wall, never pulls): directions the geometry does not
-constrain keep the prediction and its growing uncertainty (REPORT.json: ``constrained_by``).
+with a narrow radius and kernel from the start (``narrow_*``: a wall moved 0.2 m, clutter next to a wall,
+never pulls): directions the geometry does not constrain keep the prediction and its growing uncertainty
+(REPORT.json: ``constrained_by``).
 
 No silent drift: the map poses are checked against the odometry chain since an anchor (the last pose
 that agreed, ``chain_*``, horizontal position and heading); a map pose that disagrees beyond the
