@@ -161,7 +161,7 @@ def test_deskewing_with_per_point_times(world):
 
 
 def test_global_initialisation_of_the_first_scan(sequence):
-    from bimloc_addon.lidar.tracker import initial_pose_global
+    from bimloc_addon.lidar.initial_pose import initial_pose_global
 
     ts, gt, scans = sequence
     T = initial_pose_global(planned_map(), scans[0])

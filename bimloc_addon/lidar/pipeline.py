@@ -13,9 +13,10 @@ from ..formats.trajectory import Trajectory, read_tum
 from ..progress import CancelFn, ProgressFn, no_progress
 from ..transforms import apply
 from .deviations import DeviationCollector, DeviationConfig
+from .initial_pose import initial_pose_global
 from .map import BimMap, map_from_model, read_map
 from .scans import Scan, open_scans
-from .tracker import DEGRADED, LOST, RECOVERED, TRACKING, TrackerConfig, initial_pose_global, track
+from .tracker import DEGRADED, LOST, RECOVERED, TRACKING, TrackerConfig, track
 
 
 @dataclass
