@@ -14,6 +14,7 @@ import dataclasses
 import shutil
 import tempfile
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -159,22 +160,11 @@ def write_walk(
 def _write(model_path, out, *, seed, small, engine, samples, look, switches, n_key, n_scans, storey, gap_s,
            degenerate, lens, progress, cancelled, render_views):  # fmt: skip
     model_path = Path(model_path)
-    if not model_path.is_file():
-        raise InputError(f"{model_path}: IFC model not found (synth --preset walk --model FILE.ifc)")
-    if lens not in LENSES:
-        raise InputError(f"lens must be one of {', '.join(LENSES)}, not {lens!r}")
-    if look not in LOOKS:
-        raise InputError(f"--look must be as-is, pale or textured, not {look!r}")
-    bad = sorted(set(switches) - set(SWITCHES))
-    if bad:
-        raise InputError(f"unknown --as-built switch(es) {bad}; choose from {', '.join(SWITCHES)}")
+    _check_inputs(model_path, lens, look, switches)
     rng = np.random.default_rng(seed)
     steps = 7
     progress(0, steps, f"loading {model_path.name}")
-    full = load_model(model_path, exclude_classes=("IfcOpeningElement",), cancelled=cancelled)
-    model = dataclasses.replace(full, meshes=[m for m in full.meshes if m.element.ifc_class != "IfcSpace"])
-    if not model.meshes:
-        raise GeometryError(f"{model_path}: no element with geometry to walk through")
+    full, model = _load(model_path, cancelled)
     progress(1, steps, "floor plan and route")
     plan, tried = pick_storey(model, full, storey)
     poly, stop_idx = route(plan, 3 if small else 8, rng)
@@ -186,38 +176,14 @@ def _write(model_path, out, *, seed, small, engine, samples, look, switches, n_k
     planned = planned_meshes(model, kinds)
     planned_scene = MeshScene(*combined(planned))
     z_cam = plan.floor_z + CAMERA_HEIGHT_M
-
-    def built(devs):
-        w = as_built(planned, devs)
-        return w, MeshScene(*combined(w)), np.array([m["material"] for m in w])
-
-    world, raycaster, mats = built(deviations)
     detours, degenerate_plan = {}, {}
     if degenerate:
         progress(1, steps, "degenerate views")
-        checker = ViewChecker(planned_scene, raycaster, mats, intr)
-        pile = clutter_pile(checker, plan, poly, _samples(poly), z_cam, rng)
-        if pile is not None:
-            k, yaw, boxes = pile
-            deviations += boxes
-            world, raycaster, mats = built(deviations)
-            detours.setdefault(k, []).extend(detour(poly[k], poly[k], yaw, "clutter"))
-            degenerate_plan["clutter"] = {"vertex": k, "yaw_deg": round(yaw, 2)}
-        else:
-            degenerate_plan["clutter"] = "skipped: no route vertex has 1.5 m of free floor before a wall"
-        checker = ViewChecker(planned_scene, raycaster, mats, intr)
-        for kind in ("blank_wall", "corner"):
-            found = find_degenerate(checker, plan, poly, kind, z_cam, PITCH_DEG, rng)
-            if found is None:
-                degenerate_plan[kind] = "skipped: no such view reachable from the route"
-                continue
-            k, spot, yaw = found
-            detours.setdefault(k, []).extend(detour(poly[k], spot, yaw, kind))
-            degenerate_plan[kind] = {
-                "vertex": k,
-                "spot_xy_m": [round(float(x), 4) for x in spot],
-                "yaw_deg": round(yaw, 2),
-            }
+        detours, degenerate_plan, world = _degenerate_detours(
+            planned, planned_scene, deviations, plan, poly, intr, z_cam, rng
+        )
+    else:
+        world = _built(planned, deviations)
     walk = Walk(
         waypoints(poly, stop_idx, detours=detours),
         height_m=z_cam,
@@ -229,8 +195,133 @@ def _write(model_path, out, *, seed, small, engine, samples, look, switches, n_k
 
     out = prepare_out(out)
     shutil.copyfile(model_path, out / "model.ifc")
+    checker = ViewChecker(planned_scene, world.raycaster, world.materials, intr)
+    rel, gt, labels, views, dropped = _aim_keyframes(checker, walk, _keyframe_times(walk, n_key, small))
+    times = T0 + rel
+    rough, errors = rough_poses(gt, rel, seed)
+    names = [f"{t:.6f}" for t in times]
+    _write_poses(out, times, gt, rough, intr, names)
 
-    # keyframes: every labelled (degenerate) dwell's middle, the rest evenly over the walk
+    progress(2, steps, "depth images")
+    key_entries, degenerate_frames, med = _write_depth(
+        out, world.raycaster, intr, gt, rough, times, names, labels, views, seed
+    )
+
+    progress(3, steps, "rendering keyframes with Blender")
+    samples = samples if samples is not None else (5 if engine == "workbench" else 24)
+    lights = _lights(plan, poly)
+    render_info = _render_keyframes(
+        out, world.meshes, model, walk, intr, rel, gt, med, names, key_entries, lights, seed,
+        engine=engine, samples=samples, look=look, cancelled=cancelled, render_views=render_views,
+        progress=lambda d, t, m: progress(3, steps, f"rendering keyframe {d}/{t}"),
+    )  # fmt: skip
+
+    progress(4, steps, "LiDAR scans")
+    moved = next((d for d in deviations if d["kind"] == "moved"), None)
+    n_scans = (30 if small else 120) if n_scans is None else int(n_scans)
+    scan_info, scan_files, scan_text = _write_scans(
+        out, walk, plan, world.raycaster, seed, n_scans, gap_s, moved
+    )
+
+    progress(5, steps, "manifest")
+    manifest = base_manifest("walk", seed, small)
+    manifest["generator"] = _generator(model_path, seed, small, plan, storey, switches, engine, look)
+    manifest["conventions"]["as_built"] = (
+        "model.ifc plus the 'deviations' below (scene.as_built applies them)"
+    )
+    manifest.update(
+        {
+            "model": _model_entry(model_path, model, kinds),
+            "storey": _storey_entry(plan, tried),
+            "route": _route_entry(plan, poly, stop_idx, walk),
+            "as_built": {"switches": switches, "skipped": skipped},
+            "deviations": deviations,
+            "camera": _camera_entry(
+                intr, lens, len(times), dropped, degenerate_plan, render_info, look, lights
+            ),
+            "rough_poses": rough_poses_entry(errors),
+            "depth": DEPTH_ENTRY,
+            "lidar": scan_info,
+            "keyframes": key_entries,
+            "degenerate_frames": degenerate_frames,
+        }
+    )
+    write_keyframe_manifest(out, manifest, names, [*scan_text, *scan_files])
+    progress(steps, steps, "done")
+    return manifest
+
+
+def _check_inputs(model_path: Path, lens: str, look: str, switches: list[str]) -> None:
+    """InputError for a missing model or an unknown lens, look or as-built switch."""
+    if not model_path.is_file():
+        raise InputError(f"{model_path}: IFC model not found (synth --preset walk --model FILE.ifc)")
+    if lens not in LENSES:
+        raise InputError(f"lens must be one of {', '.join(LENSES)}, not {lens!r}")
+    if look not in LOOKS:
+        raise InputError(f"--look must be as-is, pale or textured, not {look!r}")
+    bad = sorted(set(switches) - set(SWITCHES))
+    if bad:
+        raise InputError(f"unknown --as-built switch(es) {bad}; choose from {', '.join(SWITCHES)}")
+
+
+def _load(model_path: Path, cancelled):
+    """(the full model, the model without IfcSpace meshes); GeometryError when nothing has geometry."""
+    full = load_model(model_path, exclude_classes=("IfcOpeningElement",), cancelled=cancelled)
+    model = dataclasses.replace(full, meshes=[m for m in full.meshes if m.element.ifc_class != "IfcSpace"])
+    if not model.meshes:
+        raise GeometryError(f"{model_path}: no element with geometry to walk through")
+    return full, model
+
+
+class _World(NamedTuple):
+    """The as-built world: its meshes, their ray-casting scene and one material per triangle."""
+
+    meshes: list
+    raycaster: MeshScene
+    materials: np.ndarray
+
+
+def _built(planned, deviations) -> _World:
+    """The planned meshes with ``deviations`` applied (scene.as_built)."""
+    w = as_built(planned, deviations)
+    return _World(w, MeshScene(*combined(w)), np.array([m["material"] for m in w]))
+
+
+def _degenerate_detours(planned, planned_scene, deviations, plan, poly, intr, z_cam, rng):
+    """Detours to a clutter pile (its boxes appended to ``deviations``), a blank wall and a corner.
+
+    Returns (detour waypoints by route vertex, the manifest's degenerate_views, the as-built world)."""
+    world = _built(planned, deviations)
+    detours, report = {}, {}
+    checker = ViewChecker(planned_scene, world.raycaster, world.materials, intr)
+    pile = clutter_pile(checker, plan, poly, _samples(poly), z_cam, rng)
+    if pile is not None:
+        k, yaw, boxes = pile
+        deviations += boxes
+        world = _built(planned, deviations)
+        detours.setdefault(k, []).extend(detour(poly[k], poly[k], yaw, "clutter"))
+        report["clutter"] = {"vertex": k, "yaw_deg": round(yaw, 2)}
+    else:
+        report["clutter"] = "skipped: no route vertex has 1.5 m of free floor before a wall"
+    checker = ViewChecker(planned_scene, world.raycaster, world.materials, intr)
+    for kind in ("blank_wall", "corner"):
+        found = find_degenerate(checker, plan, poly, kind, z_cam, PITCH_DEG, rng)
+        if found is None:
+            report[kind] = "skipped: no such view reachable from the route"
+            continue
+        k, spot, yaw = found
+        detours.setdefault(k, []).extend(detour(poly[k], spot, yaw, kind))
+        report[kind] = {
+            "vertex": k,
+            "spot_xy_m": [round(float(x), 4) for x in spot],
+            "yaw_deg": round(yaw, 2),
+        }
+    return detours, report, world
+
+
+def _keyframe_times(walk: Walk, n_key: int | None, small: bool) -> np.ndarray:
+    """Keyframe times (s into the walk): every labelled (degenerate) dwell's middle, the rest evenly over
+    the walk, 0.4 s clear of those dwells."""
     if n_key is None:
         n_key = 6 if small else max(2, int(walk.duration))
     dwells = [(t0, t1) for t0, t1, a, b in walk.segments if a is b and a.label]
@@ -239,34 +330,46 @@ def _write(model_path, out, *, seed, small, engine, samples, look, switches, n_k
     grid = np.linspace(0.25, walk.duration - 0.25, 400)
     grid = grid[[all(not (t0 - 0.4 <= t <= t1 + 0.4) for t0, t1 in dwells) for t in grid]]
     even = list(grid[np.round(np.linspace(0, len(grid) - 1, n_even)).astype(int)]) if len(grid) else []
-    rel = np.array(sorted([*held, *even]))
-    checker = ViewChecker(planned_scene, raycaster, mats, intr)
-    gt, labels, views, dropped = [], [], [], 0
-    keep = []
+    return np.array(sorted([*held, *even]))
+
+
+def _aim_keyframes(checker: ViewChecker, walk: Walk, rel: np.ndarray):
+    """Camera-to-world poses at ``rel``; an unlabelled keyframe that shows fewer than two vanishing
+    directions is turned (yaw) until it does, or dropped.
+
+    Returns (kept times, their poses, labels, vanishing directions, number dropped)."""
+    keep, gt, labels, views, dropped = [], [], [], [], 0
     for t in rel:
         T = walk.pose(t)
         label = walk.state(t)[3]
         vps = checker.vanishing_directions(T)
-        if not label and len(vps) < 2:  # glance aside until two vanishing directions show
-            for dyaw in (15, -15, 30, -30, 45, -45, 60, -60, 90, -90, 135, -135, 180):
-                T2 = T.copy()
-                T2[:3, :3] = axis_rotation("z", np.radians(dyaw)) @ T[:3, :3]
-                vps = checker.vanishing_directions(T2)
-                if len(vps) >= 2:
-                    T = T2
-                    break
-            else:
+        if not label and len(vps) < 2:
+            turned = _glance_aside(checker, T)
+            if turned is None:
                 dropped += 1
                 continue
+            T, vps = turned
         keep.append(t)
         gt.append(T)
         labels.append(label)
         views.append(vps)
-    rel = np.array(keep)
-    gt = np.array(gt)
-    times = T0 + rel
-    rough, errors = rough_poses(gt, rel, seed)
-    names = [f"{t:.6f}" for t in times]
+    return np.array(keep), np.array(gt), labels, views, dropped
+
+
+def _glance_aside(checker: ViewChecker, T: np.ndarray):
+    """(the pose ``T`` turned about world z by the first yaw that shows >= 2 vanishing directions, those
+    directions), or None."""
+    for dyaw in (15, -15, 30, -30, 45, -45, 60, -60, 90, -90, 135, -135, 180):
+        T2 = T.copy()
+        T2[:3, :3] = axis_rotation("z", np.radians(dyaw)) @ T[:3, :3]
+        vps = checker.vanishing_directions(T2)
+        if len(vps) >= 2:
+            return T2, vps
+    return None
+
+
+def _write_poses(out: Path, times, gt, rough, intr: Intrinsics, names) -> None:
+    """poses_gt.txt, poses_rough.txt (TUM, BIM frame), intrinsics.json, rgb.txt and depth.txt."""
     write_tum(
         out / "poses_gt.txt",
         Trajectory(times, gt),
@@ -281,7 +384,12 @@ def _write(model_path, out, *, seed, small, engine, samples, look, switches, n_k
     _write_list(out / "rgb.txt", "rgb", times, [f"frames/{n}.png" for n in names])
     _write_list(out / "depth.txt", "depth", times, [f"depth/{n}.png" for n in names])
 
-    progress(2, steps, "depth images")
+
+def _write_depth(out: Path, raycaster: MeshScene, intr, gt, rough, times, names, labels, views, seed):
+    """depth/<name>.png (mm, sensor noise) for each keyframe.
+
+    Returns (the manifest's keyframes, its degenerate_frames, the median depth per keyframe in m, 3.0
+    where nothing was hit)."""
     rays = images.camera_rays(intr)
     key_entries, degenerate, med = [], [], []
     for i, (n, T) in enumerate(zip(names, gt, strict=True)):
@@ -309,11 +417,14 @@ def _write(model_path, out, *, seed, small, engine, samples, look, switches, n_k
                 {k: entry[k] for k in ("timestamp", "rgb", "median_depth_m")}
                 | {"kind": labels[i], "reason": DEGENERATE_REASONS[labels[i]]}
             )
+    return key_entries, degenerate, med
 
-    progress(3, steps, "rendering keyframes with Blender")
-    samples = samples if samples is not None else (5 if engine == "workbench" else 24)
-    lights = _lights(plan, poly)
-    render_world, materials = restyle(world, model, look, np.random.default_rng([seed, 41]))
+
+def _render_keyframes(out, world_meshes, model, walk, intr, rel, gt, med, names, key_entries, lights, seed,
+                      *, engine, samples, look, cancelled, render_views, progress) -> dict:  # fmt: skip
+    """frames/<name>.png rendered by Blender with motion blur and exposure drift (recorded in
+    ``key_entries``); returns the manifest's camera.rendering entries from the renderer and this preset."""
+    render_world, materials = restyle(world_meshes, model, look, np.random.default_rng([seed, 41]))
     pin = intr.covering_pinhole()
     ev = _exposures(rel, seed)
     blur = [_blur_vector(walk, t, T, pin, d) for t, T, d in zip(rel, gt, med, strict=True)]
@@ -338,7 +449,7 @@ def _write(model_path, out, *, seed, small, engine, samples, look, switches, n_k
             lights=lights,
             ambient=AMBIENT,
             cancelled=cancelled,
-            progress=lambda d, t, m: progress(3, steps, f"rendering keyframe {d}/{t}"),
+            progress=progress,
             post=post,
             jpeg_quality=JPEG_QUALITY,
             materials=materials,
@@ -356,90 +467,86 @@ def _write(model_path, out, *, seed, small, engine, samples, look, switches, n_k
             "jpeg_quality": JPEG_QUALITY,
         }
     )
+    return render_info
 
-    progress(4, steps, "LiDAR scans")
-    moved = next((d for d in deviations if d["kind"] == "moved"), None)
-    n_scans = (30 if small else 120) if n_scans is None else int(n_scans)
-    scan_info, scan_files, scan_text = _write_scans(out, walk, plan, raycaster, seed, n_scans, gap_s, moved)
 
-    progress(5, steps, "manifest")
-    manifest = base_manifest("walk", seed, small)
-    manifest["generator"] = (
+def _generator(model_path: Path, seed, small, plan, storey, switches, engine, look) -> str:
+    """The command line that writes this walk again."""
+    return (
         f"python -m bimloc_addon synth --preset walk --model {model_path.name} --seed {seed}"
         + (" --small" if small else "")
         + (f" --storey {plan.storey}" if storey else "")
         + (f" --as-built {','.join(switches)}" if switches else "")
         + f" --engine {engine} --look {look}"
     )
-    manifest["conventions"]["as_built"] = (
-        "model.ifc plus the 'deviations' below (scene.as_built applies them)"
-    )
-    manifest.update(
-        {
-            "model": {
-                "file": "model.ifc",
-                "source_name": model_path.name,
-                "schema": model.schema,
-                "units": "metre",
-                "storeys": [{"name": n, "elevation_m": e} for n, e in model.storeys],
-                "triangulated_elements": len(model.meshes),
-                "triangles": int(sum(len(m.faces) for m in model.meshes)),
-                "triangulation_failures": len(model.failures),
-                "repaired_attributes": model.repaired_attributes,
-                "as_planned": "model.ifc triangulated with bimloc_addon.bim.model.load_model",
-                "element_kinds": kinds,
-            },
-            "storey": {
-                "name": plan.storey,
-                "elevation_m": plan.elevation_m,
-                "floor_z_m": round(plan.floor_z, 4),
-                "ceiling_z_m": None if plan.ceiling_z is None else round(plan.ceiling_z, 4),
-                "footprint_source": plan.footprint_source,
-                "free_area_m2": round(plan.free_area_m2, 2),
-                "spaces": [s["name"] for s in plan.spaces],
-                "candidates": tried,
-            },
-            "route": {
-                "polyline_xy_m": [[round(float(x), 4), round(float(y), 4)] for x, y in poly],
-                "stops": [int(s) for s in stop_idx],
-                "length_m": round(float(np.linalg.norm(np.diff(poly, axis=0), axis=1).sum()), 3),
-                "duration_s": round(float(walk.duration), 3),
-                "min_clearance_m": round(float(plan.clearance_at(_samples(poly)).min()), 3),
-                "planner": "shortest clear grid path (bimloc_addon.synth.route), 0.3 m from obstacles",
-            },
-            "as_built": {"switches": switches, "skipped": skipped},
-            "deviations": deviations,
-            "camera": {
-                "intrinsics": intrinsics_to_dict(intr),
-                "model": "hand-held RGB-D camera (D435i-like) at ~1.5 m above the floor",
-                "n_keyframes": len(times),
-                "lens": lens,
-                "keyframe_check": "every keyframe not labelled degenerate shows >= 2 vanishing directions of"
-                " BIM edges (synth.walk_views); others were turned (yaw) until they did, or dropped",
-                "dropped_keyframes": dropped,
-                "degenerate_views": degenerate_plan,
-                "height_m": CAMERA_HEIGHT_M,
-                "mean_pitch_deg": PITCH_DEG,
-                "gait_bob": "2 cm vertical, 0.8 deg pitch/roll",
-                "rendering": {
-                    **render_info,
-                    "renderer": "Blender (bpy)",
-                    "look": look,
-                    "distortion": images.DISTORTION_NOTE,
-                    "sensor_noise": images.NOISE_NOTE,
-                    "lights": len(lights),
-                },
-            },
-            "rough_poses": rough_poses_entry(errors),
-            "depth": DEPTH_ENTRY,
-            "lidar": scan_info,
-            "keyframes": key_entries,
-            "degenerate_frames": degenerate,
-        }
-    )
-    write_keyframe_manifest(out, manifest, names, [*scan_text, *scan_files])
-    progress(steps, steps, "done")
-    return manifest
+
+
+def _model_entry(model_path: Path, model, kinds: dict) -> dict:
+    """The manifest's model: the IFC file and what its triangulation gave."""
+    return {
+        "file": "model.ifc",
+        "source_name": model_path.name,
+        "schema": model.schema,
+        "units": "metre",
+        "storeys": [{"name": n, "elevation_m": e} for n, e in model.storeys],
+        "triangulated_elements": len(model.meshes),
+        "triangles": int(sum(len(m.faces) for m in model.meshes)),
+        "triangulation_failures": len(model.failures),
+        "repaired_attributes": model.repaired_attributes,
+        "as_planned": "model.ifc triangulated with bimloc_addon.bim.model.load_model",
+        "element_kinds": kinds,
+    }
+
+
+def _storey_entry(plan, tried) -> dict:
+    """The manifest's storey: the walked floor plan (heights in m, BIM frame) and the candidates."""
+    return {
+        "name": plan.storey,
+        "elevation_m": plan.elevation_m,
+        "floor_z_m": round(plan.floor_z, 4),
+        "ceiling_z_m": None if plan.ceiling_z is None else round(plan.ceiling_z, 4),
+        "footprint_source": plan.footprint_source,
+        "free_area_m2": round(plan.free_area_m2, 2),
+        "spaces": [s["name"] for s in plan.spaces],
+        "candidates": tried,
+    }
+
+
+def _route_entry(plan, poly: np.ndarray, stop_idx, walk: Walk) -> dict:
+    """The manifest's route: the polyline (m, BIM frame xy), its stops, length, duration and clearance."""
+    return {
+        "polyline_xy_m": [[round(float(x), 4), round(float(y), 4)] for x, y in poly],
+        "stops": [int(s) for s in stop_idx],
+        "length_m": round(float(np.linalg.norm(np.diff(poly, axis=0), axis=1).sum()), 3),
+        "duration_s": round(float(walk.duration), 3),
+        "min_clearance_m": round(float(plan.clearance_at(_samples(poly)).min()), 3),
+        "planner": "shortest clear grid path (bimloc_addon.synth.route), 0.3 m from obstacles",
+    }
+
+
+def _camera_entry(intr, lens, n_keyframes, dropped, degenerate_plan, render_info, look, lights) -> dict:
+    """The manifest's camera: intrinsics, keyframe checks, degenerate views and rendering."""
+    return {
+        "intrinsics": intrinsics_to_dict(intr),
+        "model": "hand-held RGB-D camera (D435i-like) at ~1.5 m above the floor",
+        "n_keyframes": n_keyframes,
+        "lens": lens,
+        "keyframe_check": "every keyframe not labelled degenerate shows >= 2 vanishing directions of"
+        " BIM edges (synth.walk_views); others were turned (yaw) until they did, or dropped",
+        "dropped_keyframes": dropped,
+        "degenerate_views": degenerate_plan,
+        "height_m": CAMERA_HEIGHT_M,
+        "mean_pitch_deg": PITCH_DEG,
+        "gait_bob": "2 cm vertical, 0.8 deg pitch/roll",
+        "rendering": {
+            **render_info,
+            "renderer": "Blender (bpy)",
+            "look": look,
+            "distortion": images.DISTORTION_NOTE,
+            "sensor_noise": images.NOISE_NOTE,
+            "lights": len(lights),
+        },
+    }
 
 
 def _samples(poly):
