@@ -633,27 +633,17 @@ def _write_list(path: Path, kind: str, times, files) -> None:
 
 def _write_scans(out: Path, walk: Walk, plan, raycaster: MeshScene, seed: int, n: int, gap_s, moved):
     """``n`` VLP-16 scans at 10 Hz (a trolley at 1.2 m following the walk, level), over the part of the
-    walk that passes closest to the moved wall (else its middle); with ``gap_s`` also scans_gap.txt."""
+    walk that passes closest to the moved wall (else its middle); with ``gap_s`` also scans_gap.txt.
+
+    Returns (the manifest's lidar entry, the scan files, the text files written)."""
     from ..fileio import write_text
 
     text = ["scans.txt", "scans_gt.txt", "scans_init.txt"]
     if n <= 0:
         return {"n_scans": 0}, [], []
-    span = (n - 1) / lidar.RATE_HZ
-    t_all = np.arange(0.0, walk.duration, 0.1)
-    if moved is not None:
-        c = np.asarray(moved["planned_center_m"][:2])
-        centre = t_all[np.argmin([np.hypot(*(np.array(walk.state(t)[:2]) - c)) for t in t_all])]
-    else:
-        centre = walk.duration / 2
-    start = float(np.clip(centre - span / 2, 0.0, max(0.0, walk.duration - span)))
-    rel = start + np.arange(n) / lidar.RATE_HZ
+    rel = _scan_times(walk, n, moved)
     times = T0 + rel
-    poses = []
-    for t in rel:
-        x, y, yaw, _ = walk.state(t)
-        poses.append(make_pose(axis_rotation("z", yaw), (x, y, plan.floor_z + SCAN_HEIGHT_M)))
-    poses = np.array(poses)
+    poses = _scan_poses(walk, plan, rel)
     names = [f"scans/{t:.6f}.pcd" for t in times]
     counts, world_pts = [], []
     for i, (T, name) in enumerate(zip(poses, names, strict=True)):
@@ -670,18 +660,55 @@ def _write_scans(out: Path, walk: Walk, plan, raycaster: MeshScene, seed: int, n
     write_tum(
         out / "scans_gt.txt", Trajectory(times, poses), "ground-truth VLP-16 sensor-to-world poses, BIM frame"
     )
+    write_tum(
+        out / "scans_init.txt",
+        Trajectory(times[:1], _scan_init_pose(poses[0])[None]),
+        "initial VLP-16 pose: the first ground-truth pose perturbed (see manifest lidar.init)",
+    )
+    info = _lidar_entry(rel, times, counts)
+    if gap_s and rel[-1] - rel[0] > gap_s + 0.2:
+        info["gap_variant"] = _write_gap_variant(out, rel, times, names, gap_s, header)
+        text.append("scans_gap.txt")
+    return info, names, text
+
+
+def _scan_times(walk: Walk, n: int, moved) -> np.ndarray:
+    """``n`` scan times (s into the walk) at lidar.RATE_HZ, centred where the walk passes closest to the
+    moved wall's planned centre (else its middle), kept inside the walk."""
+    span = (n - 1) / lidar.RATE_HZ
+    t_all = np.arange(0.0, walk.duration, 0.1)
+    if moved is not None:
+        c = np.asarray(moved["planned_center_m"][:2])
+        centre = t_all[np.argmin([np.hypot(*(np.array(walk.state(t)[:2]) - c)) for t in t_all])]
+    else:
+        centre = walk.duration / 2
+    start = float(np.clip(centre - span / 2, 0.0, max(0.0, walk.duration - span)))
+    return start + np.arange(n) / lidar.RATE_HZ
+
+
+def _scan_poses(walk: Walk, plan, rel: np.ndarray) -> np.ndarray:
+    """Level sensor-to-world poses (N, 4, 4) at SCAN_HEIGHT_M above the floor, heading along the walk."""
+    poses = []
+    for t in rel:
+        x, y, yaw, _ = walk.state(t)
+        poses.append(make_pose(axis_rotation("z", yaw), (x, y, plan.floor_z + SCAN_HEIGHT_M)))
+    return np.array(poses)
+
+
+def _scan_init_pose(gt: np.ndarray) -> np.ndarray:
+    """``gt`` perturbed by SCAN_INIT_OFFSET: R = Rz(yaw_deg) R_gt, t = t_gt + translation_m."""
     dT = make_pose(
         axis_rotation("z", np.radians(SCAN_INIT_OFFSET["yaw_deg"])), SCAN_INIT_OFFSET["translation_m"]
     )
-    init = poses[0].copy()
+    init = gt.copy()
     init[:3, :3] = dT[:3, :3] @ init[:3, :3]
     init[:3, 3] += dT[:3, 3]
-    write_tum(
-        out / "scans_init.txt",
-        Trajectory(times[:1], init[None]),
-        "initial VLP-16 pose: the first ground-truth pose perturbed (see manifest lidar.init)",
-    )
-    info = {
+    return init
+
+
+def _lidar_entry(rel: np.ndarray, times: np.ndarray, counts: list[int]) -> dict:
+    """The manifest's lidar entry: the sensor model, files, window (s into the walk) and cloud."""
+    return {
         "model": "Velodyne VLP-16",
         "file": "scans.txt",
         "dir": "scans",
@@ -715,21 +742,25 @@ def _write_scans(out: Path, walk: Walk, plan, raycaster: MeshScene, seed: int, n
             "applied_as": "R = Rz(yaw_deg) R_gt, t = t_gt + translation_m",
         },
     }
-    if gap_s and rel[-1] - rel[0] > gap_s + 0.2:
-        mid = (rel[0] + rel[-1]) / 2
-        gap = (mid - gap_s / 2, mid + gap_s / 2)
-        in_gap = (rel >= gap[0] - 1e-9) & (rel < gap[1] - 1e-9)
-        write_text(
-            out / "scans_gap.txt",
-            header.replace("scans", f"scans with a {gap_s:g} s gap", 1)
-            + "".join(f"{t:.6f} {m}\n" for t, m, g in zip(times, names, in_gap, strict=True) if not g),
-        )
-        text.append("scans_gap.txt")
-        info["gap_variant"] = {
-            "file": "scans_gap.txt",
-            "gap_s": float(gap_s),
-            "missing_first_last": [float(times[in_gap][0]), float(times[in_gap][-1])],
-            "n_missing": int(in_gap.sum()),
-            "note": "the same scans with those in the gap left out (as after a dropped link)",
-        }
-    return info, names, text
+
+
+def _write_gap_variant(out: Path, rel, times, names, gap_s: float, header: str) -> dict:
+    """scans_gap.txt: the scan list without the ``gap_s`` seconds in the window's middle; returns the
+    manifest's lidar.gap_variant."""
+    from ..fileio import write_text
+
+    mid = (rel[0] + rel[-1]) / 2
+    gap = (mid - gap_s / 2, mid + gap_s / 2)
+    in_gap = (rel >= gap[0] - 1e-9) & (rel < gap[1] - 1e-9)
+    write_text(
+        out / "scans_gap.txt",
+        header.replace("scans", f"scans with a {gap_s:g} s gap", 1)
+        + "".join(f"{t:.6f} {m}\n" for t, m, g in zip(times, names, in_gap, strict=True) if not g),
+    )
+    return {
+        "file": "scans_gap.txt",
+        "gap_s": float(gap_s),
+        "missing_first_last": [float(times[in_gap][0]), float(times[in_gap][-1])],
+        "n_missing": int(in_gap.sum()),
+        "note": "the same scans with those in the gap left out (as after a dropped link)",
+    }
