@@ -63,6 +63,7 @@ SCAN_INIT_OFFSET = {"translation_m": [0.15, -0.10, 0.02], "yaw_deg": 2.0}
 TURN_MIN_DEG = 8.0
 CLOUD_FILE = "cloud_gt.ply"
 CLOUD_VOXEL_M = 0.05
+STEPS = 7  # progress steps of a walk
 
 
 def pick_storey(model, space_model, storey: str | None):
@@ -162,68 +163,56 @@ def _write(model_path, out, *, seed, small, engine, samples, look, switches, n_k
     model_path = Path(model_path)
     _check_inputs(model_path, lens, look, switches)
     rng = np.random.default_rng(seed)
-    steps = 7
-    progress(0, steps, f"loading {model_path.name}")
+    progress(0, STEPS, f"loading {model_path.name}")
     full, model = _load(model_path, cancelled)
-    progress(1, steps, "floor plan and route")
+    progress(1, STEPS, "floor plan and route")
     plan, tried = pick_storey(model, full, storey)
-    poly, stop_idx = route(plan, 3 if small else 8, rng)
-    if small:
-        poly, stop_idx = _shorten(poly, stop_idx, 8.0)
+    poly, stop_idx = _walk_route(plan, small, rng)
     intr = LENSES[lens].scaled(0.5) if small else LENSES[lens]
+    z_cam = plan.floor_z + CAMERA_HEIGHT_M
     deviations, skipped = as_built_deviations(model, plan, poly, switches, rng)
     kinds = {m.element.guid: kind_of(m.element.ifc_class) for m in model.meshes}
     planned = planned_meshes(model, kinds)
     planned_scene = MeshScene(*combined(planned))
-    z_cam = plan.floor_z + CAMERA_HEIGHT_M
     detours, degenerate_plan = {}, {}
     if degenerate:
-        progress(1, steps, "degenerate views")
+        progress(1, STEPS, "degenerate views")
         detours, degenerate_plan, world = _degenerate_detours(
             planned, planned_scene, deviations, plan, poly, intr, z_cam, rng
         )
     else:
         world = _built(planned, deviations)
-    walk = Walk(
-        waypoints(poly, stop_idx, detours=detours),
-        height_m=z_cam,
-        pitch_deg=PITCH_DEG,
-        speed_m_s=1.0,
-        turn_deg_s=60.0,
-        seed=seed,
-    )
+    walk = Walk(waypoints(poly, stop_idx, detours=detours), height_m=z_cam, pitch_deg=PITCH_DEG,
+                speed_m_s=1.0, turn_deg_s=60.0, seed=seed)  # fmt: skip
 
     out = prepare_out(out)
     shutil.copyfile(model_path, out / "model.ifc")
     checker = ViewChecker(planned_scene, world.raycaster, world.materials, intr)
     rel, gt, labels, views, dropped = _aim_keyframes(checker, walk, _keyframe_times(walk, n_key, small))
     times = T0 + rel
-    rough, errors = rough_poses(gt, rel, seed)
     names = [f"{t:.6f}" for t in times]
-    _write_poses(out, times, gt, rough, intr, names)
+    rough, errors = _write_poses(out, rel, times, gt, intr, names, seed)
 
-    progress(2, steps, "depth images")
+    progress(2, STEPS, "depth images")
     key_entries, degenerate_frames, med = _write_depth(
         out, world.raycaster, intr, gt, rough, times, names, labels, views, seed
     )
 
-    progress(3, steps, "rendering keyframes with Blender")
-    samples = samples if samples is not None else (5 if engine == "workbench" else 24)
+    progress(3, STEPS, "rendering keyframes with Blender")
     lights = _lights(plan, poly)
     render_info = _render_keyframes(
         out, world.meshes, model, walk, intr, rel, gt, med, names, key_entries, lights, seed,
         engine=engine, samples=samples, look=look, cancelled=cancelled, render_views=render_views,
-        progress=lambda d, t, m: progress(3, steps, f"rendering keyframe {d}/{t}"),
+        progress=lambda d, t, m: progress(3, STEPS, f"rendering keyframe {d}/{t}"),
     )  # fmt: skip
 
-    progress(4, steps, "LiDAR scans")
-    moved = next((d for d in deviations if d["kind"] == "moved"), None)
+    progress(4, STEPS, "LiDAR scans")
     n_scans = (30 if small else 120) if n_scans is None else int(n_scans)
     scan_info, scan_files, scan_text = _write_scans(
-        out, walk, plan, world.raycaster, seed, n_scans, gap_s, moved
+        out, walk, plan, world.raycaster, seed, n_scans, gap_s, deviations
     )
 
-    progress(5, steps, "manifest")
+    progress(5, STEPS, "manifest")
     manifest = base_manifest("walk", seed, small)
     manifest["generator"] = _generator(model_path, seed, small, plan, storey, switches, engine, look)
     manifest["conventions"]["as_built"] = (
@@ -247,7 +236,7 @@ def _write(model_path, out, *, seed, small, engine, samples, look, switches, n_k
         }
     )
     write_keyframe_manifest(out, manifest, names, [*scan_text, *scan_files])
-    progress(steps, steps, "done")
+    progress(STEPS, STEPS, "done")
     return manifest
 
 
@@ -368,8 +357,10 @@ def _glance_aside(checker: ViewChecker, T: np.ndarray):
     return None
 
 
-def _write_poses(out: Path, times, gt, rough, intr: Intrinsics, names) -> None:
-    """poses_gt.txt, poses_rough.txt (TUM, BIM frame), intrinsics.json, rgb.txt and depth.txt."""
+def _write_poses(out: Path, rel, times, gt, intr: Intrinsics, names, seed: int):
+    """poses_gt.txt, poses_rough.txt (TUM, BIM frame), intrinsics.json, rgb.txt and depth.txt; returns
+    (the rough poses, their errors) from walk.rough_poses."""
+    rough, errors = rough_poses(gt, rel, seed)
     write_tum(
         out / "poses_gt.txt",
         Trajectory(times, gt),
@@ -383,6 +374,7 @@ def _write_poses(out: Path, times, gt, rough, intr: Intrinsics, names) -> None:
     write_intrinsics(out / "intrinsics.json", intr)
     _write_list(out / "rgb.txt", "rgb", times, [f"frames/{n}.png" for n in names])
     _write_list(out / "depth.txt", "depth", times, [f"depth/{n}.png" for n in names])
+    return rough, errors
 
 
 def _write_depth(out: Path, raycaster: MeshScene, intr, gt, rough, times, names, labels, views, seed):
@@ -424,6 +416,7 @@ def _render_keyframes(out, world_meshes, model, walk, intr, rel, gt, med, names,
                       *, engine, samples, look, cancelled, render_views, progress) -> dict:  # fmt: skip
     """frames/<name>.png rendered by Blender with motion blur and exposure drift (recorded in
     ``key_entries``); returns the manifest's camera.rendering entries from the renderer and this preset."""
+    samples = samples if samples is not None else (5 if engine == "workbench" else 24)
     render_world, materials = restyle(world_meshes, model, look, np.random.default_rng([seed, 41]))
     pin = intr.covering_pinhole()
     ev = _exposures(rel, seed)
@@ -549,6 +542,14 @@ def _camera_entry(intr, lens, n_keyframes, dropped, degenerate_plan, render_info
     }
 
 
+def _walk_route(plan, small: bool, rng):
+    """(route polyline, stop indices) through 8 rooms, or 3 cut after 8 m for a small walk."""
+    poly, stop_idx = route(plan, 3 if small else 8, rng)
+    if small:
+        poly, stop_idx = _shorten(poly, stop_idx, 8.0)
+    return poly, stop_idx
+
+
 def _samples(poly):
     from .walk_world import route_samples
 
@@ -631,7 +632,7 @@ def _write_list(path: Path, kind: str, times, files) -> None:
     write_text(path, "\n".join(lines) + "\n")
 
 
-def _write_scans(out: Path, walk: Walk, plan, raycaster: MeshScene, seed: int, n: int, gap_s, moved):
+def _write_scans(out: Path, walk: Walk, plan, raycaster: MeshScene, seed: int, n: int, gap_s, deviations):
     """``n`` VLP-16 scans at 10 Hz (a trolley at 1.2 m following the walk, level), over the part of the
     walk that passes closest to the moved wall (else its middle); with ``gap_s`` also scans_gap.txt.
 
@@ -641,6 +642,7 @@ def _write_scans(out: Path, walk: Walk, plan, raycaster: MeshScene, seed: int, n
     text = ["scans.txt", "scans_gt.txt", "scans_init.txt"]
     if n <= 0:
         return {"n_scans": 0}, [], []
+    moved = next((d for d in deviations if d["kind"] == "moved"), None)
     rel = _scan_times(walk, n, moved)
     times = T0 + rel
     poses = _scan_poses(walk, plan, rel)
