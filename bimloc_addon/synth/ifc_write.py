@@ -63,72 +63,13 @@ def write_ifc(world: World, path, seed_name: str = "") -> dict:
 
     f = api.project.create_file(version="IFC4")
     key = f"{world.name}/{seed_name}"
-
-    def entity(ifc_class, name, **kw):
-        e = api.root.create_entity(f, ifc_class=ifc_class, name=name, **kw)
-        e.GlobalId = guid_for(f"{key}/{ifc_class}/{name}")
-        return e
-
-    project = entity("IfcProject", world.name)
-    length = api.unit.add_si_unit(f, unit_type="LENGTHUNIT")
-    area = api.unit.add_si_unit(f, unit_type="AREAUNIT")
-    volume = api.unit.add_si_unit(f, unit_type="VOLUMEUNIT")
-    angle = api.unit.add_si_unit(f, unit_type="PLANEANGLEUNIT")
-    project.UnitsInContext = f.createIfcUnitAssignment(
-        [length, area, volume, angle]
-    )  # ordered, unlike the API
-    model_ctx = api.context.add_context(f, context_type="Model")
-    body = api.context.add_context(
-        f, context_type="Model", context_identifier="Body", target_view="MODEL_VIEW", parent=model_ctx
-    )
-    api.georeference.add_georeferencing(f, ifc_class="IfcMapConversion", name=PROJECTED_CRS["Name"])
-    api.georeference.edit_georeferencing(f, projected_crs=PROJECTED_CRS, coordinate_operation=MAP_CONVERSION)
-
-    site = entity("IfcSite", "Site")
-    building = entity("IfcBuilding", "Building A")
-    # Aggregations written directly: the API keeps related objects in sets (order varies between runs).
-    f.createIfcRelAggregates(guid_for(f"{key}/aggregates/site"), None, None, None, project, [site])
-    f.createIfcRelAggregates(guid_for(f"{key}/aggregates/building"), None, None, None, site, [building])
-    site.ObjectPlacement = _placement(f, None, (0.0, 0.0, 0.0))
-    building.ObjectPlacement = _placement(f, site.ObjectPlacement, (0.0, 0.0, 0.0))
-    storeys = []
-    for sname, elev in world.storeys:
-        st = entity("IfcBuildingStorey", sname)
-        st.Elevation = float(elev)
-        st.ObjectPlacement = _placement(f, building.ObjectPlacement, (0.0, 0.0, float(elev)))
-        storeys.append(st)
-    f.createIfcRelAggregates(guid_for(f"{key}/aggregates/storeys"), None, None, None, building, storeys)
-
-    styles = {}
-    for kind, rgb in KIND_RGB.items():
-        style = api.style.add_style(f, name=kind)
-        api.style.add_surface_style(
-            f,
-            style=style,
-            ifc_class="IfcSurfaceStyleShading",
-            attributes={"SurfaceColour": {"Name": None, "Red": rgb[0], "Green": rgb[1], "Blue": rgb[2]}},
-        )
-        styles[kind] = style
-
+    project, body = _add_project(f, key, world.name)
+    site, building, storeys = _add_spatial_structure(f, key, world, project)
+    styles = _add_styles(f)
     contained: dict[int, list] = {i: [] for i in range(len(storeys))}
     guids = {}
     for part in world.parts:
-        st = storeys[part.storey]
-        elev = world.storeys[part.storey][1]
-        kw = {"predefined_type": part.predefined_type} if part.predefined_type else {}
-        prod = entity(part.ifc_class, part.name, **kw)
-        origin = part.origin
-        prod.ObjectPlacement = _placement(f, st.ObjectPlacement, (origin[0], origin[1], origin[2] - elev))
-        rep = _box_representation(f, body, part.boxes, origin)
-        api.style.assign_representation_styles(f, shape_representation=rep, styles=[styles[part.kind]])
-        api.geometry.assign_representation(f, product=prod, representation=rep)
-        for k, ob in enumerate(part.openings):
-            op = entity("IfcOpeningElement", f"{part.name} opening {k}", predefined_type="OPENING")
-            op.ObjectPlacement = _placement(f, prod.ObjectPlacement, (0.0, 0.0, 0.0))
-            api.geometry.assign_representation(
-                f, product=op, representation=_box_representation(f, body, [ob], origin)
-            )
-            api.feature.add_feature(f, feature=op, element=prod)
+        prod = _add_part(f, key, body, styles, storeys[part.storey], world.storeys[part.storey][1], part)
         part.guid = prod.GlobalId
         guids[prod.GlobalId] = part.name
         contained[part.storey].append(prod)
@@ -146,6 +87,96 @@ def write_ifc(world: World, path, seed_name: str = "") -> dict:
     with atomic_path(path) as tmp:
         f.write(str(tmp))
     return guids
+
+
+def _entity(f, key: str, ifc_class: str, name: str, **kw):
+    """A new ``ifc_class`` named ``name`` whose GlobalId follows from ``key``, its class and name."""
+    import ifcopenshell.api as api
+
+    e = api.root.create_entity(f, ifc_class=ifc_class, name=name, **kw)
+    e.GlobalId = guid_for(f"{key}/{ifc_class}/{name}")
+    return e
+
+
+def _add_project(f, key: str, name: str):
+    """The IfcProject with SI units (m, m2, m3, rad), model contexts and georeferencing; returns
+    (project, the Body context)."""
+    import ifcopenshell.api as api
+
+    project = _entity(f, key, "IfcProject", name)
+    length = api.unit.add_si_unit(f, unit_type="LENGTHUNIT")
+    area = api.unit.add_si_unit(f, unit_type="AREAUNIT")
+    volume = api.unit.add_si_unit(f, unit_type="VOLUMEUNIT")
+    angle = api.unit.add_si_unit(f, unit_type="PLANEANGLEUNIT")
+    project.UnitsInContext = f.createIfcUnitAssignment(
+        [length, area, volume, angle]
+    )  # ordered, unlike the API
+    model_ctx = api.context.add_context(f, context_type="Model")
+    body = api.context.add_context(
+        f, context_type="Model", context_identifier="Body", target_view="MODEL_VIEW", parent=model_ctx
+    )
+    api.georeference.add_georeferencing(f, ifc_class="IfcMapConversion", name=PROJECTED_CRS["Name"])
+    api.georeference.edit_georeferencing(f, projected_crs=PROJECTED_CRS, coordinate_operation=MAP_CONVERSION)
+    return project, body
+
+
+def _add_spatial_structure(f, key: str, world: World, project):
+    """Site, building and one storey per ``world.storeys`` (placed at its elevation, m); returns
+    (site, building, storeys)."""
+    site = _entity(f, key, "IfcSite", "Site")
+    building = _entity(f, key, "IfcBuilding", "Building A")
+    # Aggregations written directly: the API keeps related objects in sets (order varies between runs).
+    f.createIfcRelAggregates(guid_for(f"{key}/aggregates/site"), None, None, None, project, [site])
+    f.createIfcRelAggregates(guid_for(f"{key}/aggregates/building"), None, None, None, site, [building])
+    site.ObjectPlacement = _placement(f, None, (0.0, 0.0, 0.0))
+    building.ObjectPlacement = _placement(f, site.ObjectPlacement, (0.0, 0.0, 0.0))
+    storeys = []
+    for sname, elev in world.storeys:
+        st = _entity(f, key, "IfcBuildingStorey", sname)
+        st.Elevation = float(elev)
+        st.ObjectPlacement = _placement(f, building.ObjectPlacement, (0.0, 0.0, float(elev)))
+        storeys.append(st)
+    f.createIfcRelAggregates(guid_for(f"{key}/aggregates/storeys"), None, None, None, building, storeys)
+    return site, building, storeys
+
+
+def _add_styles(f) -> dict:
+    """One shaded surface style per part kind (KIND_RGB); returns {kind: style}."""
+    import ifcopenshell.api as api
+
+    styles = {}
+    for kind, rgb in KIND_RGB.items():
+        style = api.style.add_style(f, name=kind)
+        api.style.add_surface_style(
+            f,
+            style=style,
+            ifc_class="IfcSurfaceStyleShading",
+            attributes={"SurfaceColour": {"Name": None, "Red": rgb[0], "Green": rgb[1], "Blue": rgb[2]}},
+        )
+        styles[kind] = style
+    return styles
+
+
+def _add_part(f, key: str, body, styles: dict, storey, elev: float, part):
+    """The product for ``part``, placed on ``storey`` (elevation ``elev`` m), with its styled box body
+    and one IfcOpeningElement voiding it per opening box; returns the product."""
+    import ifcopenshell.api as api
+
+    kw = {"predefined_type": part.predefined_type} if part.predefined_type else {}
+    prod = _entity(f, key, part.ifc_class, part.name, **kw)
+    origin = part.origin
+    prod.ObjectPlacement = _placement(f, storey.ObjectPlacement, (origin[0], origin[1], origin[2] - elev))
+    rep = _box_representation(f, body, part.boxes, origin)
+    api.style.assign_representation_styles(f, shape_representation=rep, styles=[styles[part.kind]])
+    api.geometry.assign_representation(f, product=prod, representation=rep)
+    for k, ob in enumerate(part.openings):
+        op = _entity(f, key, "IfcOpeningElement", f"{part.name} opening {k}", predefined_type="OPENING")
+        op.ObjectPlacement = _placement(f, prod.ObjectPlacement, (0.0, 0.0, 0.0))
+        api.geometry.assign_representation(
+            f, product=op, representation=_box_representation(f, body, [ob], origin)
+        )
+        api.feature.add_feature(f, feature=op, element=prod)
+    return prod
 
 
 def _placement(f, rel_to, xyz):
