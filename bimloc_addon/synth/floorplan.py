@@ -177,56 +177,15 @@ def floor_plan(
 
     floor, ceiling = floor_height(model, storey, elevation)
     band = (floor + BODY_BAND_M[0], floor + BODY_BAND_M[1])
-    lo, hi = model.world_bounds()
-    origin = np.floor(lo[:2] / cell_m) * cell_m - 1.0
-    shape = (
-        int(np.ceil((hi[1] - origin[1] + 1.0) / cell_m)),
-        int(np.ceil((hi[0] - origin[0] + 1.0) / cell_m)),
-    )
-    if shape[0] * shape[1] > 25_000_000:
-        raise GeometryError(f"{model.path}: the model spans {hi - lo} m, too large for a walk grid")
-
+    origin, shape = _grid(model, cell_m)
     tri, cls, _ = _triangles(model, lambda c: c not in NOT_OBSTACLES)
     zmin, zmax = tri[:, :, 2].min(1), tri[:, :, 2].max(1)
     in_band = (zmax > band[0]) & (zmin < band[1])
     occupied = _raster(tri[in_band][:, :, :2], shape, origin, cell_m)
-
-    # floor slabs under the walking surface
-    is_floor = np.isin(cls, FLOOR_CLASSES)
-    nz, _ = _normals_z(tri) if len(tri) else (np.zeros(0), None)
-    zc = tri[:, :, 2].mean(1)
-    slab_up = is_floor & (nz > 0.95) & (np.abs(zc - floor) < 0.35)
-    slab = _raster(tri[slab_up][:, :, :2], shape, origin, cell_m)
-
-    spaces = []
+    slab = _floor_slabs(tri, cls, floor, shape, origin, cell_m)
     src = space_model if space_model is not None else model
-    for m in src.meshes:
-        if m.element.ifc_class != "IfcSpace" or m.element.storey != storey:
-            continue
-        t = m.world_vertices()[m.faces]
-        if t[:, :, 2].min() > band[1] or t[:, :, 2].max() < band[0]:
-            continue
-        spaces.append(
-            {
-                "name": m.element.name,
-                "guid": m.element.guid,
-                "mask": _raster(t[:, :, :2], shape, origin, cell_m),
-            }
-        )
-    grow = int(round(SPACE_GROW_M / cell_m))
-    disk = _disk(grow)
-    if spaces:
-        footprint = ndimage.binary_dilation(np.any([s["mask"] for s in spaces], axis=0), disk)
-        if slab.any():
-            footprint &= ndimage.binary_dilation(slab, disk)
-        source = "IfcSpace"
-    elif slab.any():
-        footprint = ndimage.binary_closing(slab, _disk(int(round(0.2 / cell_m))))
-        source = "slabs"
-    else:  # what the walls enclose: close door gaps, fill the inside
-        closed = ndimage.binary_closing(occupied, _disk(int(round(0.6 / cell_m))))
-        footprint = ndimage.binary_fill_holes(closed) & ~closed
-        source = "enclosed by walls"
+    spaces = _storey_spaces(src, storey, band, shape, origin, cell_m)
+    footprint, source = _footprint(spaces, slab, occupied, cell_m)
     clearance = ndimage.distance_transform_edt(~occupied) * cell_m
     walk = footprint & (clearance >= clearance_m)
     lab, n = ndimage.label(walk, structure=np.ones((3, 3)))
@@ -252,6 +211,66 @@ def floor_plan(
         source,
         spaces,
     )
+
+
+def _grid(model, cell_m: float):
+    """(xy origin in m, (rows, cols)) of a grid over the model's plan with a 1 m margin; GeometryError
+    past 25 million cells."""
+    lo, hi = model.world_bounds()
+    origin = np.floor(lo[:2] / cell_m) * cell_m - 1.0
+    shape = (
+        int(np.ceil((hi[1] - origin[1] + 1.0) / cell_m)),
+        int(np.ceil((hi[0] - origin[0] + 1.0) / cell_m)),
+    )
+    if shape[0] * shape[1] > 25_000_000:
+        raise GeometryError(f"{model.path}: the model spans {hi - lo} m, too large for a walk grid")
+    return origin, shape
+
+
+def _floor_slabs(tri, cls, floor: float, shape, origin, cell_m: float) -> np.ndarray:
+    """Cells under the upward faces of floor slabs within 0.35 m of the walking surface ``floor`` (m)."""
+    is_floor = np.isin(cls, FLOOR_CLASSES)
+    nz, _ = _normals_z(tri) if len(tri) else (np.zeros(0), None)
+    zc = tri[:, :, 2].mean(1)
+    slab_up = is_floor & (nz > 0.95) & (np.abs(zc - floor) < 0.35)
+    return _raster(tri[slab_up][:, :, :2], shape, origin, cell_m)
+
+
+def _storey_spaces(src, storey: str, band, shape, origin, cell_m: float) -> list[dict]:
+    """The IfcSpaces of ``storey`` in ``src`` that reach into the body ``band`` (z, m): name, guid, mask."""
+    spaces = []
+    for m in src.meshes:
+        if m.element.ifc_class != "IfcSpace" or m.element.storey != storey:
+            continue
+        t = m.world_vertices()[m.faces]
+        if t[:, :, 2].min() > band[1] or t[:, :, 2].max() < band[0]:
+            continue
+        spaces.append(
+            {
+                "name": m.element.name,
+                "guid": m.element.guid,
+                "mask": _raster(t[:, :, :2], shape, origin, cell_m),
+            }
+        )
+    return spaces
+
+
+def _footprint(spaces, slab, occupied, cell_m: float):
+    """(footprint mask, its source): the spaces grown by SPACE_GROW_M (within the slabs, if any), else
+    the closed slabs, else what the walls enclose."""
+    from scipy import ndimage
+
+    disk = _disk(int(round(SPACE_GROW_M / cell_m)))
+    if spaces:
+        footprint = ndimage.binary_dilation(np.any([s["mask"] for s in spaces], axis=0), disk)
+        if slab.any():
+            footprint &= ndimage.binary_dilation(slab, disk)
+        return footprint, "IfcSpace"
+    if slab.any():
+        return ndimage.binary_closing(slab, _disk(int(round(0.2 / cell_m)))), "slabs"
+    # what the walls enclose: close door gaps, fill the inside
+    closed = ndimage.binary_closing(occupied, _disk(int(round(0.6 / cell_m))))
+    return ndimage.binary_fill_holes(closed) & ~closed, "enclosed by walls"
 
 
 def _disk(r: int) -> np.ndarray:
