@@ -247,6 +247,41 @@ def parse_pcd_header(path) -> PcdHeader:
     path = Path(path)
     with path.open("rb") as fh:
         head = fh.read(MAX_HEADER_BYTES)
+    values, pos = _pcd_header_lines(path, head)
+    for key in ("FIELDS", "SIZE", "TYPE", "POINTS", "DATA"):
+        if key not in values:
+            raise InputError(f"{path}: the PCD header has no {key} line")
+    fields, sizes, types, counts = _pcd_fields(path, values)
+    points = _count(path, values["POINTS"][0], (values["POINTS"][1] or [""])[0], "POINTS")
+    if "WIDTH" in values and "HEIGHT" in values:
+        w = _count(path, values["WIDTH"][0], (values["WIDTH"][1] or [""])[0], "WIDTH")
+        h = _count(path, values["HEIGHT"][0], (values["HEIGHT"][1] or [""])[0], "HEIGHT")
+        if w * h != points:
+            raise InputError(
+                f"{path}:{values['POINTS'][0]}: POINTS {points} is not WIDTH x HEIGHT ({w} x {h})"
+            )
+    data = " ".join(values["DATA"][1]).lower()
+    if data not in ("ascii", "binary", "binary_compressed"):
+        raise InputError(
+            f"{path}:{values['DATA'][0]}: DATA must be ascii, binary or binary_compressed, got {data!r}"
+        )
+    header = PcdHeader(fields, sizes, types, counts, points, data, pos)
+    names = {f: True for f in fields}
+    _need_xyz(path, names, ("x", "y", "z"), "fields")
+    _all_or_none(path, names, _NORMALS["pcd"], "normal fields")
+    for f in ("x", "y", "z", *[g for g in _NORMALS["pcd"] if g in names]):
+        k = fields.index(f)
+        if types[k] != "F" or counts[k] != 1:
+            raise InputError(f"{path}:{values['TYPE'][0]}: field {f!r} must be one float (TYPE F, COUNT 1)")
+    if points == 0:
+        raise InputError(f"{path}: the cloud has no points")
+    _check_pcd_body(path, header)
+    return header
+
+
+def _pcd_header_lines(path: Path, head: bytes) -> tuple[dict[str, tuple[int, list[str]]], int]:
+    """({KEY: (line number, its values)} up to and including DATA, the byte offset after the DATA
+    line); InputError for an unknown, repeated or out-of-order key or no DATA line in ``head``."""
     values: dict[str, tuple[int, list[str]]] = {}
     pos, lineno = 0, 0
     while "DATA" not in values:
@@ -268,12 +303,16 @@ def parse_pcd_header(path) -> PcdHeader:
             raise InputError(f"{path}:{lineno}: {key} is given twice")
         last = max((_PCD_KEYS.index(k) for k in values), default=-1)
         if _PCD_KEYS.index(key) < last:  # PCL's rule; open3d misreads some other orders (std::bad_alloc)
-            raise InputError(f"{path}:{lineno}: {key} after {_PCD_KEYS[last]}: PCD header entries go in the "
-                             f"order {' '.join(_PCD_KEYS)}")
+            raise InputError(
+                f"{path}:{lineno}: {key} after {_PCD_KEYS[last]}: PCD header entries go in the "
+                f"order {' '.join(_PCD_KEYS)}"
+            )
         values[key] = (lineno, tok[1:])
-    for key in ("FIELDS", "SIZE", "TYPE", "POINTS", "DATA"):
-        if key not in values:
-            raise InputError(f"{path}: the PCD header has no {key} line")
+    return values, pos
+
+
+def _pcd_fields(path: Path, values: dict) -> tuple[list[str], list[int], list[str], list[int]]:
+    """(FIELDS, SIZE in bytes, TYPE, COUNT), one entry per field, checked against each other."""
     fields = values["FIELDS"][1]
     n = len(fields)
     sizes = [_count(path, values["SIZE"][0], s, "SIZE") for s in values["SIZE"][1]]
@@ -300,31 +339,7 @@ def parse_pcd_header(path) -> PcdHeader:
             )
         if c < 1:
             raise InputError(f"{path}:{values['COUNT'][0]}: field {f!r}: COUNT must be >= 1")
-    points = _count(path, values["POINTS"][0], (values["POINTS"][1] or [""])[0], "POINTS")
-    if "WIDTH" in values and "HEIGHT" in values:
-        w = _count(path, values["WIDTH"][0], (values["WIDTH"][1] or [""])[0], "WIDTH")
-        h = _count(path, values["HEIGHT"][0], (values["HEIGHT"][1] or [""])[0], "HEIGHT")
-        if w * h != points:
-            raise InputError(
-                f"{path}:{values['POINTS'][0]}: POINTS {points} is not WIDTH x HEIGHT ({w} x {h})"
-            )
-    data = " ".join(values["DATA"][1]).lower()
-    if data not in ("ascii", "binary", "binary_compressed"):
-        raise InputError(
-            f"{path}:{values['DATA'][0]}: DATA must be ascii, binary or binary_compressed, got {data!r}"
-        )
-    header = PcdHeader(fields, sizes, types, counts, points, data, pos)
-    names = {f: True for f in fields}
-    _need_xyz(path, names, ("x", "y", "z"), "fields")
-    _all_or_none(path, names, _NORMALS["pcd"], "normal fields")
-    for f in ("x", "y", "z", *[g for g in _NORMALS["pcd"] if g in names]):
-        k = fields.index(f)
-        if types[k] != "F" or counts[k] != 1:
-            raise InputError(f"{path}:{values['TYPE'][0]}: field {f!r} must be one float (TYPE F, COUNT 1)")
-    if points == 0:
-        raise InputError(f"{path}: the cloud has no points")
-    _check_pcd_body(path, header)
-    return header
+    return fields, sizes, types, counts
 
 
 def _check_pcd_body(path: Path, h: PcdHeader) -> None:
