@@ -84,91 +84,123 @@ def _merge(parts):
 def _parts(switches: frozenset[str], as_built: bool):
     """(name, ifc class, (v, f), in the BIM, in the world) for every part of the storey, where it stands
     as built (``as_built``) or as planned."""
-    out = []
-
-    def add(name, cls, mesh, bim=True, world=True):
-        out.append((name, cls, mesh, bim, world))
-
-    add(
-        "Floor slab",
-        "IfcSlab",
-        box_mesh((-0.2, -6.4, -0.3), (LENGTH_X + 0.2, 8.6, 0.0)),
-        bim="missing-floor" not in switches,
-    )
-    add(
-        "Ceiling slab",
-        "IfcSlab",
-        box_mesh((-0.2, -6.4, HEIGHT), (LENGTH_X + 0.2, 8.6, HEIGHT + 0.3)),
-        bim="missing-ceiling" not in switches,
-    )
-    add("Wall west", "IfcWall", box_mesh((-0.2, -6.4, 0), (0.0, 8.6, HEIGHT)))
-    add("Wall east", "IfcWall", box_mesh((LENGTH_X, -6.4, 0), (LENGTH_X + 0.2, 8.6, HEIGHT)))
-    add("Facade south", "IfcWall", box_mesh((0.0, -6.4, 0), (ROOMS_END_X, -6.2, HEIGHT)))
-    add("Facade north", "IfcWall", box_mesh((0.0, 8.4, 0), (ROOMS_END_X, 8.6, HEIGHT)))
-    add("Corridor wall south east", "IfcWall", box_mesh((ROOMS_END_X, -0.2, 0), (LENGTH_X, 0.0, HEIGHT)))
-    add("Corridor wall north east", "IfcWall", box_mesh((ROOMS_END_X, 2.0, 0), (LENGTH_X, 2.2, HEIGHT)))
-    add(
-        "Room block end south",
-        "IfcWall",
-        box_mesh((ROOMS_END_X - 0.06, -6.2, 0), (ROOMS_END_X, -0.2, HEIGHT)),
-    )
-    add("Room block end north", "IfcWall", box_mesh((ROOMS_END_X - 0.06, 2.2, 0), (ROOMS_END_X, 8.4, HEIGHT)))
-    for side, (wy0, wy1), (ry0, ry1), sgn in (
+    out = _shell_parts(switches)
+    for side, wall_y, room_y, sgn in (
         ("S", (-0.2, 0.0), (-6.2, -0.2), -1),
         ("N", (2.0, 2.2), (2.2, 8.4), 1),
     ):
         for k in range(N_ROOMS):
-            x0 = k * ROOM_W
-            d0, d1 = x0 + 1.0, x0 + 1.9  # the door
-            add(f"Corridor wall {side}{k} a", "IfcWall", box_mesh((x0, wy0, 0), (d0, wy1, HEIGHT)))
-            add(f"Corridor wall {side}{k} b", "IfcWall", box_mesh((d1, wy0, 0), (x0 + ROOM_W, wy1, HEIGHT)))
-            add(f"Lintel {side}{k}", "IfcWall", box_mesh((d0, wy0, 2.1), (d1, wy1, HEIGHT)))
-            # the door leaf stands open against the room side of the corridor wall, hinged at d0
-            leaf_y = (wy0 - 0.9, wy0) if sgn < 0 else (wy1, wy1 + 0.9)
-            add(f"Door {side}{k}", "IfcDoor", box_mesh((d0 - 0.05, leaf_y[0], 0.0), (d0, leaf_y[1], 2.1)))
-            if k > 0:
-                dx = (
-                    MOVED_WALL_OFFSET
-                    if (f"Partition {side}{k}" == MOVED_WALL and "moved-wall" in switches and as_built)
-                    else np.zeros(3)
-                )
-                add(
-                    f"Partition {side}{k}",
-                    "IfcWall",
-                    box_mesh(np.array((x0 - 0.06, ry0, 0)) + dx, np.array((x0 + 0.06, ry1, HEIGHT)) + dx),
-                )
-            far = ry0 if sgn < 0 else ry1  # the facade side of the room
-            yd = far - sgn * 0.8  # desks along the facade
-            ylo, yhi = sorted((far, yd))
-            add(f"Desk {side}{k} a", "IfcFurniture", _desk(x0 + 0.2, ylo + 0.05, x0 + 1.4, yhi))
-            add(f"Desk {side}{k} b", "IfcFurniture", _desk(x0 + 1.6, ylo + 0.05, x0 + 2.8, yhi))
-            for j, cx in enumerate((x0 + 0.6, x0 + 1.1, x0 + 2.0, x0 + 2.5)):
-                add(f"Chair {side}{k} {j}", "IfcFurniture", _chair(cx, yd - sgn * 0.5))
-            cy = 0.5 * (ry0 + ry1)
-            add(f"Column {side}{k}", "IfcColumn", cylinder_mesh(x0 + 2.4, cy, 0.2, 0.0, HEIGHT, 96))
-            cab_y = (wy0 - 0.5, wy0) if sgn < 0 else (wy1, wy1 + 0.5)
-            add(
-                f"Cabinet {side}{k}",
-                "IfcFurniture",
-                box_mesh((x0 + 2.1, cab_y[0], 0.0), (x0 + 2.9, cab_y[1], 1.9)),
-            )
-            for j, lx in enumerate((x0 + 0.9, x0 + 2.1)):
-                add(
-                    f"Lamp {side}{k} {j}",
-                    "IfcLightFixture",
-                    box_mesh((lx - 0.6, cy - 0.15, HEIGHT - 0.06), (lx + 0.6, cy + 0.15, HEIGHT)),
-                )
-            sill = (far, far + 0.15) if sgn < 0 else (far - 0.15, far)
-            add(
-                f"Window {side}{k}",
-                "IfcWindow",
-                box_mesh((x0 + 0.5, sill[0], 0.85), (x0 + 2.5, sill[1], 0.9)),
-            )
+            out += _room_parts(side, k, wall_y, room_y, sgn, switches, as_built)
     if "furniture" in switches:
-        add("crate corridor", None, box_mesh((14.0, 0.25, 0.0), (14.8, 0.85, 1.0)), bim=False)
-        add("crate corridor 2", None, box_mesh((30.0, 1.3, 0.0), (30.6, 1.9, 0.8)), bim=False)
-        add("shelf room S1", None, box_mesh((3.1, -5.0, 0.0), (3.5, -3.2, 1.6)), bim=False)
-        add("crate featureless", None, box_mesh((58.0, 0.2, 0.0), (58.9, 0.9, 1.1)), bim=False)
+        out += [
+            _part("crate corridor", None, box_mesh((14.0, 0.25, 0.0), (14.8, 0.85, 1.0)), bim=False),
+            _part("crate corridor 2", None, box_mesh((30.0, 1.3, 0.0), (30.6, 1.9, 0.8)), bim=False),
+            _part("shelf room S1", None, box_mesh((3.1, -5.0, 0.0), (3.5, -3.2, 1.6)), bim=False),
+            _part("crate featureless", None, box_mesh((58.0, 0.2, 0.0), (58.9, 0.9, 1.1)), bim=False),
+        ]
+    return out
+
+
+def _part(name, cls, mesh, bim=True, world=True):
+    """One row of ``_parts``: in the BIM (``bim``) and in the scanned world (``world``)."""
+    return (name, cls, mesh, bim, world)
+
+
+def _shell_parts(switches: frozenset[str]) -> list:
+    """Floor and ceiling slabs (left out of the BIM by missing-floor / missing-ceiling), the outer walls
+    and the corridor walls past the rooms."""
+    return [
+        _part(
+            "Floor slab",
+            "IfcSlab",
+            box_mesh((-0.2, -6.4, -0.3), (LENGTH_X + 0.2, 8.6, 0.0)),
+            bim="missing-floor" not in switches,
+        ),
+        _part(
+            "Ceiling slab",
+            "IfcSlab",
+            box_mesh((-0.2, -6.4, HEIGHT), (LENGTH_X + 0.2, 8.6, HEIGHT + 0.3)),
+            bim="missing-ceiling" not in switches,
+        ),
+        _part("Wall west", "IfcWall", box_mesh((-0.2, -6.4, 0), (0.0, 8.6, HEIGHT))),
+        _part("Wall east", "IfcWall", box_mesh((LENGTH_X, -6.4, 0), (LENGTH_X + 0.2, 8.6, HEIGHT))),
+        _part("Facade south", "IfcWall", box_mesh((0.0, -6.4, 0), (ROOMS_END_X, -6.2, HEIGHT))),
+        _part("Facade north", "IfcWall", box_mesh((0.0, 8.4, 0), (ROOMS_END_X, 8.6, HEIGHT))),
+        _part(
+            "Corridor wall south east", "IfcWall", box_mesh((ROOMS_END_X, -0.2, 0), (LENGTH_X, 0.0, HEIGHT))
+        ),
+        _part(
+            "Corridor wall north east", "IfcWall", box_mesh((ROOMS_END_X, 2.0, 0), (LENGTH_X, 2.2, HEIGHT))
+        ),
+        _part(
+            "Room block end south",
+            "IfcWall",
+            box_mesh((ROOMS_END_X - 0.06, -6.2, 0), (ROOMS_END_X, -0.2, HEIGHT)),
+        ),
+        _part(
+            "Room block end north",
+            "IfcWall",
+            box_mesh((ROOMS_END_X - 0.06, 2.2, 0), (ROOMS_END_X, 8.4, HEIGHT)),
+        ),
+    ]
+
+
+def _room_parts(
+    side: str, k: int, wall_y, room_y, sgn: int, switches: frozenset[str], as_built: bool
+) -> list:
+    """Room ``k`` on ``side`` ("S": ``sgn`` -1, "N": +1): its corridor wall (y span ``wall_y``, m) with
+    the door, the partition to room k-1 (moved by moved-wall as built), furniture, column, lamps, window;
+    the room spans ``room_y``."""
+    (wy0, wy1), (ry0, ry1) = wall_y, room_y
+    x0 = k * ROOM_W
+    d0, d1 = x0 + 1.0, x0 + 1.9  # the door
+    # the door leaf stands open against the room side of the corridor wall, hinged at d0
+    leaf_y = (wy0 - 0.9, wy0) if sgn < 0 else (wy1, wy1 + 0.9)
+    out = [
+        _part(f"Corridor wall {side}{k} a", "IfcWall", box_mesh((x0, wy0, 0), (d0, wy1, HEIGHT))),
+        _part(f"Corridor wall {side}{k} b", "IfcWall", box_mesh((d1, wy0, 0), (x0 + ROOM_W, wy1, HEIGHT))),
+        _part(f"Lintel {side}{k}", "IfcWall", box_mesh((d0, wy0, 2.1), (d1, wy1, HEIGHT))),
+        _part(f"Door {side}{k}", "IfcDoor", box_mesh((d0 - 0.05, leaf_y[0], 0.0), (d0, leaf_y[1], 2.1))),
+    ]
+    if k > 0:
+        moved = f"Partition {side}{k}" == MOVED_WALL and "moved-wall" in switches and as_built
+        dx = MOVED_WALL_OFFSET if moved else np.zeros(3)
+        out.append(
+            _part(
+                f"Partition {side}{k}",
+                "IfcWall",
+                box_mesh(np.array((x0 - 0.06, ry0, 0)) + dx, np.array((x0 + 0.06, ry1, HEIGHT)) + dx),
+            )
+        )
+    far = ry0 if sgn < 0 else ry1  # the facade side of the room
+    yd = far - sgn * 0.8  # desks along the facade
+    ylo, yhi = sorted((far, yd))
+    out.append(_part(f"Desk {side}{k} a", "IfcFurniture", _desk(x0 + 0.2, ylo + 0.05, x0 + 1.4, yhi)))
+    out.append(_part(f"Desk {side}{k} b", "IfcFurniture", _desk(x0 + 1.6, ylo + 0.05, x0 + 2.8, yhi)))
+    for j, cx in enumerate((x0 + 0.6, x0 + 1.1, x0 + 2.0, x0 + 2.5)):
+        out.append(_part(f"Chair {side}{k} {j}", "IfcFurniture", _chair(cx, yd - sgn * 0.5)))
+    cy = 0.5 * (ry0 + ry1)
+    out.append(_part(f"Column {side}{k}", "IfcColumn", cylinder_mesh(x0 + 2.4, cy, 0.2, 0.0, HEIGHT, 96)))
+    cab_y = (wy0 - 0.5, wy0) if sgn < 0 else (wy1, wy1 + 0.5)
+    out.append(
+        _part(
+            f"Cabinet {side}{k}",
+            "IfcFurniture",
+            box_mesh((x0 + 2.1, cab_y[0], 0.0), (x0 + 2.9, cab_y[1], 1.9)),
+        )
+    )
+    for j, lx in enumerate((x0 + 0.9, x0 + 2.1)):
+        out.append(
+            _part(
+                f"Lamp {side}{k} {j}",
+                "IfcLightFixture",
+                box_mesh((lx - 0.6, cy - 0.15, HEIGHT - 0.06), (lx + 0.6, cy + 0.15, HEIGHT)),
+            )
+        )
+    sill = (far, far + 0.15) if sgn < 0 else (far - 0.15, far)
+    out.append(
+        _part(f"Window {side}{k}", "IfcWindow", box_mesh((x0 + 0.5, sill[0], 0.85), (x0 + 2.5, sill[1], 0.9)))
+    )
     return out
 
 
