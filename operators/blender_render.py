@@ -68,39 +68,13 @@ def render_views(
             raise ValueError(f"render_views: {len(view_meshes)} view_meshes lists for {len(poses)} poses")
         convert.set_false_origin(scene, origin)
         _setup_render(scene, engine, samples, seed, exposure, bounces)
-        world = bpy.data.worlds.new("bimloc_render_world")
-        created["worlds"].append(world)
-        world.color = (ambient, ambient, ambient)
-        world.use_nodes = True
-        bg = world.node_tree.nodes.get("Background")
-        if bg is not None:
-            bg.inputs["Color"].default_value = (1.0, 1.0, 1.0, 1.0)
-            bg.inputs["Strength"].default_value = ambient
-        scene.world = world
+        _add_world(scene, ambient, created)
         mat_blocks: dict = {}
         for m in meshes:
             _add_mesh(m, origin, scene, materials, mat_blocks, seed, created)
         for i, light in enumerate(lights):
-            kind = str(light.get("type", "POINT")).upper()
-            ld = bpy.data.lights.new(f"bimloc_light_{i}", kind)
-            ld.energy = float(light.get("power_w", 100.0))
-            if kind == "AREA":  # a soft panel facing down (-Z), size_m across
-                ld.shape = "RECTANGLE"
-                ld.size, ld.size_y = (float(x) for x in light.get("size_m", (1.0, 1.0)))
-            else:
-                ld.shadow_soft_size = float(light.get("radius_m", 0.1))
-            created["lights"].append(ld)
-            lo = bpy.data.objects.new(f"bimloc_light_{i}", ld)
-            lo.location = tuple(np.asarray(light["position"], dtype=np.float64) - origin)
-            created["objects"].append(lo)
-            scene.collection.objects.link(lo)
-        cam = convert.new_camera_object(
-            "bimloc_render_camera", intrinsics, np.eye(4), scene, scene.collection
-        )
-        created["cameras"].append(cam.data)
-        created["objects"].append(cam)
-        cam.data.clip_start, cam.data.clip_end = 0.05, 500.0
-        scene.camera = cam
+            _add_light(scene, i, light, origin, created)
+        cam = _add_camera(scene, intrinsics, created)
         for i, (T, path) in enumerate(zip(poses, out_paths, strict=True)):
             if cancelled is not None and cancelled():
                 break
@@ -119,14 +93,59 @@ def render_views(
             if progress is not None:
                 progress(i + 1, len(poses), f"rendered {path}")
     finally:
-        for obj in created["objects"]:
-            bpy.data.objects.remove(obj, do_unlink=True)
-        for kind in ("meshes", "materials", "lights", "cameras", "worlds", "images"):
-            coll = getattr(bpy.data, kind)
-            for block in created[kind]:
-                coll.remove(block)
-        bpy.data.scenes.remove(scene)
+        _remove_created(created, scene)
     return [str(p) for p in out_paths]
+
+
+def _add_world(scene, ambient: float, created: dict) -> None:
+    """A world of uniform white sky light at strength ``ambient``."""
+    world = bpy.data.worlds.new("bimloc_render_world")
+    created["worlds"].append(world)
+    world.color = (ambient, ambient, ambient)
+    world.use_nodes = True
+    bg = world.node_tree.nodes.get("Background")
+    if bg is not None:
+        bg.inputs["Color"].default_value = (1.0, 1.0, 1.0, 1.0)
+        bg.inputs["Strength"].default_value = ambient
+    scene.world = world
+
+
+def _add_light(scene, i: int, light: dict, origin: np.ndarray, created: dict) -> None:
+    """Light ``i`` (see ``render_views``) at its BIM position less the false ``origin`` (m)."""
+    kind = str(light.get("type", "POINT")).upper()
+    ld = bpy.data.lights.new(f"bimloc_light_{i}", kind)
+    ld.energy = float(light.get("power_w", 100.0))
+    if kind == "AREA":  # a soft panel facing down (-Z), size_m across
+        ld.shape = "RECTANGLE"
+        ld.size, ld.size_y = (float(x) for x in light.get("size_m", (1.0, 1.0)))
+    else:
+        ld.shadow_soft_size = float(light.get("radius_m", 0.1))
+    created["lights"].append(ld)
+    lo = bpy.data.objects.new(f"bimloc_light_{i}", ld)
+    lo.location = tuple(np.asarray(light["position"], dtype=np.float64) - origin)
+    created["objects"].append(lo)
+    scene.collection.objects.link(lo)
+
+
+def _add_camera(scene, intrinsics, created: dict):
+    """The scene's camera for ``intrinsics`` (clipping 0.05 to 500 m); posed per view by the caller."""
+    cam = convert.new_camera_object("bimloc_render_camera", intrinsics, np.eye(4), scene, scene.collection)
+    created["cameras"].append(cam.data)
+    created["objects"].append(cam)
+    cam.data.clip_start, cam.data.clip_end = 0.05, 500.0
+    scene.camera = cam
+    return cam
+
+
+def _remove_created(created: dict, scene) -> None:
+    """Remove every data-block listed in ``created`` and the render ``scene``."""
+    for obj in created["objects"]:
+        bpy.data.objects.remove(obj, do_unlink=True)
+    for kind in ("meshes", "materials", "lights", "cameras", "worlds", "images"):
+        coll = getattr(bpy.data, kind)
+        for block in created[kind]:
+            coll.remove(block)
+    bpy.data.scenes.remove(scene)
 
 
 def _workbench_aa(samples: int) -> str:
