@@ -54,9 +54,7 @@ def _add_floor_slab(w: World, s: int, sname: str, z: float, L: float, stair) -> 
     """Floor slab of storey ``s`` (top at ``z`` m); the first floor's slab has the stair opening."""
     hx, hy = EXT_T / 2, EXT_T / 2
     (sx0, sx1), (sy0, sy1) = stair
-    slab_open = (
-        [((sx0 - 0.1, sy0 - 0.1, z - SLAB - 0.01), (sx1 + 0.1, sy1 + 0.1, z + 0.01))] if s > 0 else []
-    )
+    slab_open = [((sx0 - 0.1, sy0 - 0.1, z - SLAB - 0.01), (sx1 + 0.1, sy1 + 0.1, z + 0.01))] if s > 0 else []
     w.add(
         "IfcSlab",
         f"Slab {sname}",
@@ -111,7 +109,7 @@ def _add_exterior_walls(w: World, rooms: int, s: int, z: float, L: float) -> Non
 def _add_corridor_side(w: World, rooms, s, z, L, cy, side, sign, open_door) -> None:
     """One corridor wall (at y = ``cy`` m) with its door openings, its doors, and the partitions and
     columns of the rooms on that side (``sign`` -1: south, below ``cy``; +1: north)."""
-    hy = EXT_T / 2
+    hx, hy = EXT_T / 2, EXT_T / 2
     top = z + CLEAR
     openings = [
         ((a, cy - INT_T / 2 - 0.01, z), (b, cy + INT_T / 2 + 0.01, z + DOOR_H))
@@ -122,7 +120,7 @@ def _add_corridor_side(w: World, rooms, s, z, L, cy, side, sign, open_door) -> N
         f"Corridor wall {side} {s}",
         s,
         "wall",
-        [((hy, cy - INT_T / 2, z), (L - 4.0, cy + INT_T / 2, top))],
+        [((hx, cy - INT_T / 2, z), (L - 4.0, cy + INT_T / 2, top))],
         openings,
     )
     for i in range(rooms):

@@ -14,6 +14,7 @@ import dataclasses
 import shutil
 import tempfile
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -62,6 +63,7 @@ SCAN_INIT_OFFSET = {"translation_m": [0.15, -0.10, 0.02], "yaw_deg": 2.0}
 TURN_MIN_DEG = 8.0
 CLOUD_FILE = "cloud_gt.ply"
 CLOUD_VOXEL_M = 0.05
+STEPS = 7  # progress steps of a walk
 
 
 def pick_storey(model, space_model, storey: str | None):
@@ -159,6 +161,87 @@ def write_walk(
 def _write(model_path, out, *, seed, small, engine, samples, look, switches, n_key, n_scans, storey, gap_s,
            degenerate, lens, progress, cancelled, render_views):  # fmt: skip
     model_path = Path(model_path)
+    _check_inputs(model_path, lens, look, switches)
+    rng = np.random.default_rng(seed)
+    progress(0, STEPS, f"loading {model_path.name}")
+    full, model = _load(model_path, cancelled)
+    progress(1, STEPS, "floor plan and route")
+    plan, tried = pick_storey(model, full, storey)
+    poly, stop_idx = _walk_route(plan, small, rng)
+    intr = LENSES[lens].scaled(0.5) if small else LENSES[lens]
+    z_cam = plan.floor_z + CAMERA_HEIGHT_M
+    deviations, skipped = as_built_deviations(model, plan, poly, switches, rng)
+    kinds = {m.element.guid: kind_of(m.element.ifc_class) for m in model.meshes}
+    planned = planned_meshes(model, kinds)
+    planned_scene = MeshScene(*combined(planned))
+    detours, degenerate_plan = {}, {}
+    if degenerate:
+        progress(1, STEPS, "degenerate views")
+        detours, degenerate_plan, world = _degenerate_detours(
+            planned, planned_scene, deviations, plan, poly, intr, z_cam, rng
+        )
+    else:
+        world = _built(planned, deviations)
+    walk = Walk(waypoints(poly, stop_idx, detours=detours), height_m=z_cam, pitch_deg=PITCH_DEG,
+                speed_m_s=1.0, turn_deg_s=60.0, seed=seed)  # fmt: skip
+
+    out = prepare_out(out)
+    shutil.copyfile(model_path, out / "model.ifc")
+    checker = ViewChecker(planned_scene, world.raycaster, world.materials, intr)
+    rel, gt, labels, views, dropped = _aim_keyframes(checker, walk, _keyframe_times(walk, n_key, small))
+    times = T0 + rel
+    names = [f"{t:.6f}" for t in times]
+    rough, errors = _write_poses(out, rel, times, gt, intr, names, seed)
+
+    progress(2, STEPS, "depth images")
+    key_entries, degenerate_frames, med = _write_depth(
+        out, world.raycaster, intr, gt, rough, times, names, labels, views, seed
+    )
+
+    progress(3, STEPS, "rendering keyframes with Blender")
+    lights = _lights(plan, poly)
+    render_info = _render_keyframes(
+        out, world.meshes, model, walk, intr, rel, gt, med, names, key_entries, lights, seed,
+        engine=engine, samples=samples, look=look, cancelled=cancelled, render_views=render_views,
+        progress=lambda d, t, m: progress(3, STEPS, f"rendering keyframe {d}/{t}"),
+    )  # fmt: skip
+
+    progress(4, STEPS, "LiDAR scans")
+    n_scans = (30 if small else 120) if n_scans is None else int(n_scans)
+    scan_info, scan_files, scan_text = _write_scans(
+        out, walk, plan, world.raycaster, seed, n_scans, gap_s, deviations
+    )
+
+    progress(5, STEPS, "manifest")
+    manifest = base_manifest("walk", seed, small)
+    manifest["generator"] = _generator(model_path, seed, small, plan, storey, switches, engine, look)
+    manifest["conventions"]["as_built"] = (
+        "model.ifc plus the 'deviations' below (scene.as_built applies them)"
+    )
+    manifest.update(
+        {
+            "model": _model_entry(model_path, model, kinds),
+            "storey": _storey_entry(plan, tried),
+            "route": _route_entry(plan, poly, stop_idx, walk),
+            "as_built": {"switches": switches, "skipped": skipped},
+            "deviations": deviations,
+            "camera": _camera_entry(
+                intr, lens, len(times), dropped, degenerate_plan, render_info, look, lights
+            ),
+            "rough_poses": rough_poses_entry(errors),
+            "depth": DEPTH_ENTRY,
+            "lidar": scan_info,
+            "keyframes": key_entries,
+            "degenerate_frames": degenerate_frames,
+        }
+    )
+    write_keyframe_manifest(out, manifest, names, [*scan_text, *scan_files])
+    progress(STEPS, STEPS, "done")
+    return manifest
+
+
+def _check_inputs(model_path: Path, lens: str, look: str, switches: list[str]) -> None:
+    """InputError for a missing model or an unknown lens, look or as-built switch."""
     if not model_path.is_file():
         raise InputError(f"{model_path}: IFC model not found (synth --preset walk --model FILE.ifc)")
     if lens not in LENSES:
@@ -168,69 +251,66 @@ def _write(model_path, out, *, seed, small, engine, samples, look, switches, n_k
     bad = sorted(set(switches) - set(SWITCHES))
     if bad:
         raise InputError(f"unknown --as-built switch(es) {bad}; choose from {', '.join(SWITCHES)}")
-    rng = np.random.default_rng(seed)
-    steps = 7
-    progress(0, steps, f"loading {model_path.name}")
+
+
+def _load(model_path: Path, cancelled):
+    """(the full model, the model without IfcSpace meshes); GeometryError when nothing has geometry."""
     full = load_model(model_path, exclude_classes=("IfcOpeningElement",), cancelled=cancelled)
     model = dataclasses.replace(full, meshes=[m for m in full.meshes if m.element.ifc_class != "IfcSpace"])
     if not model.meshes:
         raise GeometryError(f"{model_path}: no element with geometry to walk through")
-    progress(1, steps, "floor plan and route")
-    plan, tried = pick_storey(model, full, storey)
-    poly, stop_idx = route(plan, 3 if small else 8, rng)
-    if small:
-        poly, stop_idx = _shorten(poly, stop_idx, 8.0)
-    intr = LENSES[lens].scaled(0.5) if small else LENSES[lens]
-    deviations, skipped = as_built_deviations(model, plan, poly, switches, rng)
-    kinds = {m.element.guid: kind_of(m.element.ifc_class) for m in model.meshes}
-    planned = planned_meshes(model, kinds)
-    planned_scene = MeshScene(*combined(planned))
-    z_cam = plan.floor_z + CAMERA_HEIGHT_M
+    return full, model
 
-    def built(devs):
-        w = as_built(planned, devs)
-        return w, MeshScene(*combined(w)), np.array([m["material"] for m in w])
 
-    world, raycaster, mats = built(deviations)
-    detours, degenerate_plan = {}, {}
-    if degenerate:
-        progress(1, steps, "degenerate views")
-        checker = ViewChecker(planned_scene, raycaster, mats, intr)
-        pile = clutter_pile(checker, plan, poly, _samples(poly), z_cam, rng)
-        if pile is not None:
-            k, yaw, boxes = pile
-            deviations += boxes
-            world, raycaster, mats = built(deviations)
-            detours.setdefault(k, []).extend(detour(poly[k], poly[k], yaw, "clutter"))
-            degenerate_plan["clutter"] = {"vertex": k, "yaw_deg": round(yaw, 2)}
-        else:
-            degenerate_plan["clutter"] = "skipped: no route vertex has 1.5 m of free floor before a wall"
-        checker = ViewChecker(planned_scene, raycaster, mats, intr)
-        for kind in ("blank_wall", "corner"):
-            found = find_degenerate(checker, plan, poly, kind, z_cam, PITCH_DEG, rng)
-            if found is None:
-                degenerate_plan[kind] = "skipped: no such view reachable from the route"
-                continue
-            k, spot, yaw = found
-            detours.setdefault(k, []).extend(detour(poly[k], spot, yaw, kind))
-            degenerate_plan[kind] = {
-                "vertex": k,
-                "spot_xy_m": [round(float(x), 4) for x in spot],
-                "yaw_deg": round(yaw, 2),
-            }
-    walk = Walk(
-        waypoints(poly, stop_idx, detours=detours),
-        height_m=z_cam,
-        pitch_deg=PITCH_DEG,
-        speed_m_s=1.0,
-        turn_deg_s=60.0,
-        seed=seed,
-    )
+class _World(NamedTuple):
+    """The as-built world: its meshes, their ray-casting scene and one material per triangle."""
 
-    out = prepare_out(out)
-    shutil.copyfile(model_path, out / "model.ifc")
+    meshes: list
+    raycaster: MeshScene
+    materials: np.ndarray
 
-    # keyframes: every labelled (degenerate) dwell's middle, the rest evenly over the walk
+
+def _built(planned, deviations) -> _World:
+    """The planned meshes with ``deviations`` applied (scene.as_built)."""
+    w = as_built(planned, deviations)
+    return _World(w, MeshScene(*combined(w)), np.array([m["material"] for m in w]))
+
+
+def _degenerate_detours(planned, planned_scene, deviations, plan, poly, intr, z_cam, rng):
+    """Detours to a clutter pile (its boxes appended to ``deviations``), a blank wall and a corner.
+
+    Returns (detour waypoints by route vertex, the manifest's degenerate_views, the as-built world)."""
+    world = _built(planned, deviations)
+    detours, report = {}, {}
+    checker = ViewChecker(planned_scene, world.raycaster, world.materials, intr)
+    pile = clutter_pile(checker, plan, poly, _samples(poly), z_cam, rng)
+    if pile is not None:
+        k, yaw, boxes = pile
+        deviations += boxes
+        world = _built(planned, deviations)
+        detours.setdefault(k, []).extend(detour(poly[k], poly[k], yaw, "clutter"))
+        report["clutter"] = {"vertex": k, "yaw_deg": round(yaw, 2)}
+    else:
+        report["clutter"] = "skipped: no route vertex has 1.5 m of free floor before a wall"
+    checker = ViewChecker(planned_scene, world.raycaster, world.materials, intr)
+    for kind in ("blank_wall", "corner"):
+        found = find_degenerate(checker, plan, poly, kind, z_cam, PITCH_DEG, rng)
+        if found is None:
+            report[kind] = "skipped: no such view reachable from the route"
+            continue
+        k, spot, yaw = found
+        detours.setdefault(k, []).extend(detour(poly[k], spot, yaw, kind))
+        report[kind] = {
+            "vertex": k,
+            "spot_xy_m": [round(float(x), 4) for x in spot],
+            "yaw_deg": round(yaw, 2),
+        }
+    return detours, report, world
+
+
+def _keyframe_times(walk: Walk, n_key: int | None, small: bool) -> np.ndarray:
+    """Keyframe times (s into the walk): every labelled (degenerate) dwell's middle, the rest evenly over
+    the walk, 0.4 s clear of those dwells."""
     if n_key is None:
         n_key = 6 if small else max(2, int(walk.duration))
     dwells = [(t0, t1) for t0, t1, a, b in walk.segments if a is b and a.label]
@@ -239,34 +319,48 @@ def _write(model_path, out, *, seed, small, engine, samples, look, switches, n_k
     grid = np.linspace(0.25, walk.duration - 0.25, 400)
     grid = grid[[all(not (t0 - 0.4 <= t <= t1 + 0.4) for t0, t1 in dwells) for t in grid]]
     even = list(grid[np.round(np.linspace(0, len(grid) - 1, n_even)).astype(int)]) if len(grid) else []
-    rel = np.array(sorted([*held, *even]))
-    checker = ViewChecker(planned_scene, raycaster, mats, intr)
-    gt, labels, views, dropped = [], [], [], 0
-    keep = []
+    return np.array(sorted([*held, *even]))
+
+
+def _aim_keyframes(checker: ViewChecker, walk: Walk, rel: np.ndarray):
+    """Camera-to-world poses at ``rel``; an unlabelled keyframe that shows fewer than two vanishing
+    directions is turned (yaw) until it does, or dropped.
+
+    Returns (kept times, their poses, labels, vanishing directions, number dropped)."""
+    keep, gt, labels, views, dropped = [], [], [], [], 0
     for t in rel:
         T = walk.pose(t)
         label = walk.state(t)[3]
         vps = checker.vanishing_directions(T)
-        if not label and len(vps) < 2:  # glance aside until two vanishing directions show
-            for dyaw in (15, -15, 30, -30, 45, -45, 60, -60, 90, -90, 135, -135, 180):
-                T2 = T.copy()
-                T2[:3, :3] = axis_rotation("z", np.radians(dyaw)) @ T[:3, :3]
-                vps = checker.vanishing_directions(T2)
-                if len(vps) >= 2:
-                    T = T2
-                    break
-            else:
+        if not label and len(vps) < 2:
+            turned = _glance_aside(checker, T)
+            if turned is None:
                 dropped += 1
                 continue
+            T, vps = turned
         keep.append(t)
         gt.append(T)
         labels.append(label)
         views.append(vps)
-    rel = np.array(keep)
-    gt = np.array(gt)
-    times = T0 + rel
+    return np.array(keep), np.array(gt), labels, views, dropped
+
+
+def _glance_aside(checker: ViewChecker, T: np.ndarray):
+    """(the pose ``T`` turned about world z by the first yaw that shows >= 2 vanishing directions, those
+    directions), or None."""
+    for dyaw in (15, -15, 30, -30, 45, -45, 60, -60, 90, -90, 135, -135, 180):
+        T2 = T.copy()
+        T2[:3, :3] = axis_rotation("z", np.radians(dyaw)) @ T[:3, :3]
+        vps = checker.vanishing_directions(T2)
+        if len(vps) >= 2:
+            return T2, vps
+    return None
+
+
+def _write_poses(out: Path, rel, times, gt, intr: Intrinsics, names, seed: int):
+    """poses_gt.txt, poses_rough.txt (TUM, BIM frame), intrinsics.json, rgb.txt and depth.txt; returns
+    (the rough poses, their errors) from walk.rough_poses."""
     rough, errors = rough_poses(gt, rel, seed)
-    names = [f"{t:.6f}" for t in times]
     write_tum(
         out / "poses_gt.txt",
         Trajectory(times, gt),
@@ -280,8 +374,14 @@ def _write(model_path, out, *, seed, small, engine, samples, look, switches, n_k
     write_intrinsics(out / "intrinsics.json", intr)
     _write_list(out / "rgb.txt", "rgb", times, [f"frames/{n}.png" for n in names])
     _write_list(out / "depth.txt", "depth", times, [f"depth/{n}.png" for n in names])
+    return rough, errors
 
-    progress(2, steps, "depth images")
+
+def _write_depth(out: Path, raycaster: MeshScene, intr, gt, rough, times, names, labels, views, seed):
+    """depth/<name>.png (mm, sensor noise) for each keyframe.
+
+    Returns (the manifest's keyframes, its degenerate_frames, the median depth per keyframe in m, 3.0
+    where nothing was hit)."""
     rays = images.camera_rays(intr)
     key_entries, degenerate, med = [], [], []
     for i, (n, T) in enumerate(zip(names, gt, strict=True)):
@@ -309,11 +409,15 @@ def _write(model_path, out, *, seed, small, engine, samples, look, switches, n_k
                 {k: entry[k] for k in ("timestamp", "rgb", "median_depth_m")}
                 | {"kind": labels[i], "reason": DEGENERATE_REASONS[labels[i]]}
             )
+    return key_entries, degenerate, med
 
-    progress(3, steps, "rendering keyframes with Blender")
+
+def _render_keyframes(out, world_meshes, model, walk, intr, rel, gt, med, names, key_entries, lights, seed,
+                      *, engine, samples, look, cancelled, render_views, progress) -> dict:  # fmt: skip
+    """frames/<name>.png rendered by Blender with motion blur and exposure drift (recorded in
+    ``key_entries``); returns the manifest's camera.rendering entries from the renderer and this preset."""
     samples = samples if samples is not None else (5 if engine == "workbench" else 24)
-    lights = _lights(plan, poly)
-    render_world, materials = restyle(world, model, look, np.random.default_rng([seed, 41]))
+    render_world, materials = restyle(world_meshes, model, look, np.random.default_rng([seed, 41]))
     pin = intr.covering_pinhole()
     ev = _exposures(rel, seed)
     blur = [_blur_vector(walk, t, T, pin, d) for t, T, d in zip(rel, gt, med, strict=True)]
@@ -338,7 +442,7 @@ def _write(model_path, out, *, seed, small, engine, samples, look, switches, n_k
             lights=lights,
             ambient=AMBIENT,
             cancelled=cancelled,
-            progress=lambda d, t, m: progress(3, steps, f"rendering keyframe {d}/{t}"),
+            progress=progress,
             post=post,
             jpeg_quality=JPEG_QUALITY,
             materials=materials,
@@ -356,90 +460,94 @@ def _write(model_path, out, *, seed, small, engine, samples, look, switches, n_k
             "jpeg_quality": JPEG_QUALITY,
         }
     )
+    return render_info
 
-    progress(4, steps, "LiDAR scans")
-    moved = next((d for d in deviations if d["kind"] == "moved"), None)
-    n_scans = (30 if small else 120) if n_scans is None else int(n_scans)
-    scan_info, scan_files, scan_text = _write_scans(out, walk, plan, raycaster, seed, n_scans, gap_s, moved)
 
-    progress(5, steps, "manifest")
-    manifest = base_manifest("walk", seed, small)
-    manifest["generator"] = (
+def _generator(model_path: Path, seed, small, plan, storey, switches, engine, look) -> str:
+    """The command line that writes this walk again."""
+    return (
         f"python -m bimloc_addon synth --preset walk --model {model_path.name} --seed {seed}"
         + (" --small" if small else "")
         + (f" --storey {plan.storey}" if storey else "")
         + (f" --as-built {','.join(switches)}" if switches else "")
         + f" --engine {engine} --look {look}"
     )
-    manifest["conventions"]["as_built"] = (
-        "model.ifc plus the 'deviations' below (scene.as_built applies them)"
-    )
-    manifest.update(
-        {
-            "model": {
-                "file": "model.ifc",
-                "source_name": model_path.name,
-                "schema": model.schema,
-                "units": "metre",
-                "storeys": [{"name": n, "elevation_m": e} for n, e in model.storeys],
-                "triangulated_elements": len(model.meshes),
-                "triangles": int(sum(len(m.faces) for m in model.meshes)),
-                "triangulation_failures": len(model.failures),
-                "repaired_attributes": model.repaired_attributes,
-                "as_planned": "model.ifc triangulated with bimloc_addon.bim.model.load_model",
-                "element_kinds": kinds,
-            },
-            "storey": {
-                "name": plan.storey,
-                "elevation_m": plan.elevation_m,
-                "floor_z_m": round(plan.floor_z, 4),
-                "ceiling_z_m": None if plan.ceiling_z is None else round(plan.ceiling_z, 4),
-                "footprint_source": plan.footprint_source,
-                "free_area_m2": round(plan.free_area_m2, 2),
-                "spaces": [s["name"] for s in plan.spaces],
-                "candidates": tried,
-            },
-            "route": {
-                "polyline_xy_m": [[round(float(x), 4), round(float(y), 4)] for x, y in poly],
-                "stops": [int(s) for s in stop_idx],
-                "length_m": round(float(np.linalg.norm(np.diff(poly, axis=0), axis=1).sum()), 3),
-                "duration_s": round(float(walk.duration), 3),
-                "min_clearance_m": round(float(plan.clearance_at(_samples(poly)).min()), 3),
-                "planner": "shortest clear grid path (bimloc_addon.synth.route), 0.3 m from obstacles",
-            },
-            "as_built": {"switches": switches, "skipped": skipped},
-            "deviations": deviations,
-            "camera": {
-                "intrinsics": intrinsics_to_dict(intr),
-                "model": "hand-held RGB-D camera (D435i-like) at ~1.5 m above the floor",
-                "n_keyframes": len(times),
-                "lens": lens,
-                "keyframe_check": "every keyframe not labelled degenerate shows >= 2 vanishing directions of"
-                " BIM edges (synth.walk_views); others were turned (yaw) until they did, or dropped",
-                "dropped_keyframes": dropped,
-                "degenerate_views": degenerate_plan,
-                "height_m": CAMERA_HEIGHT_M,
-                "mean_pitch_deg": PITCH_DEG,
-                "gait_bob": "2 cm vertical, 0.8 deg pitch/roll",
-                "rendering": {
-                    **render_info,
-                    "renderer": "Blender (bpy)",
-                    "look": look,
-                    "distortion": images.DISTORTION_NOTE,
-                    "sensor_noise": images.NOISE_NOTE,
-                    "lights": len(lights),
-                },
-            },
-            "rough_poses": rough_poses_entry(errors),
-            "depth": DEPTH_ENTRY,
-            "lidar": scan_info,
-            "keyframes": key_entries,
-            "degenerate_frames": degenerate,
-        }
-    )
-    write_keyframe_manifest(out, manifest, names, [*scan_text, *scan_files])
-    progress(steps, steps, "done")
-    return manifest
+
+
+def _model_entry(model_path: Path, model, kinds: dict) -> dict:
+    """The manifest's model: the IFC file and what its triangulation gave."""
+    return {
+        "file": "model.ifc",
+        "source_name": model_path.name,
+        "schema": model.schema,
+        "units": "metre",
+        "storeys": [{"name": n, "elevation_m": e} for n, e in model.storeys],
+        "triangulated_elements": len(model.meshes),
+        "triangles": int(sum(len(m.faces) for m in model.meshes)),
+        "triangulation_failures": len(model.failures),
+        "repaired_attributes": model.repaired_attributes,
+        "as_planned": "model.ifc triangulated with bimloc_addon.bim.model.load_model",
+        "element_kinds": kinds,
+    }
+
+
+def _storey_entry(plan, tried) -> dict:
+    """The manifest's storey: the walked floor plan (heights in m, BIM frame) and the candidates."""
+    return {
+        "name": plan.storey,
+        "elevation_m": plan.elevation_m,
+        "floor_z_m": round(plan.floor_z, 4),
+        "ceiling_z_m": None if plan.ceiling_z is None else round(plan.ceiling_z, 4),
+        "footprint_source": plan.footprint_source,
+        "free_area_m2": round(plan.free_area_m2, 2),
+        "spaces": [s["name"] for s in plan.spaces],
+        "candidates": tried,
+    }
+
+
+def _route_entry(plan, poly: np.ndarray, stop_idx, walk: Walk) -> dict:
+    """The manifest's route: the polyline (m, BIM frame xy), its stops, length, duration and clearance."""
+    return {
+        "polyline_xy_m": [[round(float(x), 4), round(float(y), 4)] for x, y in poly],
+        "stops": [int(s) for s in stop_idx],
+        "length_m": round(float(np.linalg.norm(np.diff(poly, axis=0), axis=1).sum()), 3),
+        "duration_s": round(float(walk.duration), 3),
+        "min_clearance_m": round(float(plan.clearance_at(_samples(poly)).min()), 3),
+        "planner": "shortest clear grid path (bimloc_addon.synth.route), 0.3 m from obstacles",
+    }
+
+
+def _camera_entry(intr, lens, n_keyframes, dropped, degenerate_plan, render_info, look, lights) -> dict:
+    """The manifest's camera: intrinsics, keyframe checks, degenerate views and rendering."""
+    return {
+        "intrinsics": intrinsics_to_dict(intr),
+        "model": "hand-held RGB-D camera (D435i-like) at ~1.5 m above the floor",
+        "n_keyframes": n_keyframes,
+        "lens": lens,
+        "keyframe_check": "every keyframe not labelled degenerate shows >= 2 vanishing directions of"
+        " BIM edges (synth.walk_views); others were turned (yaw) until they did, or dropped",
+        "dropped_keyframes": dropped,
+        "degenerate_views": degenerate_plan,
+        "height_m": CAMERA_HEIGHT_M,
+        "mean_pitch_deg": PITCH_DEG,
+        "gait_bob": "2 cm vertical, 0.8 deg pitch/roll",
+        "rendering": {
+            **render_info,
+            "renderer": "Blender (bpy)",
+            "look": look,
+            "distortion": images.DISTORTION_NOTE,
+            "sensor_noise": images.NOISE_NOTE,
+            "lights": len(lights),
+        },
+    }
+
+
+def _walk_route(plan, small: bool, rng):
+    """(route polyline, stop indices) through 8 rooms, or 3 cut after 8 m for a small walk."""
+    poly, stop_idx = route(plan, 3 if small else 8, rng)
+    if small:
+        poly, stop_idx = _shorten(poly, stop_idx, 8.0)
+    return poly, stop_idx
 
 
 def _samples(poly):
@@ -524,29 +632,20 @@ def _write_list(path: Path, kind: str, times, files) -> None:
     write_text(path, "\n".join(lines) + "\n")
 
 
-def _write_scans(out: Path, walk: Walk, plan, raycaster: MeshScene, seed: int, n: int, gap_s, moved):
+def _write_scans(out: Path, walk: Walk, plan, raycaster: MeshScene, seed: int, n: int, gap_s, deviations):
     """``n`` VLP-16 scans at 10 Hz (a trolley at 1.2 m following the walk, level), over the part of the
-    walk that passes closest to the moved wall (else its middle); with ``gap_s`` also scans_gap.txt."""
+    walk that passes closest to the moved wall (else its middle); with ``gap_s`` also scans_gap.txt.
+
+    Returns (the manifest's lidar entry, the scan files, the text files written)."""
     from ..fileio import write_text
 
     text = ["scans.txt", "scans_gt.txt", "scans_init.txt"]
     if n <= 0:
         return {"n_scans": 0}, [], []
-    span = (n - 1) / lidar.RATE_HZ
-    t_all = np.arange(0.0, walk.duration, 0.1)
-    if moved is not None:
-        c = np.asarray(moved["planned_center_m"][:2])
-        centre = t_all[np.argmin([np.hypot(*(np.array(walk.state(t)[:2]) - c)) for t in t_all])]
-    else:
-        centre = walk.duration / 2
-    start = float(np.clip(centre - span / 2, 0.0, max(0.0, walk.duration - span)))
-    rel = start + np.arange(n) / lidar.RATE_HZ
+    moved = next((d for d in deviations if d["kind"] == "moved"), None)
+    rel = _scan_times(walk, n, moved)
     times = T0 + rel
-    poses = []
-    for t in rel:
-        x, y, yaw, _ = walk.state(t)
-        poses.append(make_pose(axis_rotation("z", yaw), (x, y, plan.floor_z + SCAN_HEIGHT_M)))
-    poses = np.array(poses)
+    poses = _scan_poses(walk, plan, rel)
     names = [f"scans/{t:.6f}.pcd" for t in times]
     counts, world_pts = [], []
     for i, (T, name) in enumerate(zip(poses, names, strict=True)):
@@ -563,18 +662,55 @@ def _write_scans(out: Path, walk: Walk, plan, raycaster: MeshScene, seed: int, n
     write_tum(
         out / "scans_gt.txt", Trajectory(times, poses), "ground-truth VLP-16 sensor-to-world poses, BIM frame"
     )
+    write_tum(
+        out / "scans_init.txt",
+        Trajectory(times[:1], _scan_init_pose(poses[0])[None]),
+        "initial VLP-16 pose: the first ground-truth pose perturbed (see manifest lidar.init)",
+    )
+    info = _lidar_entry(rel, times, counts)
+    if gap_s and rel[-1] - rel[0] > gap_s + 0.2:
+        info["gap_variant"] = _write_gap_variant(out, rel, times, names, gap_s, header)
+        text.append("scans_gap.txt")
+    return info, names, text
+
+
+def _scan_times(walk: Walk, n: int, moved) -> np.ndarray:
+    """``n`` scan times (s into the walk) at lidar.RATE_HZ, centred where the walk passes closest to the
+    moved wall's planned centre (else its middle), kept inside the walk."""
+    span = (n - 1) / lidar.RATE_HZ
+    t_all = np.arange(0.0, walk.duration, 0.1)
+    if moved is not None:
+        c = np.asarray(moved["planned_center_m"][:2])
+        centre = t_all[np.argmin([np.hypot(*(np.array(walk.state(t)[:2]) - c)) for t in t_all])]
+    else:
+        centre = walk.duration / 2
+    start = float(np.clip(centre - span / 2, 0.0, max(0.0, walk.duration - span)))
+    return start + np.arange(n) / lidar.RATE_HZ
+
+
+def _scan_poses(walk: Walk, plan, rel: np.ndarray) -> np.ndarray:
+    """Level sensor-to-world poses (N, 4, 4) at SCAN_HEIGHT_M above the floor, heading along the walk."""
+    poses = []
+    for t in rel:
+        x, y, yaw, _ = walk.state(t)
+        poses.append(make_pose(axis_rotation("z", yaw), (x, y, plan.floor_z + SCAN_HEIGHT_M)))
+    return np.array(poses)
+
+
+def _scan_init_pose(gt: np.ndarray) -> np.ndarray:
+    """``gt`` perturbed by SCAN_INIT_OFFSET: R = Rz(yaw_deg) R_gt, t = t_gt + translation_m."""
     dT = make_pose(
         axis_rotation("z", np.radians(SCAN_INIT_OFFSET["yaw_deg"])), SCAN_INIT_OFFSET["translation_m"]
     )
-    init = poses[0].copy()
+    init = gt.copy()
     init[:3, :3] = dT[:3, :3] @ init[:3, :3]
     init[:3, 3] += dT[:3, 3]
-    write_tum(
-        out / "scans_init.txt",
-        Trajectory(times[:1], init[None]),
-        "initial VLP-16 pose: the first ground-truth pose perturbed (see manifest lidar.init)",
-    )
-    info = {
+    return init
+
+
+def _lidar_entry(rel: np.ndarray, times: np.ndarray, counts: list[int]) -> dict:
+    """The manifest's lidar entry: the sensor model, files, window (s into the walk) and cloud."""
+    return {
         "model": "Velodyne VLP-16",
         "file": "scans.txt",
         "dir": "scans",
@@ -608,21 +744,25 @@ def _write_scans(out: Path, walk: Walk, plan, raycaster: MeshScene, seed: int, n
             "applied_as": "R = Rz(yaw_deg) R_gt, t = t_gt + translation_m",
         },
     }
-    if gap_s and rel[-1] - rel[0] > gap_s + 0.2:
-        mid = (rel[0] + rel[-1]) / 2
-        gap = (mid - gap_s / 2, mid + gap_s / 2)
-        in_gap = (rel >= gap[0] - 1e-9) & (rel < gap[1] - 1e-9)
-        write_text(
-            out / "scans_gap.txt",
-            header.replace("scans", f"scans with a {gap_s:g} s gap", 1)
-            + "".join(f"{t:.6f} {m}\n" for t, m, g in zip(times, names, in_gap, strict=True) if not g),
-        )
-        text.append("scans_gap.txt")
-        info["gap_variant"] = {
-            "file": "scans_gap.txt",
-            "gap_s": float(gap_s),
-            "missing_first_last": [float(times[in_gap][0]), float(times[in_gap][-1])],
-            "n_missing": int(in_gap.sum()),
-            "note": "the same scans with those in the gap left out (as after a dropped link)",
-        }
-    return info, names, text
+
+
+def _write_gap_variant(out: Path, rel, times, names, gap_s: float, header: str) -> dict:
+    """scans_gap.txt: the scan list without the ``gap_s`` seconds in the window's middle; returns the
+    manifest's lidar.gap_variant."""
+    from ..fileio import write_text
+
+    mid = (rel[0] + rel[-1]) / 2
+    gap = (mid - gap_s / 2, mid + gap_s / 2)
+    in_gap = (rel >= gap[0] - 1e-9) & (rel < gap[1] - 1e-9)
+    write_text(
+        out / "scans_gap.txt",
+        header.replace("scans", f"scans with a {gap_s:g} s gap", 1)
+        + "".join(f"{t:.6f} {m}\n" for t, m, g in zip(times, names, in_gap, strict=True) if not g),
+    )
+    return {
+        "file": "scans_gap.txt",
+        "gap_s": float(gap_s),
+        "missing_first_last": [float(times[in_gap][0]), float(times[in_gap][-1])],
+        "n_missing": int(in_gap.sum()),
+        "note": "the same scans with those in the gap left out (as after a dropped link)",
+    }
