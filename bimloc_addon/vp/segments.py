@@ -224,17 +224,8 @@ def detect_segments(image, intr: Intrinsics, min_length_px: float = 20.0, undist
     widths = widths.reshape(-1).astype(np.float64)
     nfa = np.full(len(lines), np.nan) if nfa is None else nfa.reshape(-1).astype(np.float64)
     if mode == "image":
-        px_pin = lines - np.tile([cover.cx - pin.cx, cover.cy - pin.cy], 2)
-        px = intr.distort_normalized((px_pin.reshape(-1, 2) - [pin.cx, pin.cy]) / [pin.fx, pin.fy])
-        px = (px * [intr.fx, intr.fy] + [intr.cx, intr.cy]).reshape(-1, 4)
-        # drop segments in the replicated border outside the recorded image (endpoints or midpoint)
-        mid = 0.5 * (px_pin[:, :2] + px_pin[:, 2:])
-        mid = intr.distort_normalized((mid - [pin.cx, pin.cy]) / [pin.fx, pin.fy]) * [intr.fx, intr.fy]
-        mid += [intr.cx, intr.cy]
-        pts = np.stack([px[:, :2], px[:, 2:], mid], axis=1)
-        inside = np.all((pts[..., 0] >= 1) & (pts[..., 0] <= intr.width - 2) & (pts[..., 1] >= 1)
-                        & (pts[..., 1] <= intr.height - 2), axis=1)
-        px, px_pin, widths, nfa = px[inside], px_pin[inside], widths[inside], nfa[inside]
+        px, px_pin, inside = _from_covering_pinhole(lines, intr, pin, cover)
+        widths, nfa = widths[inside], nfa[inside]
     elif mode == "points":
         px = lines
         px_pin = intr.undistort_px(lines.reshape(-1, 2), pin).reshape(-1, 4)
@@ -244,3 +235,19 @@ def detect_segments(image, intr: Intrinsics, min_length_px: float = 20.0, undist
     keep = lengths >= min_length_px
     return Segments(px[keep], px_pin[keep], normals_from_endpoints(px_pin[keep], pin), lengths[keep],
                     widths[keep], nfa[keep], pin, mode)
+
+
+def _from_covering_pinhole(lines: np.ndarray, intr: Intrinsics, pin: Intrinsics, cover: Intrinsics):
+    """LSD segments (N, 4) detected in the covering pinhole image back in the recorded (distorted) image
+    and in ``pin``: (px, px_pin, inside) for the segments whose endpoints and midpoint lie in the recorded
+    image (the others come from the replicated border); px, px_pin hold only those."""
+    px_pin = lines - np.tile([cover.cx - pin.cx, cover.cy - pin.cy], 2)
+    px = intr.distort_normalized((px_pin.reshape(-1, 2) - [pin.cx, pin.cy]) / [pin.fx, pin.fy])
+    px = (px * [intr.fx, intr.fy] + [intr.cx, intr.cy]).reshape(-1, 4)
+    mid = 0.5 * (px_pin[:, :2] + px_pin[:, 2:])
+    mid = intr.distort_normalized((mid - [pin.cx, pin.cy]) / [pin.fx, pin.fy]) * [intr.fx, intr.fy]
+    mid += [intr.cx, intr.cy]
+    pts = np.stack([px[:, :2], px[:, 2:], mid], axis=1)
+    inside = np.all((pts[..., 0] >= 1) & (pts[..., 0] <= intr.width - 2) & (pts[..., 1] >= 1)
+                    & (pts[..., 1] <= intr.height - 2), axis=1)
+    return px[inside], px_pin[inside], inside
