@@ -169,7 +169,7 @@ def test_walk_through_ac20_turning_on_the_spot(shared_data, tmp_path):
 
     sw = ["moved-wall", "furniture", "people", "missing-floor"]
     write_walk(shared_data / "ifc" / "AC20-FZK-Haus.ifc", tmp_path, seed=0, engine="workbench", keyframes=1,
-               degenerate=False, as_built=sw)
+               degenerate=False, as_built=sw, render_views=blender_tools().render_views)
     manifest = json.loads((tmp_path / "manifest.json").read_text())
     bim_map = map_from_model(tmp_path / "model.ifc", density_pts_m2=100.0)
     gt = read_tum(tmp_path / "scans_gt.txt")

@@ -394,12 +394,10 @@ class Tracker:
         self._next_anchor = None
 
     # --- one scan ---------------------------------------------------------------------------------
-    def step(self, scan) -> tuple[ScanReport, np.ndarray | None]:
-        t_start, c_start = time.perf_counter(), time.process_time()
+    def _scan_points(self, scan, gap):
+        """The scan's points for registration: (indices, subsampled raw points, the same deskewed with the
+        predicted motion where the scan has per-point times, the sweep's time span s, deskewed?)."""
         cfg = self.cfg
-        gap = None if self.last is None else scan.timestamp - self.last[0]
-        first = self.last is None
-        lost_gap = gap is not None and gap > cfg.gap_s
         sel = subsample(scan.points, cfg.voxel_m, cfg.max_points, self.rng)
         if len(sel) < cfg.min_points:  # a small room: a finer grid (a few hundred points pin nothing)
             sel = subsample(scan.points, 0.5 * cfg.voxel_m, cfg.max_points, self.rng)
@@ -409,6 +407,42 @@ class Tracker:
         if skewed:
             D = scale_motion(self._relative_motion(scan.timestamp), span / gap)
             pts = deskew(raw, scan.times[sel], D, span)
+        return sel, raw, pts, span, skewed
+
+    def _prediction(self, timestamp, D_rel, P_rel, first):
+        """(predicted pose, its covariance, what predicted it, the ICP settings): from the scan odometry
+        since the last pose (levelled; a narrow ICP where position and odometry agree), else constant
+        velocity, the odometry prior or the initial pose."""
+        cfg = self.cfg
+        if D_rel is not None:
+            T_pred, P_pred, agree = self._level(self.last[1] @ D_rel, P_rel, timestamp)
+            icp_cfg = narrow(cfg.icp, cfg.narrow_corr_m, cfg.narrow_tukey_m) if agree else cfg.icp
+            return T_pred, P_pred, "scan odometry", icp_cfg
+        predicted_by = "initial pose" if first else (
+            "odometry prior" if self.odometry is not None else "constant velocity")
+        return self.predict(timestamp), self.predicted_covariance(timestamp), predicted_by, cfg.icp
+
+    def _search_seed(self, T_pred, P_pred, lost_gap_s):
+        """Where a search starts and how far it turns (deg): the prediction with the last pose's height
+        and tilt (a gait's bob extrapolates badly), 3 sigma of the heading + 10 deg, or what the sensor
+        may have turned unseen in a gap of ``lost_gap_s`` s."""
+        T_seed = T_pred.copy()
+        if self.last is not None:
+            T_seed[2, 3] = self.last[1][2, 3]
+            T_seed[:3, :3] = rotvec_to_matrix([0.0, 0.0, level_rotation(T_pred[:3, :3])[1]]) @ \
+                level_rotation(self.last[1][:3, :3])[0]
+        yaw_range = 3.0 * np.degrees(np.sqrt(P_pred[2, 2])) + 10.0
+        if lost_gap_s is not None:
+            yaw_range = max(yaw_range, self.cfg.max_yaw_rate_deg_s * lost_gap_s)
+        return T_seed, yaw_range
+
+    def step(self, scan) -> tuple[ScanReport, np.ndarray | None]:
+        t_start, c_start = time.perf_counter(), time.process_time()
+        cfg = self.cfg
+        gap = None if self.last is None else scan.timestamp - self.last[0]
+        first = self.last is None
+        lost_gap = gap is not None and gap > cfg.gap_s
+        sel, raw, pts, span, skewed = self._scan_points(scan, gap)
         D_step, P_step = self._odometry_step(scan.timestamp, pts, pts if skewed else scan.points)
         D_rel = P_rel = None
         if D_step is not None and self.D_acc is not None and not first and not lost_gap:
@@ -420,15 +454,7 @@ class Tracker:
                 self.verifier = None  # the odometry broke: the candidates cannot be carried; search again
             else:
                 return self._verify(ctx)
-        if D_rel is not None:
-            T_pred, P_pred, agree = self._level(self.last[1] @ D_rel, P_rel, scan.timestamp)
-            predicted_by = "scan odometry"
-            icp_cfg = narrow(cfg.icp, cfg.narrow_corr_m, cfg.narrow_tukey_m) if agree else cfg.icp
-        else:
-            T_pred, P_pred = self.predict(scan.timestamp), self.predicted_covariance(scan.timestamp)
-            predicted_by = "initial pose" if first else (
-                "odometry prior" if self.odometry is not None else "constant velocity")
-            icp_cfg = cfg.icp
+        T_pred, P_pred, predicted_by, icp_cfg = self._prediction(scan.timestamp, D_rel, P_rel, first)
         info_pred = np.linalg.inv(P_pred)
         storey = self.map.storey_at(T_pred[2, 3])
         mp, mn, _, tree = self._submap(storey)
@@ -454,14 +480,7 @@ class Tracker:
         if first and not why and not jump:
             how = "prediction"
         if lost_gap or jump or why:
-            T_seed = T_pred.copy()
-            if self.last is not None:  # height and tilt of the last pose: a gait's bob extrapolates badly
-                T_seed[2, 3] = self.last[1][2, 3]
-                T_seed[:3, :3] = rotvec_to_matrix([0.0, 0.0, level_rotation(T_pred[:3, :3])[1]]) @ \
-                    level_rotation(self.last[1][:3, :3])[0]
-            yaw_range = 3.0 * np.degrees(np.sqrt(P_pred[2, 2])) + 10.0
-            if lost_gap:  # the sensor may have turned round unseen
-                yaw_range = max(yaw_range, cfg.max_yaw_rate_deg_s * gap)
+            T_seed, yaw_range = self._search_seed(T_pred, P_pred, gap if lost_gap else None)
             verify = not first and (lost_gap or (self.lost_streak > 0 and D_rel is None))
             cand, alts = self._search(pts, T_seed, P_pred, radius, storey, tree, mp, mn, planes,
                                       min(180.0, yaw_range),
