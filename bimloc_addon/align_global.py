@@ -500,18 +500,7 @@ def global_align(source: np.ndarray, gm: GlobalMap, sensor: np.ndarray | None = 
     pick = rng.choice(len(cf.points), min(probe_points, len(cf.points)), replace=False)
     probe, probe_n = cf.points[pick], cf.normals[pick]
     at = np.array([probe.min(axis=0), probe.max(axis=0), probe.mean(axis=0)])
-    kept: list[tuple[float, np.ndarray]] = []
-    per_height: dict[float, int] = {}
-    # the best two of every height offset first (a storey must not be crowded out by another's repeats),
-    # then the best of all
-    for quota, limit in ((2, max_hypotheses), (max_hypotheses, max_hypotheses)):
-        for sc, T in cands:
-            h = round(float(T[2, 3]), 3)
-            if per_height.get(h, 0) >= quota or len(kept) >= limit:
-                continue
-            if not any(_same(T, K, at, 0.5, 3.0) for _, K in kept):
-                kept.append((sc, T))
-                per_height[h] = per_height.get(h, 0) + 1
+    kept = _spread_over_heights(cands, at, max_hypotheses)
     progress(2, 5, f"ICP of {len(kept)} hypotheses")
     hyps: list[Hypothesis] = []
     for sc, T in kept:
@@ -524,23 +513,7 @@ def global_align(source: np.ndarray, gm: GlobalMap, sensor: np.ndarray | None = 
         M = r.matrix
         s, fit, ins, blk = score(gm, M, probe, sen, probe_n)
         hyps.append(Hypothesis(M, s, fit, ins, blk, sc, r.rmse_m))
-    # The same placement one or more storeys up or down (identical storeys; the floor may be missing).
-    levels = np.array(floor_levels(gm, 4))
-    foot = wall_foot(cf.wall_z)
-    for h in sorted(hyps, key=lambda h: -h.score)[:2]:
-        at_floor = np.cbrt(np.linalg.det(h.matrix[:3, :3])) * foot + h.matrix[2, 3]
-        for f in levels[np.abs(levels - at_floor) > 1.0]:
-            T = h.matrix.copy()
-            T[2, 3] += f - levels[np.argmin(np.abs(levels - at_floor))]
-            if any(_same(T, o.matrix, at) for o in hyps):
-                continue
-            try:
-                r = align.icp(probe[:4000], gm.levels, init=T, voxels_m=(0.3, 0.15), max_iterations=20,
-                              tolerance=1e-5)
-            except Exception:  # noqa: BLE001
-                continue
-            s_, fit, ins, blk = score(gm, r.matrix, probe, sen, probe_n)
-            hyps.append(Hypothesis(r.matrix, s_, fit, ins, blk, h.plan_score, r.rmse_m))
+    hyps += _on_other_storeys(hyps, gm, cf, probe, probe_n, sen, at)
     times["icp_hypotheses"] = time.perf_counter() - t0 - sum(times.values())
     if not hyps:
         raise GeometryError("global alignment: ICP converged for no hypothesis")
@@ -549,6 +522,72 @@ def global_align(source: np.ndarray, gm: GlobalMap, sensor: np.ndarray | None = 
     progress(3, 5, "refining the best")
     # The rivals close to the best are refined as the best is (at 5 cm on the probe points), so that
     # they are compared on equal terms; where ICP leaves the height free, the score fixes it.
+    height_fixed = _refine_close_rivals(distinct, gm, cf, probe, probe_n, sen, cancelled)
+    order = sorted(range(len(distinct)), key=lambda k: -distinct[k].score)
+    sharp_height = height_fixed.get(order[0])
+    distinct = _distinct([distinct[k] for k in order], at)  # refined rivals may have met
+    times["refine"] = time.perf_counter() - t0 - sum(times.values())
+    best = distinct[0]
+    fit = best.fitness
+    margin, reasons = _doubts(distinct, gm, probe, probe_n, sharp_height)
+    M = distinct[0].matrix @ L
+    for h in distinct:
+        h.matrix = h.matrix @ L
+    res = align.AlignResult(M, "global4dof+icp", best.rmse_m, fitness=fit)
+    res.confidence = float(margin)
+    res.ambiguous = bool(reasons)
+    res.ambiguity = "; ".join(reasons)
+    res.hypotheses = [h.to_dict() for h in distinct[:5]]
+    progress(5, 5, "aligned")
+    times["total"] = time.perf_counter() - t0
+    return GlobalResult(res, distinct, times)
+
+
+def _spread_over_heights(cands, at, max_hypotheses: int) -> list[tuple[float, np.ndarray]]:
+    """Up to ``max_hypotheses`` distinct (plan score, transform) candidates, best first: the best two of
+    every height offset first (a storey must not be crowded out by another's repeats), then the best of
+    all."""
+    kept: list[tuple[float, np.ndarray]] = []
+    per_height: dict[float, int] = {}
+    for quota, limit in ((2, max_hypotheses), (max_hypotheses, max_hypotheses)):
+        for sc, T in cands:
+            h = round(float(T[2, 3]), 3)
+            if per_height.get(h, 0) >= quota or len(kept) >= limit:
+                continue
+            if not any(_same(T, K, at, 0.5, 3.0) for _, K in kept):
+                kept.append((sc, T))
+                per_height[h] = per_height.get(h, 0) + 1
+    return kept
+
+
+def _on_other_storeys(hyps, gm, cf, probe, probe_n, sen, at) -> list[Hypothesis]:
+    """The best two hypotheses' placements one or more storeys up or down (identical storeys; the floor
+    may be missing), each refined by ICP and scored; those already among ``hyps`` are left out."""
+    out = []
+    levels = np.array(floor_levels(gm, 4))
+    foot = wall_foot(cf.wall_z)
+    for h in sorted(hyps, key=lambda h: -h.score)[:2]:
+        at_floor = np.cbrt(np.linalg.det(h.matrix[:3, :3])) * foot + h.matrix[2, 3]
+        for f in levels[np.abs(levels - at_floor) > 1.0]:
+            T = h.matrix.copy()
+            T[2, 3] += f - levels[np.argmin(np.abs(levels - at_floor))]
+            if any(_same(T, o.matrix, at) for o in hyps + out):
+                continue
+            try:
+                r = align.icp(probe[:4000], gm.levels, init=T, voxels_m=(0.3, 0.15), max_iterations=20,
+                              tolerance=1e-5)
+            except Exception:  # noqa: BLE001
+                continue
+            s_, fit, ins, blk = score(gm, r.matrix, probe, sen, probe_n)
+            out.append(Hypothesis(r.matrix, s_, fit, ins, blk, h.plan_score, r.rmse_m))
+    return out
+
+
+def _refine_close_rivals(distinct, gm, cf, probe, probe_n, sen, cancelled) -> dict:
+    """Refine the best hypothesis and the rivals close to it (within twice ``AMBIGUOUS_MARGIN``, at most
+    4) in place, as the best is (ICP at 10 cm), so that they are compared on equal terms; where ICP
+    leaves the height free the score fixes it (``fix_height``). Returns {index: whether the height was
+    fixed sharply} for the hypotheses whose height the score fixed."""
     top = distinct[0].score
     height_fixed = {}
     for k, h in enumerate(distinct[:4]):
@@ -575,35 +614,27 @@ def global_align(source: np.ndarray, gm: GlobalMap, sensor: np.ndarray | None = 
                 M = D
         s, fit, ins, blk = score(gm, M, probe, sen, probe_n)
         distinct[k] = Hypothesis(M, s, fit, ins, blk, h.plan_score, fine.rmse_m)
-    order = sorted(range(len(distinct)), key=lambda k: -distinct[k].score)
-    sharp_height = height_fixed.get(order[0])
-    distinct = _distinct([distinct[k] for k in order], at)  # refined rivals may have met
-    times["refine"] = time.perf_counter() - t0 - sum(times.values())
+    return height_fixed
+
+
+def _doubts(distinct, gm, probe, probe_n, sharp_height) -> tuple[float, list[str]]:
+    """The margin of the best hypothesis over the second, and why the best is not to be trusted (a
+    close rival, too little of the cloud on the BIM, directions no matched surface constrains); the
+    height counts as constrained when ``sharp_height`` (walls' top and foot edges, free-space test)."""
     best = distinct[0]
-    fit = best.fitness
     margin = best.score - (distinct[1].score if len(distinct) > 1 else 0.0)
     reasons = []
     if margin < AMBIGUOUS_MARGIN:
         reasons.append(f"the second-best alignment scores within {margin:.3f} of the best")
-    if fit < MIN_FITNESS:
-        reasons.append(f"only {fit * 100:.0f}% of the cloud lies on the BIM")
+    if best.fitness < MIN_FITNESS:
+        reasons.append(f"only {best.fitness * 100:.0f}% of the cloud lies on the BIM")
     weak = weak_directions(gm, best.matrix, probe, probe_n)
-    if sharp_height:  # the walls' top and foot edges and the free-space test fix the height
+    if sharp_height:
         weak = [w for w in weak if w != "up/down"]
     if weak:
         reasons.append("the position is not constrained " + " and ".join(weak) +
                        " (no surfaces facing that way in the matched cloud)")
-    M = distinct[0].matrix @ L
-    for h in distinct:
-        h.matrix = h.matrix @ L
-    res = align.AlignResult(M, "global4dof+icp", best.rmse_m, fitness=fit)
-    res.confidence = float(margin)
-    res.ambiguous = bool(reasons)
-    res.ambiguity = "; ".join(reasons)
-    res.hypotheses = [h.to_dict() for h in distinct[:5]]
-    progress(5, 5, "aligned")
-    times["total"] = time.perf_counter() - t0
-    return GlobalResult(res, distinct, times)
+    return margin, reasons
 
 
 def choose_by_pair(hypotheses: list[dict], source_point, target_point) -> int:
