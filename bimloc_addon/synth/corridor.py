@@ -16,7 +16,7 @@ import numpy as np
 
 from ..bim.model import BimModel, load_model
 from ..camera import Intrinsics
-from ..formats.intrinsics import intrinsics_to_dict, write_intrinsics
+from ..formats.intrinsics import intrinsics_to_dict
 from ..formats.trajectory import Trajectory, write_tum
 from ..progress import no_progress
 from ..render.raycast import MeshScene
@@ -30,9 +30,10 @@ from .manifest import (
     prepare_out,
     rough_poses_entry,
     write_keyframe_manifest,
+    write_keyframe_poses,
 )
 from .scene import as_built, combined, planned_meshes
-from .walk import Walk, Waypoint, rough_poses
+from .walk import Walk, Waypoint
 from .world import World
 
 T0 = 1765500000.0  # first timestamp (s); keyframes every second after it
@@ -206,21 +207,8 @@ def _write_walk(out: Path, rooms: int, small: bool, seed: int) -> _Keyframes:
     times = T0 + rel
     gt = np.array([walk.pose(t) for t in rel])
     labels = [walk.state(t)[3] for t in rel]
-    rough, errors = rough_poses(gt, rel, seed)
     names = [f"{t:.6f}" for t in times]
-    write_tum(
-        out / "poses_gt.txt",
-        Trajectory(times, gt),
-        "ground-truth camera-to-world poses (OpenCV axes), BIM frame",
-    )
-    write_tum(
-        out / "poses_rough.txt",
-        Trajectory(times, rough),
-        "rough camera-to-world poses: ground truth with SLAM-like drift and noise (2-5 deg, 0.1-0.3 m)",
-    )
-    write_intrinsics(out / "intrinsics.json", INTRINSICS)
-    _write_list(out / "rgb.txt", "rgb", times, [f"frames/{n}.png" for n in names])
-    _write_list(out / "depth.txt", "depth", times, [f"depth/{n}.png" for n in names])
+    rough, errors = write_keyframe_poses(out, rel, times, gt, INTRINSICS, names, seed)
     return _Keyframes(walk, times, gt, labels, rough, errors, names)
 
 
@@ -311,14 +299,6 @@ def _manifest_fields(world: _World, keys: _Keyframes, render_info: dict, n_light
         "keyframes": keyframes,
         "degenerate_frames": degenerate,
     }
-
-
-def _write_list(path: Path, kind: str, times, files) -> None:
-    from ..fileio import write_text
-
-    lines = [f"# {kind} keyframes of a BIMLoc synthetic scene", "# timestamp filename"]
-    lines += [f"{t:.6f} {f}" for t, f in zip(times, files, strict=True)]
-    write_text(path, "\n".join(lines) + "\n")
 
 
 def _lights(rooms: int) -> list[dict]:

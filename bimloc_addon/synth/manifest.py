@@ -145,3 +145,30 @@ def write_keyframe_manifest(out: Path, manifest: dict, names, extra_files) -> No
     written += [f"frames/{n}.png" for n in names] + [f"depth/{n}.png" for n in names]
     manifest["files"] = file_list(out, written)
     write_manifest(out, manifest)
+
+
+def write_keyframe_poses(out: Path, rel, times, gt, intr, names, seed: int):
+    """poses_gt.txt, poses_rough.txt (TUM, camera-to-world, BIM frame), intrinsics.json, rgb.txt and
+    depth.txt of a synthetic keyframe sequence (``rel``: seconds from its start, ``times``: timestamps,
+    ``names``: the image file stems); returns (the rough poses, their errors) from ``walk.rough_poses``."""
+    from ..formats.intrinsics import write_intrinsics
+    from ..formats.trajectory import Trajectory, write_tum
+    from .walk import rough_poses
+
+    rough, errors = rough_poses(gt, rel, seed)
+    write_tum(out / "poses_gt.txt", Trajectory(times, gt),
+              "ground-truth camera-to-world poses (OpenCV axes), BIM frame")
+    write_tum(out / "poses_rough.txt", Trajectory(times, rough),
+              "rough camera-to-world poses: ground truth with SLAM-like drift and noise (2-5 deg, 0.1-0.3 m)")
+    write_intrinsics(out / "intrinsics.json", intr)
+    _write_list(out / "rgb.txt", "rgb", times, [f"frames/{n}.png" for n in names])
+    _write_list(out / "depth.txt", "depth", times, [f"depth/{n}.png" for n in names])
+    return rough, errors
+
+
+def _write_list(path: Path, kind: str, times, files) -> None:
+    from ..fileio import write_text
+
+    lines = [f"# {kind} keyframes of a BIMLoc synthetic scene", "# timestamp filename"]
+    lines += [f"{t:.6f} {f}" for t, f in zip(times, files, strict=True)]
+    write_text(path, "\n".join(lines) + "\n")

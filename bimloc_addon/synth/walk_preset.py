@@ -21,7 +21,7 @@ import numpy as np
 from ..bim.model import load_model
 from ..camera import Intrinsics
 from ..errors import GeometryError, InputError
-from ..formats.intrinsics import intrinsics_to_dict, write_intrinsics
+from ..formats.intrinsics import intrinsics_to_dict
 from ..formats.trajectory import Trajectory, write_tum
 from ..progress import no_progress
 from ..render.raycast import MeshScene
@@ -34,10 +34,11 @@ from .manifest import (
     prepare_out,
     rough_poses_entry,
     write_keyframe_manifest,
+    write_keyframe_poses,
 )
 from .route import route
 from .scene import as_built, combined, planned_meshes
-from .walk import Walk, Waypoint, rough_poses
+from .walk import Walk, Waypoint
 from .walk_look import LOOKS, restyle
 from .walk_views import ViewChecker, clutter_pile, find_degenerate
 from .walk_world import SWITCHES, as_built_deviations, kind_of
@@ -191,7 +192,7 @@ def _write(model_path, out, *, seed, small, engine, samples, look, switches, n_k
     rel, gt, labels, views, dropped = _aim_keyframes(checker, walk, _keyframe_times(walk, n_key, small))
     times = T0 + rel
     names = [f"{t:.6f}" for t in times]
-    rough, errors = _write_poses(out, rel, times, gt, intr, names, seed)
+    rough, errors = write_keyframe_poses(out, rel, times, gt, intr, names, seed)
 
     progress(2, STEPS, "depth images")
     key_entries, degenerate_frames, med = _write_depth(
@@ -355,26 +356,6 @@ def _glance_aside(checker: ViewChecker, T: np.ndarray):
         if len(vps) >= 2:
             return T2, vps
     return None
-
-
-def _write_poses(out: Path, rel, times, gt, intr: Intrinsics, names, seed: int):
-    """poses_gt.txt, poses_rough.txt (TUM, BIM frame), intrinsics.json, rgb.txt and depth.txt; returns
-    (the rough poses, their errors) from walk.rough_poses."""
-    rough, errors = rough_poses(gt, rel, seed)
-    write_tum(
-        out / "poses_gt.txt",
-        Trajectory(times, gt),
-        "ground-truth camera-to-world poses (OpenCV axes), BIM frame",
-    )
-    write_tum(
-        out / "poses_rough.txt",
-        Trajectory(times, rough),
-        "rough camera-to-world poses: ground truth with SLAM-like drift and noise (2-5 deg, 0.1-0.3 m)",
-    )
-    write_intrinsics(out / "intrinsics.json", intr)
-    _write_list(out / "rgb.txt", "rgb", times, [f"frames/{n}.png" for n in names])
-    _write_list(out / "depth.txt", "depth", times, [f"depth/{n}.png" for n in names])
-    return rough, errors
 
 
 def _write_depth(out: Path, raycaster: MeshScene, intr, gt, rough, times, names, labels, views, seed):
@@ -622,14 +603,6 @@ def _write_cloud(path: Path, pts: np.ndarray) -> None:
     head += "property float x\nproperty float y\nproperty float z\nend_header\n"
     with atomic_path(path, suffix=".ply") as tmp:
         tmp.write_bytes(head.encode("ascii") + p.tobytes())
-
-
-def _write_list(path: Path, kind: str, times, files) -> None:
-    from ..fileio import write_text
-
-    lines = [f"# {kind} keyframes of a BIMLoc synthetic walk", "# timestamp filename"]
-    lines += [f"{t:.6f} {f}" for t, f in zip(times, files, strict=True)]
-    write_text(path, "\n".join(lines) + "\n")
 
 
 def _write_scans(out: Path, walk: Walk, plan, raycaster: MeshScene, seed: int, n: int, gap_s, deviations):
