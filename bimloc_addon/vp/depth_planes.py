@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..camera import Intrinsics
+from .translation import depth_grid
 
 
 @dataclass
@@ -32,14 +33,10 @@ class PlaneFit:
 
 def depth_points_normals(depth: np.ndarray, intr: Intrinsics, depth_scale: float = 1000.0, step: int = 8,
                          max_range_m: float = 10.0) -> tuple[np.ndarray, np.ndarray]:
-    """Camera-frame points (N, 3) on a grid every ``step`` pixels and their unit normals from the grid
+    """Camera-frame points (N, 3) of ``translation.depth_grid`` and their unit normals from the grid
     neighbours (central differences); points at depth edges (a neighbour over 40% of the depth away) are
     left out."""
-    d = np.asarray(depth)[::step, ::step].astype(np.float64) / depth_scale
-    v, u = np.mgrid[0:depth.shape[0]:step, 0:depth.shape[1]:step]
-    ok = (d > 0.1) & (d < max_range_m)
-    P = np.full(d.shape + (3,), np.nan)
-    P[ok] = intr.back_project(np.column_stack([u[ok], v[ok]]).astype(np.float64), d[ok])
+    P = depth_grid(depth, intr, depth_scale, step, max_range_m)
     dx, dy = P[1:-1, 2:] - P[1:-1, :-2], P[2:, 1:-1] - P[:-2, 1:-1]
     c = P[1:-1, 1:-1]
     n = np.cross(dx, dy)

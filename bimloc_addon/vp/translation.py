@@ -320,15 +320,24 @@ class DepthFit:
     iterations: int
 
 
-def depth_points(depth: np.ndarray, intr: Intrinsics, depth_scale: float = 1000.0, step: int = 8,
-                 max_range_m: float = 10.0) -> np.ndarray:
-    """Camera-frame points (N, 3) from a 16-bit depth image (units of 1/``depth_scale`` m) on a grid
-    every ``step`` pixels; the image is of the (possibly distorted) camera ``intr``."""
+def depth_grid(depth: np.ndarray, intr: Intrinsics, depth_scale: float = 1000.0, step: int = 8,
+               max_range_m: float = 10.0) -> np.ndarray:
+    """Camera-frame points (h, w, 3) of a 16-bit depth image (units of 1/``depth_scale`` m) on a grid
+    every ``step`` pixels, NaN where the depth is missing or beyond ``max_range_m``; the image is of the
+    (possibly distorted) camera ``intr``."""
     d = np.asarray(depth)[::step, ::step].astype(np.float64) / depth_scale
     v, u = np.mgrid[0:depth.shape[0]:step, 0:depth.shape[1]:step]
     ok = (d > 0.1) & (d < max_range_m)
-    px = np.column_stack([u[ok], v[ok]]).astype(np.float64)
-    return intr.back_project(px, d[ok])
+    P = np.full(d.shape + (3,), np.nan)
+    P[ok] = intr.back_project(np.column_stack([u[ok], v[ok]]).astype(np.float64), d[ok])
+    return P
+
+
+def depth_points(depth: np.ndarray, intr: Intrinsics, depth_scale: float = 1000.0, step: int = 8,
+                 max_range_m: float = 10.0) -> np.ndarray:
+    """Camera-frame points (N, 3) of ``depth_grid`` where it has depth."""
+    P = depth_grid(depth, intr, depth_scale, step, max_range_m)
+    return P[np.isfinite(P[..., 2])]
 
 
 def align_depth(scene, points_cam: np.ndarray, T_wc: np.ndarray, iterations: int = 12,
