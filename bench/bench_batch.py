@@ -144,10 +144,12 @@ def _projects(root: Path, template: str, n: int, **fields) -> list[Path]:
 
 
 def _serial(paths) -> tuple[float, float, int]:
+    from bimloc_addon.blender_bridge import blender_tools
     from bimloc_addon.project import run_project
 
+    blender = blender_tools()
     t0, c0 = time.perf_counter(), time.process_time()
-    steps = sum(len(run_project(p, echo=lambda _t: None)["steps"]) for p in paths)
+    steps = sum(len(run_project(p, echo=lambda _t: None, blender=blender)["steps"]) for p in paths)
     return time.perf_counter() - t0, time.process_time() - c0, steps
 
 

@@ -59,8 +59,20 @@ def _enabled_addon():
     return None
 
 
+def _drop_inherited_scripts_paths() -> None:
+    """Before bpy is first imported: drop sys.path folders holding Blender's scripts-side ``bpy`` package.
+
+    A process spawned by one that had imported the bpy module (a Dask or multiprocessing worker) inherits
+    its sys.path, where ``bpy/<version>/scripts/modules`` would shadow the bpy module itself
+    (``No module named '_bpy'``); importing bpy adds those folders again."""
+    if "bpy" not in sys.modules:
+        sys.path[:] = [p for p in sys.path
+                       if not ((Path(p) / "bpy" / "__init__.py").is_file() and (Path(p) / "bpy_extras").is_dir())]
+
+
 def blender_layer():
     """Enable the add-on from this checkout in the running bpy and return its package module."""
+    _drop_inherited_scripts_paths()
     try:
         import bpy  # noqa: F401  (Blender or the bpy module must be importable here)
     except ImportError as exc:
