@@ -488,13 +488,14 @@ class BackgroundBatch:
     """``run_batch`` in a thread, for a UI that polls: ``line`` (the latest progress line), ``done`` and
     ``total`` (steps), ``finished``, ``summaries`` or ``error`` once finished; ``cancel()`` stops it."""
 
-    def __init__(self, paths, scheduler: str | None = None, workers: int | None = None, force: bool = False):
+    def __init__(self, paths, scheduler: str | None = None, workers: int | None = None, force: bool = False,
+                 refine_chunk: int | None = None):
         self.line, self.done, self.total = "starting…", 0, 0
         self.summaries: list[dict] | None = None
         self.error: str | None = None
         self._stop = threading.Event()
         self._thread = threading.Thread(
-            target=self._run, args=(list(paths), scheduler, workers, force), daemon=True
+            target=self._run, args=(list(paths), scheduler, workers, force, refine_chunk), daemon=True
         )
         self._thread.start()
 
@@ -504,10 +505,10 @@ class BackgroundBatch:
             counts = text.rsplit("batch all: ", 1)[1].split(" ", 1)[0]
             self.done, self.total = (int(n) for n in counts.split("/"))
 
-    def _run(self, paths, scheduler, workers, force) -> None:
+    def _run(self, paths, scheduler, workers, force, refine_chunk) -> None:
         try:
             self.summaries = run_batch(paths, workers=workers, scheduler=scheduler, force=force,
-                                       echo=self._echo, stop=self._stop)
+                                       refine_chunk=refine_chunk, echo=self._echo, stop=self._stop)
         except Exception as exc:  # shown in the UI; a bug still has its type in the message
             self.error = str(exc) if isinstance(exc, InputError) else f"{type(exc).__name__}: {exc}"
 

@@ -197,6 +197,7 @@ class BIMLOC_OT_run_project(bpy.types.Operator):
         self._path = bpy.path.abspath(path)
         prefs = preferences(context)
         self._scheduler = prefs.scheduler_address.strip() if prefs is not None else ""
+        self._refine_chunk = (prefs.refine_chunk or None) if prefs is not None else None
         self._run = None if self._scheduler else ProjectRun(self._path, self.force, blender=engine_tools())
 
     def _remote_finished(self, context, summaries) -> set:
@@ -229,7 +230,7 @@ class BIMLOC_OT_run_project(bpy.types.Operator):
                 from ..bimloc_addon.project_batch import run_batch
 
                 summaries = run_batch([self._path], scheduler=self._scheduler, force=self.force,
-                                      echo=lambda _text: None)
+                                      refine_chunk=self._refine_chunk, echo=lambda _text: None)
                 return self._remote_finished(context, summaries)
             while run_project_step(context, self._run):
                 pass
@@ -249,7 +250,8 @@ class BIMLOC_OT_run_project(bpy.types.Operator):
         if self._run is None:  # on the scheduler: a thread waits for the tasks, the timer shows progress
             from ..bimloc_addon.project_batch import BackgroundBatch
 
-            self._batch = BackgroundBatch([self._path], scheduler=self._scheduler, force=self.force)
+            self._batch = BackgroundBatch([self._path], scheduler=self._scheduler, force=self.force,
+                                          refine_chunk=self._refine_chunk)
         wm.progress_begin(0, self._run.total if self._run else 100)
         wm.modal_handler_add(self)
         return {"RUNNING_MODAL"}

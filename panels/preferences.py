@@ -31,6 +31,10 @@ class BIMLOC_AP_preferences(bpy.types.AddonPreferences):
         name="Dask scheduler", default="",
         description="Run Project sends the project to this Dask scheduler (tcp://host:8786) instead of "
                     "running it in this Blender; needs dask[distributed]")
+    refine_chunk: IntProperty(
+        name="Refine keyframes per task", min=0, default=0,
+        description="On the scheduler, a refine step runs as tasks of this many keyframes each, spread "
+                    "over the workers (run --refine-chunk); 0 runs each refine step as one task")
 
     def draw(self, context):
         draw_preferences(self.layout, self)
@@ -42,7 +46,7 @@ def draw_preferences(layout, prefs) -> None:
 
     col = layout.column()
     for name in ("default_intrinsics_path", "keyframe_every", "photo_opacity", "error_good_m",
-                 "error_bad_m", "error_bad_deg", "report_dir", "scheduler_address"):
+                 "error_bad_m", "error_bad_deg", "report_dir", "scheduler_address", "refine_chunk"):
         col.prop(prefs, name)
     if prefs.scheduler_address and not deps.optional_available("distributed"):
         col.label(text=f"Dask is not installed: {deps.DASK_HINT}", icon="ERROR")

@@ -117,6 +117,23 @@ class BIMLOC_PT_main(bpy.types.Panel):
         row = col.row(align=True)
         op_button(row, "bimloc.run_project", text="Run Project", icon="PLAY")
         op_button(row, "bimloc.write_report", text="Report", icon="TEXT")
+        _draw_scheduler(col, context)
+
+
+def _draw_scheduler(layout, context) -> None:
+    """Where Run Project sends the project when the preferences name a Dask scheduler."""
+    from ..bimloc_addon import deps
+    from .preferences import preferences
+
+    prefs = preferences(context)
+    address = prefs.scheduler_address.strip() if prefs is not None else ""
+    if not address:
+        return
+    if not deps.optional_available("distributed"):
+        layout.label(text=f"Dask is not installed: {deps.DASK_HINT}", icon="ERROR")
+        return
+    chunk = f", refine {prefs.refine_chunk} keyframes per task" if prefs.refine_chunk else ""
+    layout.label(text=f"Runs on {address}{chunk}", icon="NETWORK_DRIVE")
 
 
 class _StepPanel:

@@ -2,7 +2,8 @@
 
 The bpy module has no window to draw into, so each panel's ``draw`` runs against a layout that records
 what it was asked to draw and checks it against Blender's RNA: every ``prop`` names a real property of
-its data, every ``operator`` is registered and every value set on its properties is one of them.
+its data, every ``operator`` is registered and every value set on its properties is one of them, every
+icon is one of Blender's.
 """
 
 import pytest
@@ -10,6 +11,13 @@ import pytest
 pytestmark = pytest.mark.blender
 
 STEP_ORDER = ["model", "capture", "align", "keyframes", "refine", "lidar", "objects"]
+
+
+def _check_icon(icon: str) -> None:
+    import bpy
+
+    icons = bpy.types.UILayout.bl_rna.functions["label"].parameters["icon"].enum_items.keys()
+    assert icon in icons, f"no icon {icon!r} in this Blender"
 
 
 class RecordingLayout:
@@ -26,6 +34,7 @@ class RecordingLayout:
     column = box = row
 
     def label(self, text="", icon="NONE"):
+        _check_icon(icon)
         self.log.append(("label", text))
 
     def separator(self, **_kw):
@@ -38,6 +47,7 @@ class RecordingLayout:
     def operator(self, idname, text=None, icon="NONE", **_kw):
         import bpy
 
+        _check_icon(icon)
         module, _, name = idname.partition(".")
         assert hasattr(bpy.types, f"{module.upper()}_OT_{name}"), f"unregistered operator {idname}"
         self.log.append(("operator", idname))
@@ -135,3 +145,16 @@ def test_preferences_hold_defaults(addon):
     log = []
     prefs_mod.draw_preferences(RecordingLayout(log), prefs)
     assert ("prop", "report_dir") in log and any(t == "label" and "open3d" in v for t, v in log)
+
+
+def test_main_panel_says_where_run_project_runs(bpy_scene, addon):
+    import bpy
+
+    sidebar, prefs = addon.panels.sidebar, addon.panels.preferences.preferences(bpy.context)
+    assert not any(text.startswith("Runs on") for _kind, text in _draw(sidebar.BIMLOC_PT_main, bpy.context))
+    prefs.scheduler_address, prefs.refine_chunk = "tcp://10.0.0.5:8786", 15
+    try:
+        labels = [text for kind, text in _draw(sidebar.BIMLOC_PT_main, bpy.context) if kind == "label"]
+    finally:
+        prefs.scheduler_address, prefs.refine_chunk = "", 0
+    assert "Runs on tcp://10.0.0.5:8786, refine 15 keyframes per task" in labels

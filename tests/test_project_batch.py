@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from bench.bench_batch import REFINE, _projects
+from bench.bench_batch import REFINE, _projects, _repeated
 from bimloc_addon.cli import main
 from bimloc_addon.errors import InputError
 from bimloc_addon.project import load_project, run_project
@@ -294,6 +294,29 @@ def test_sidebar_run_project_sends_it_to_the_scheduler_in_the_preferences(bpy_sc
             addon.panels.state.set_step_state(bpy_scene, step, "not_run", {})
 
 
+@pytest.mark.slow
+@pytest.mark.blender
+def test_sidebar_run_project_splits_refine_into_the_chunks_the_preferences_ask_for(
+        bpy_scene, addon, tmp_path, client, synth_corridor_small):
+    import bpy
+
+    (path,) = _projects(tmp_path, REFINE, 1, scene=synth_corridor_small)
+    prefs = addon.panels.preferences.preferences(bpy.context)
+    bpy_scene.bimloc.project_path = str(path)
+    prefs.scheduler_address, prefs.refine_chunk = client.scheduler.address, 6
+    try:
+        assert bpy.ops.bimloc.run_project() == {"FINISHED"}
+    finally:
+        prefs.scheduler_address, prefs.refine_chunk = "", 0
+        bpy_scene.bimloc.project_path = ""
+        for step in addon.panels.state.STEP_IDS:
+            addon.panels.state.set_step_state(bpy_scene, step, "not_run", {})
+    (entry,) = json.loads((path.parent / "out" / "PROJECT.json").read_text())["steps"]
+    assert entry["status"] == "ran"
+    assert [c["keyframes"] for c in entry["chunks"]] == ["0:6", "6:12", "12:15"]
+    assert len((path.parent / "out" / "refined" / "REFINED.txt").read_text().splitlines()) >= 15
+
+
 def test_sequence_fields_are_checked_as_the_option_wants_them(tmp_path):
     text = ("[[step]]\nrun = 'camera-info'\nwidth = 640\nheight = 480\nhfov-deg = '{{sequence.hfov}}'\n"
             "out = 'K.json'\n[[sequence]]\nname = 'wide'\nhfov = 90\n"
@@ -396,6 +419,65 @@ def test_refine_chunks_merge_into_the_serial_outputs_and_a_rerun_skips_finished_
     assert "refine (direct):" in (out / "logs" / "01-refine.log").read_text()
     # A third run finds the step fresh (chunking is not one of its options: a serial run skips it too).
     assert run_project(path)["steps"][0]["status"] == "skipped"
+
+
+@pytest.mark.slow
+@pytest.mark.blender  # the synthetic corridor's keyframes are rendered with bpy
+def test_a_worker_killed_mid_chunk_has_the_chunk_rerun_and_the_merge_is_the_serial_output(
+        tmp_path, client, synth_corridor_small):
+    scene = _repeated(synth_corridor_small, tmp_path / "long", copies=4)  # 60 keyframes
+    (serial_project,) = _projects(tmp_path / "serial", REFINE, 1, scene=scene)
+    run_project(serial_project)
+    (path,) = _projects(tmp_path / "chunked", REFINE, 1, scene=scene)
+    pids = client.run(os.getpid)
+    result = {}
+    runner = threading.Thread(target=lambda: result.update(
+        s=run_batch([path], client=client, refine_chunk=20, echo=lambda _t: None)))
+    runner.start()
+
+    def running_chunks() -> dict:
+        return {key: address for address, keys in client.processing().items() for key in keys
+                if "refine#" in str(key)}
+
+    victim, deadline = None, time.monotonic() + 120
+    while victim is None and time.monotonic() < deadline:
+        for key, address in running_chunks().items():
+            time.sleep(0.3)  # loading the model or refining its keyframes now
+            if running_chunks().get(key) == address:
+                victim = address
+                break
+        time.sleep(0.02)
+    assert victim is not None, "no chunk ran long enough to be killed midway"
+    os.kill(pids[victim], signal.SIGKILL)
+    runner.join(timeout=240)
+    assert not runner.is_alive()
+    (summary,) = result["s"]
+    assert summary["status"] == "done"
+    (entry,) = summary["steps"]
+    assert [(c["keyframes"], c["status"]) for c in entry["chunks"]] == [
+        ("0:20", "ran"), ("20:40", "ran"), ("40:60", "ran")]
+    serial, out = serial_project.parent / "out", path.parent / "out"
+    for rel in ("refined/REFINED.txt", "refined/colmap/images.txt"):
+        assert filecmp.cmp(serial / rel, out / rel, shallow=False), rel
+    assert pids[victim] not in client.run(os.getpid).values()
+
+
+@pytest.mark.slow
+@pytest.mark.blender
+def test_workers_spawned_after_bpy_was_imported_load_the_blender_layer():
+    """A worker inherits its parent's sys.path, where Blender's scripts-side bpy package shadows the
+    bpy module once the parent has imported it; the Blender layer must still load on the worker."""
+    import bpy  # noqa: F401
+
+    distributed = pytest.importorskip("dask.distributed")
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True,
+                                  dashboard_address=None) as cluster, distributed.Client(cluster) as c:
+        def load_layer():
+            from bimloc_addon import blender_bridge
+
+            return blender_bridge.blender_layer().__name__
+
+        assert c.submit(load_layer).result(timeout=120).startswith("bl_ext.")
 
 
 def _refine_project_of_blank_frames(tmp_path: Path) -> Path:
