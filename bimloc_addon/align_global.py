@@ -10,7 +10,8 @@ BIM's up direction, so only heading, position and (monocular SLAM) scale are unk
 3. position: for every height, heading and scale, the plan view of the cloud's vertical-surface points
    (a binary raster) is cross-correlated (cv2.matchTemplate, FFT) with the BIM's walls in the same height
    band; the best local maxima are hypotheses;
-4. each hypothesis is refined by point-to-plane ICP (align.icp) and scored by fitness (share of cloud
+4. each hypothesis is refined by point-to-plane ICP (align.icp; held level, icp_level, where it would
+   tilt the cloud by more than ``MAX_TILT_DEG``) and scored by fitness (share of cloud
    points within 10 cm of the map) minus the free-space penalties: twice the share of cloud points more
    than 10 cm inside the BIM's solids (walls, columns, slabs; ``GlobalMap.inside``) and the share of
    sensor steps that pass through a solid (when the trajectory is given);
@@ -34,6 +35,7 @@ import numpy as np
 
 from . import align
 from .errors import GeometryError, InputError
+from .icp_level import icp_level, tilt_deg
 from .progress import CancelFn, ProgressFn, check_cancel, no_progress
 
 WALL_NZ = 0.3  # |n_z| below this: a vertical surface (wall evidence)
@@ -43,6 +45,7 @@ Z_BIN_M = 0.05
 AZ_BIN_DEG = 0.5
 AMBIGUOUS_MARGIN = 0.05  # score units (fitness share)
 MIN_FITNESS = 0.7
+MAX_TILT_DEG = 1.0  # a gravity-aligned cloud's tilt an ICP result may keep; beyond it ICP is held level
 HEIGHT_DROP = 0.02  # score units: fix_height's "the edges fix the height"
 INSIDE_DEPTH_M = 0.1
 # Elements a cloud point (or the sensor path) cannot be inside of; doors, windows and stairs can be passed.
@@ -506,8 +509,7 @@ def global_align(source: np.ndarray, gm: GlobalMap, sensor: np.ndarray | None = 
     for sc, T in kept:
         check_cancel(cancelled)
         try:
-            r = align.icp(probe[:4000], gm.levels, init=T, voxels_m=(0.3, 0.15), max_iterations=20,
-                          tolerance=1e-5)
+            r = _icp(probe[:4000], gm, T, (0.3, 0.15), 20, 1e-5)
         except Exception:  # noqa: BLE001 - a hypothesis that does not converge is dropped
             continue
         M = r.matrix
@@ -543,6 +545,17 @@ def global_align(source: np.ndarray, gm: GlobalMap, sensor: np.ndarray | None = 
     return GlobalResult(res, distinct, times)
 
 
+def _icp(points: np.ndarray, gm: GlobalMap, T: np.ndarray, voxels_m, max_iterations: int,
+         tolerance: float) -> align.AlignResult:
+    """Point-to-plane ICP from T; where it tilts the gravity-aligned cloud by more than MAX_TILT_DEG (to
+    fit walls where the floor is missing, say), ICP held level (heading and position) instead."""
+    r = align.icp(points, gm.levels, init=T, voxels_m=voxels_m, max_iterations=max_iterations,
+                  tolerance=tolerance)
+    if tilt_deg(r.matrix) <= MAX_TILT_DEG:
+        return r
+    return icp_level(points, gm.levels, T, voxels_m=voxels_m, max_iterations=max_iterations)
+
+
 def _spread_over_heights(cands, at, max_hypotheses: int) -> list[tuple[float, np.ndarray]]:
     """Up to ``max_hypotheses`` distinct (plan score, transform) candidates, best first: the best two of
     every height offset first (a storey must not be crowded out by another's repeats), then the best of
@@ -574,8 +587,7 @@ def _on_other_storeys(hyps, gm, cf, probe, probe_n, sen, at) -> list[Hypothesis]
             if any(_same(T, o.matrix, at) for o in hyps + out):
                 continue
             try:
-                r = align.icp(probe[:4000], gm.levels, init=T, voxels_m=(0.3, 0.15), max_iterations=20,
-                              tolerance=1e-5)
+                r = _icp(probe[:4000], gm, T, (0.3, 0.15), 20, 1e-5)
             except Exception:  # noqa: BLE001
                 continue
             s_, fit, ins, blk = score(gm, r.matrix, probe, sen, probe_n)
@@ -595,8 +607,7 @@ def _refine_close_rivals(distinct, gm, cf, probe, probe_n, sen, cancelled) -> di
             break
         check_cancel(cancelled)
         try:
-            fine = align.icp(cf.points if k == 0 else probe, gm.levels, init=h.matrix, voxels_m=(0.1,),
-                             max_iterations=30, tolerance=1e-6)
+            fine = _icp(cf.points if k == 0 else probe, gm, h.matrix, (0.1,), 30, 1e-6)
         except Exception:  # noqa: BLE001 - keep the coarse result
             fine = align.AlignResult(h.matrix, "icp", h.rmse_m)
         M = fine.matrix
@@ -606,8 +617,7 @@ def _refine_close_rivals(distinct, gm, cf, probe, probe_n, sen, cancelled) -> di
             M, height_fixed[k] = D, sharp
         elif abs(D[2, 3] - M[2, 3]) > 0.03:  # ICP locked off in height: ICP again from the better height
             try:
-                D = align.icp(probe, gm.levels, init=D, voxels_m=(0.1,), max_iterations=30,
-                              tolerance=1e-6).matrix
+                D = _icp(probe, gm, D, (0.1,), 30, 1e-6).matrix
             except Exception:  # noqa: BLE001
                 pass
             if score(gm, D, probe, sen, probe_n)[0] > score(gm, M, probe, sen, probe_n)[0]:

@@ -211,3 +211,28 @@ def test_height_search_recovers_an_icp_locked_off_in_height():
         off[2, 3] += dz
         found, _ = align_global.fix_height(gm, off, cf.points[pick], cf.normals[pick], sensor, free=False)
         assert abs(found[2, 3] - truth[2, 3]) <= 0.021
+
+
+def test_icp_held_level_keeps_the_cloud_level_and_finds_heading_and_position():
+    from bimloc_addon.icp_level import icp_level, levelled, tilt_deg
+
+    b = two_rooms(7.5)
+    rng = np.random.default_rng(6)
+    walk = scan_walk(b, rng, step_m=1.0, az_step_deg=4.0, el_step_deg=5.0, max_len_m=12.0)
+    gm = global_map(b)
+    off = make_pose(rotvec_to_matrix([0.0, 0.0, np.radians(4.0)]), [0.3, -0.2, 0.05])  # BIM -> cloud
+    src = align.transform_points(off, walk.points)
+    tilted = make_pose(rotvec_to_matrix([np.radians(2.0), 0.0, 0.0]), [0, 0, 0])
+    r = icp_level(src, gm.levels, init=tilted)  # from a tilted start: levelled first
+    assert tilt_deg(r.matrix) < 1e-9 and r.method == "icp4dof" and r.fitness > 0.8
+    d, a = error(r.matrix, off, walk.points.mean(axis=0))
+    assert d < 0.01 and a < 0.05, (d, a)
+    # Levelling keeps the heading, the scale and where the pivot goes.
+    T = 2.0 * np.eye(4)
+    T[:3, :3] = 2.0 * rotvec_to_matrix([0.03, -0.02, 1.0])
+    T[3, 3], T[:3, 3] = 1.0, [1.0, 2.0, 3.0]
+    pivot = np.array([0.5, -1.0, 2.0])
+    L = levelled(T, pivot)
+    assert tilt_deg(L) < 1e-9 and np.isclose(np.linalg.det(L[:3, :3]), 8.0)
+    assert np.allclose(align.transform_points(L, pivot[None]), align.transform_points(T, pivot[None]))
+    assert np.isclose(np.arctan2(L[1, 0], L[0, 0]), np.arctan2(T[1, 0], T[0, 0]))
