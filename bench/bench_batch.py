@@ -161,13 +161,10 @@ def _warm() -> None:
 def _on_workers(paths, workers: int, refine_chunk: int | None = None, warm: bool = False) -> dict:
     """``warm``: the workers import the refine code before the clock starts (counted as start-up), as
     workers do after their first task of a long batch."""
-    from dask.distributed import Client, LocalCluster
-
-    from bimloc_addon.project_batch import run_batch
+    from bimloc_addon.project_batch import connect, run_batch
 
     t0 = time.perf_counter()
-    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None)
-    client = Client(cluster)
+    client, cluster = connect(workers, None)  # the LocalCluster that run --workers starts
     if warm:
         client.run(_warm)
     startup = time.perf_counter() - t0

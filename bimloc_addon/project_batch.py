@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import os
 import shutil
 import threading
 import time
@@ -243,7 +244,9 @@ class BatchProgress:
         return f"batch {tasks.name if tasks else 'all'}: {text}"
 
 
-def _client(workers: int | None, scheduler: str | None):
+def connect(workers: int | None, scheduler: str | None):
+    """(Dask client, LocalCluster or None): the scheduler at ``scheduler``, else a LocalCluster of
+    ``workers`` processes (one thread each) started here with ``worker_environment``."""
     try:
         from dask.distributed import Client, LocalCluster
     except ImportError:
@@ -255,11 +258,25 @@ def _client(workers: int | None, scheduler: str | None):
             return Client(scheduler, timeout=5), None
         except (OSError, TimeoutError) as exc:
             raise InputError(f"--scheduler {scheduler}: no Dask scheduler answered ({exc})") from None
-    cluster = LocalCluster(
-        n_workers=workers or 1, threads_per_worker=1, processes=True, dashboard_address=":0",
-        silence_logs=logging.ERROR,
-    )
+    import dask
+
+    with dask.config.set({"distributed.nanny.pre-spawn-environ": worker_environment(workers or 1)}):
+        cluster = LocalCluster(
+            n_workers=workers or 1, threads_per_worker=1, processes=True, dashboard_address=":0",
+            silence_logs=logging.ERROR,
+        )
     return Client(cluster), cluster
+
+
+def worker_environment(workers: int) -> dict:
+    """Environment for a LocalCluster's worker processes, set before they start. Dask's default caps
+    native threads at 1 and sets MALLOC_TRIM_THRESHOLD_, which makes glibc map and unmap every large
+    array: a refine then took 3.8x the page faults and 1.35x the CPU time of the same refine in-process.
+    Here the threads of numpy/OpenMP are the cores shared out among the workers, and malloc keeps its
+    defaults."""
+    threads = str(max(1, (os.cpu_count() or 1) // workers))
+    return {"MALLOC_TRIM_THRESHOLD_": None, "OMP_NUM_THREADS": threads, "MKL_NUM_THREADS": threads,
+            "OPENBLAS_NUM_THREADS": threads}
 
 
 def dashboard_address(client) -> str | None:
@@ -291,7 +308,7 @@ def run_batch(
     own = client is None
     cluster = None
     if own:
-        client, cluster = _client(workers, scheduler)
+        client, cluster = connect(workers, scheduler)
     try:
         n_workers = len(client.scheduler_info().get("workers", {})) or (workers or 1)
         link = dashboard_address(client)

@@ -548,3 +548,20 @@ def test_a_worker_keeps_the_last_refine_model_until_its_file_changes(tmp_path):
         assert refiner() is not first
     finally:
         refine_run.keep_last_refiner(False)
+
+
+@pytest.mark.slow
+def test_local_workers_share_the_cores_and_keep_mallocs_defaults(monkeypatch):
+    pytest.importorskip("dask.distributed")
+    from bimloc_addon.project_batch import connect
+
+    for name in ("MALLOC_TRIM_THRESHOLD_", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
+        monkeypatch.delenv(name, raising=False)  # a cluster started earlier in this process sets them
+    client, cluster = connect(2, None)
+    try:
+        env = client.run(lambda: (os.environ.get("MALLOC_TRIM_THRESHOLD_"), os.environ.get("OMP_NUM_THREADS")))
+    finally:
+        client.close()
+        cluster.close()
+    threads = str(max(1, (os.cpu_count() or 1) // 2))
+    assert list(env.values()) == [(None, threads)] * 2
