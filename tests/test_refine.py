@@ -129,8 +129,38 @@ def test_a_turn_beyond_the_expected_rough_error_needs_the_bim_s_backing(refiner)
         assert not res.flagged and errors(T_gt, res.T_refined)[0] < 0.3
     # within the expected error the turn is taken on the VPs' word; beyond it (here 2-5 deg > 0.5) the
     # BIM's edges must explain the lines better than at the rough rotation, and in this corridor they do
-    assert 2 < turn < 5.5 and "bim_cost_before_px" not in stages[0]
+    assert 2 < turn < 5.5 and stages[0]["accepted"]
     assert stages[1]["accepted"] and stages[1]["bim_cost_after_px"] < stages[1]["bim_cost_before_px"]
+
+
+def _patch_and_clutter(refiner, seed):
+    """A corridor view cut to a 200 x 180 px patch with six bright random lines over it, and its rough pose."""
+    import cv2
+
+    rng = np.random.default_rng(seed)
+    T_gt = corridor_pose(2 + seed % 5, rng)
+    img = shaded_image(refiner.scene.render(INTR, T_gt))
+    mask = np.zeros_like(img)
+    x0, y0 = rng.integers(0, 440), rng.integers(0, 300)
+    mask[y0:y0 + 180, x0:x0 + 200] = 1
+    img = (img * mask).astype(np.uint8)
+    for _ in range(6):
+        p, q = rng.integers(0, [640, 480], size=2), rng.integers(0, [640, 480], size=2)
+        cv2.line(img, (int(p[0]), int(p[1])), (int(q[0]), int(q[1])), 255, 3)
+    return img, T_gt, perturb(T_gt, rng)
+
+
+@pytest.mark.parametrize("seed", [4, 25])
+def test_a_rotation_on_thin_support_that_leaves_the_lines_unexplained_is_not_taken(refiner, seed,
+                                                                                    monkeypatch):
+    from bimloc_addon.vp import refine
+
+    img, T_gt, T_r = _patch_and_clutter(refiner, seed)
+    res = refiner.refine(img, T_r)
+    assert res.flagged and "second direction on" in res.reason and np.array_equal(res.T_refined, T_r)
+    monkeypatch.setattr(refine, "THIN_MAX_COST", 1.0)  # taken anyway, it turns the camera further off
+    taken = refiner.refine(img, T_r)
+    assert not taken.flagged and errors(T_gt, taken.T_refined)[0] > errors(T_gt, T_r)[0] + 0.5
 
 
 @pytest.mark.parametrize("what", ["blank wall", "black frame"])

@@ -70,6 +70,11 @@ WEAK_MAX_MOVE_M = 0.3  # above WEAKLY_EXPLAINED_PX a translation fit may move th
 MIN_EDGE_GAIN = 0.8
 DEPTH_TRUNCATE_M = 0.03  # depth residuals are truncated here when candidates are compared: points on
 # things the BIM lacks (furniture, people, a suspended ceiling) then cost the same at every candidate
+# A rotation whose second-best supported direction rests on fewer than THIN_SUPPORT segments must explain
+# the image's lines well (segment cost <= THIN_MAX_COST): on the walks and corridors, right ones from
+# such thin support cost 0.003-0.14, the two that turned the camera the wrong way 0.42 and 0.52.
+THIN_SUPPORT = 4
+THIN_MAX_COST = 0.3
 AMBIGUITY_RATIO = 1.13  # an edge fit whose rival (another translation) costs < 13% more is not trusted
 VERIFY_MOVE_M = 0.2  # a translation fit moving the camera further is checked with its own visibility
 
@@ -243,11 +248,20 @@ class Refiner:
             res.stages["rotation"] = {"accepted": False, "cost_before": cost0, "cost_after": cost1,
                                       "why": f"segment cost would rise {cost0:.3f} -> {cost1:.3f}"}
             return T_rough.copy(), partial, None
+        support = np.sort(np.bincount(key.assignment[key.assignment >= 0], minlength=3))[::-1]
+        if partial is None and support[1] < THIN_SUPPORT and cost1 > THIN_MAX_COST:
+            why = (f"second direction on {support[1]} segments, and the fit leaves {100 * cost1:.0f}% of the "
+                   f"line length unexplained (> {100 * THIN_MAX_COST:.0f}%)")
+            res.stages["rotation"] = {"accepted": False, "cost_before": cost0, "cost_after": cost1,
+                                      "why": why}
+            res.flagged, res.reason = True, f"rotation not trusted: {why}"
+            return T_rough.copy(), partial, None
         bim1 = self._bim_fit_cost(maps, samples, pe, make_pose(R_new, T_rough[:3, 3]))
         turn = key.prior_change_deg or 0.0
-        stage = {"cost_before": cost0, "cost_after": cost1, "bim_cost_after_px": bim1, "turn_deg": turn}
+        bim0 = self._bim_fit_cost(maps, samples, pe, T_rough)
+        stage = {"cost_before": cost0, "cost_after": cost1, "bim_cost_before_px": bim0,
+                 "bim_cost_after_px": bim1, "turn_deg": turn}
         if partial is None and turn > self.expected_rotation_error_deg:
-            bim0 = stage["bim_cost_before_px"] = self._bim_fit_cost(maps, samples, pe, T_rough)
             if bim1 >= WEAKLY_EXPLAINED_PX or bim1 >= bim0:
                 # a larger turn than rough poses need, and the BIM's edges do not back it: the segments
                 # locked onto things the BIM does not have (furniture, people) or onto the wrong structure
