@@ -41,6 +41,7 @@ from dataclasses import asdict, dataclass, field, replace
 import numpy as np
 
 from ..progress import CancelFn, ProgressFn, check_cancel, no_progress
+from ..threads import with_one_blas_thread
 from ..transforms import invert, make_pose, matrix_to_rotvec, rotation_error_rad, rotvec_to_matrix
 from .icp import AXES, IcpConfig, IcpResult, pose_delta, register
 from .map import BimMap
@@ -436,6 +437,7 @@ class Tracker:
             yaw_range = max(yaw_range, self.cfg.max_yaw_rate_deg_s * lost_gap_s)
         return T_seed, yaw_range
 
+    @with_one_blas_thread
     def step(self, scan) -> tuple[ScanReport, np.ndarray | None]:
         t_start, c_start = time.perf_counter(), time.process_time()
         cfg = self.cfg

@@ -31,6 +31,7 @@ from ..camera import Intrinsics
 from ..render.edges import EdgeModel
 from ..render.raycast import MeshScene
 from ..render.shade import shaded_image
+from ..threads import with_one_blas_thread
 from ..transforms import make_pose, rotvec_to_matrix
 from .bim_directions import dominant_directions
 from .depth_planes import align_planes, depth_points_normals
@@ -193,6 +194,7 @@ class Refiner:
         res.ms["evaluate"] = res.ms.get("evaluate", 0.0) + 1e3 * (time.perf_counter() - t0)
         return out
 
+    @with_one_blas_thread
     def refine(self, image, T_rough: np.ndarray, timestamp: float = 0.0, depth=None,
                depth_scale: float = 1000.0, method: str = "direct") -> FrameResult:
         if method == "seed":
