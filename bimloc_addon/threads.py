@@ -2,8 +2,9 @@
 
 Tracking a scan and refining a keyframe do many small linear-algebra calls (6x6 solves, (N, 3) @ (3, 3)
 products). OpenBLAS spreads each over its threads, and waking and spinning them costs more than the work:
-one BLAS thread there cut the office walk's tracking from 40 to 23 ms CPU per scan and a keyframe's
-refinement from 62 to 53 ms (2 cores). open3d, OpenCV and ifcopenshell keep their own threads.
+with one BLAS thread the office walk's tracking takes 19.8 instead of 31.1 ms CPU per scan at idle
+(bench lidar_threads; wall 14.8 vs 15.6 ms) and a walk keyframe's refinement 48 instead of 62 ms CPU at
+load 3 (2 cores). open3d, OpenCV and ifcopenshell keep their own threads.
 """
 
 from __future__ import annotations
