@@ -263,8 +263,10 @@ Refine chunks: one refine step over {refine['keyframes']} keyframes (the synthet
 """
     per_day = serial_wall / n * 1000 / 3600
     markdown = f"""
-{n} `{kind}` projects ({tasks} tasks), load average {load[0]:.1f} before and {load_after[0]:.1f} after
-(other work shared the 2 cores: read the speed-ups as lower bounds).
+{n} `{kind}` projects ({tasks} tasks), 1-min load average {load[0]:.1f} before and {load_after[0]:.1f}
+after (the run's own workers count in it). The serial run already keeps
+{serial_cpu / serial_wall:.1f} cores busy (render, raycast and OpenCV threads), so on this 2-core machine
+{2 * serial_wall / serial_cpu:.2f}x is the most any number of workers can gain over it.
 
 | run | wall s | speed-up | overhead per task ms (1 worker vs serial) | peak RSS per worker MB | CPU s |
 |---|---|---|---|---|---|
