@@ -129,7 +129,7 @@ def test_a_turn_beyond_the_expected_rough_error_needs_the_bim_s_backing(refiner)
         assert not res.flagged and errors(T_gt, res.T_refined)[0] < 0.3
     # within the expected error the turn is taken on the VPs' word; beyond it (here 2-5 deg > 0.5) the
     # BIM's edges must explain the lines better than at the rough rotation, and in this corridor they do
-    assert 2 < turn < 5.5 and stages[0]["accepted"]
+    assert 2 < turn < 5.5 and stages[0]["accepted"] and "bim_cost_before_px" not in stages[0]
     assert stages[1]["accepted"] and stages[1]["bim_cost_after_px"] < stages[1]["bim_cost_before_px"]
 
 

@@ -260,10 +260,9 @@ class Refiner:
             return T_rough.copy(), partial, None
         bim1 = self._bim_fit_cost(maps, samples, pe, make_pose(R_new, T_rough[:3, 3]))
         turn = key.prior_change_deg or 0.0
-        bim0 = self._bim_fit_cost(maps, samples, pe, T_rough)
-        stage = {"cost_before": cost0, "cost_after": cost1, "bim_cost_before_px": bim0,
-                 "bim_cost_after_px": bim1, "turn_deg": turn}
-        if partial is None and turn > self.expected_rotation_error_deg:
+        stage = {"cost_before": cost0, "cost_after": cost1, "bim_cost_after_px": bim1, "turn_deg": turn}
+        if partial is None and turn > self.expected_rotation_error_deg:  # (the cost at the rough pose: 4 ms)
+            bim0 = stage["bim_cost_before_px"] = self._bim_fit_cost(maps, samples, pe, T_rough)
             if bim1 >= WEAKLY_EXPLAINED_PX or bim1 >= bim0:
                 # a larger turn than rough poses need, and the BIM's edges do not back it: the segments
                 # locked onto things the BIM does not have (furniture, people) or onto the wrong structure
