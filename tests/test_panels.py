@@ -157,4 +157,7 @@ def test_main_panel_says_where_run_project_runs(bpy_scene, addon):
         labels = [text for kind, text in _draw(sidebar.BIMLOC_PT_main, bpy.context) if kind == "label"]
     finally:
         prefs.scheduler_address, prefs.refine_chunk = "", 0
-    assert "Runs on tcp://10.0.0.5:8786, refine 15 keyframes per task" in labels
+    if addon.bimloc_addon.deps.optional_available("distributed"):
+        assert "Runs on tcp://10.0.0.5:8786, refine 15 keyframes per task" in labels
+    else:  # the bpy 4.2 and 5.2 test venvs have no Dask: the panel says how to install it
+        assert f"Dask is not installed: {addon.bimloc_addon.deps.DASK_HINT}" in labels
