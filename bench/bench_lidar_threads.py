@@ -3,7 +3,8 @@ moved-wall, furniture, people, missing-floor; the first 300 VLP-16 scans) with B
 ``Tracker.step`` (threads.py, the default) against BLAS on its own thread count, in one run.
 
 Per scan: the tracker's CPU time (``time.process_time``, all threads) and wall time, median and p95,
-deviations off (they run after the tracker's clock stops). Scans come from out/bench-cache (bench_lidar_walks).
+deviations off (they run after the tracker's clock stops). Scans come from out/bench-cache
+(bench_lidar_walks).
 """
 
 from __future__ import annotations
@@ -48,11 +49,12 @@ def main() -> None:
         default = _run(bim_map, ts, gt, scans, T0)
     blas = os.environ.get("OPENBLAS_NUM_THREADS", f"unset ({os.cpu_count()} cores)")
     rows = []
-    for label, r in (("one BLAS thread (default)", one), (f"BLAS threads as set (OPENBLAS_NUM_THREADS {blas})",
-                                                          default)):
+    as_set = f"BLAS threads as set (OPENBLAS_NUM_THREADS {blas})"
+    for label, r in (("one BLAS thread (default)", one), (as_set, default)):
         rows.append(f"| {label} | {r['cpu_ms_median']:.1f} / {r['cpu_ms_p95']:.1f} | "
                     f"{r['wall_ms_median']:.1f} / {r['wall_ms_p95']:.1f} | {r['load']:.1f} | "
-                    f"{r['ate_trans_rmse_m']:.4f} | {r['ate_rot_rmse_deg']:.3f} | {r['tracking']} / {r['lost']} |")
+                    f"{r['ate_trans_rmse_m']:.4f} | {r['ate_rot_rmse_deg']:.3f} | "
+                    f"{r['tracking']} / {r['lost']} |")
     markdown = (f"Office storey ({n_faces} triangles, {n_elements} elements), first {len(scans)} scans, "
                 f"{np.mean([len(s.points) for s in scans]):.0f} points each.\n\n"
                 "| BLAS in Tracker.step | CPU ms per scan median / p95 | wall ms median / p95 | load | "

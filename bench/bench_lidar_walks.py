@@ -148,8 +148,8 @@ def _ifc_walks() -> dict:
     return out
 
 
-def _compare(bim_map, ts, gt, scans, T0, moved_xy, moved_guids, compare: bool, label: str):
-    """One walk: rows of the table and the figures per method."""
+def _methods(bim_map, ts, gt, scans, T0, compare: bool) -> dict:
+    """Method name -> a call that tracks the walk: ours, and with ``compare`` the others."""
     methods = {OURS: lambda: run_ours(bim_map, ts, gt, scans, T0)}
     if compare:
         methods["open3d point-to-plane loop"] = lambda: run_open3d(bim_map, scans, gt[0])
@@ -166,44 +166,61 @@ def _compare(bim_map, ts, gt, scans, T0, moved_xy, moved_guids, compare: bool, l
             methods["KISS-ICP (odometry, no map)"] = lambda: run_kiss_icp(scans, gt[0])
         except ImportError:
             pass
-    rows, figs = [], {}
-    for mname, fn in methods.items():
-        print(f"  {label}: {mname} ...", flush=True)
-        load = os.getloadavg()[0]
-        out = fn()
-        poses, wall, cpu = out[:3]
-        extra = out[3] if len(out) > 3 else {}
-        ok = out[4] if len(out) > 4 else None
-        acc = _accuracy(ts, gt, poses, ok, moved_xy)
-        m = {
-            **acc,
-            "median_wall_ms": 1e3 * float(np.median(wall)),
-            "median_cpu_ms": 1e3 * float(np.median(cpu)),
-            "p95_cpu_ms": 1e3 * float(np.percentile(cpu, 95)),
-            "load_1min": load,
-            **extra,
-        }
-        if extra:
-            m["false_deviations"] = [
-                e["name"]
-                for e in extra["deviating_elements"]
-                if moved_guids is not None and e["guid"] not in moved_guids
-            ]
-        figs[mname] = m
-        st = extra.get("states")
-        mt = extra.get("max_err_tracking_m")
-        rows.append(
-            f"| {mname} | {m['median_cpu_ms']:.1f} | {m['p95_cpu_ms']:.1f} | {m['median_wall_ms']:.1f} | "
-            f"{load:.1f} | {acc['ate_trans_rmse_m']:.4f} | {acc['ate_trans_max_m']:.3f} | "
-            f"{acc['ate_rot_rmse_deg']:.3f} | {acc['max_jump_near_moved_wall_m']:.3f} | "
-            + (
-                f"{st['tracking']}/{st['degraded']}/{st['recovered']}/{st['lost']} | "
-                f"{'–' if mt is None else f'{mt:.3f}'} |"
-                if st
-                else "– | – |"
-            )
+    return methods
+
+
+def _measure(mname, fn, ts, gt, moved_xy, moved_guids, label: str) -> tuple[str, dict]:
+    """One method on one walk: its table row and figures."""
+    print(f"  {label}: {mname} ...", flush=True)
+    load = os.getloadavg()[0]
+    out = fn()
+    poses, wall, cpu = out[:3]
+    extra = out[3] if len(out) > 3 else {}
+    ok = out[4] if len(out) > 4 else None
+    acc = _accuracy(ts, gt, poses, ok, moved_xy)
+    m = {
+        **acc,
+        "median_wall_ms": 1e3 * float(np.median(wall)),
+        "median_cpu_ms": 1e3 * float(np.median(cpu)),
+        "p95_cpu_ms": 1e3 * float(np.percentile(cpu, 95)),
+        "load_1min": load,
+        **extra,
+    }
+    if extra:
+        m["false_deviations"] = [
+            e["name"]
+            for e in extra["deviating_elements"]
+            if moved_guids is not None and e["guid"] not in moved_guids
+        ]
+    st = extra.get("states")
+    mt = extra.get("max_err_tracking_m")
+    row = (
+        f"| {mname} | {m['median_cpu_ms']:.1f} | {m['p95_cpu_ms']:.1f} | {m['median_wall_ms']:.1f} | "
+        f"{load:.1f} | {acc['ate_trans_rmse_m']:.4f} | {acc['ate_trans_max_m']:.3f} | "
+        f"{acc['ate_rot_rmse_deg']:.3f} | {acc['max_jump_near_moved_wall_m']:.3f} | "
+        + (
+            f"{st['tracking']}/{st['degraded']}/{st['recovered']}/{st['lost']} | "
+            f"{'–' if mt is None else f'{mt:.3f}'} |"
+            if st
+            else "– | – |"
         )
-    return rows, figs
+    )
+    return row, m
+
+
+def _compare_all(walks: dict) -> dict:
+    """{label: (rows, figures)} for walks {label: (map, ts, gt, scans, T0, moved_xy, guids, compare)}.
+    Ours runs on every walk before any other method, so that no thread pool another library left behind
+    (OpenMP, TBB) spends CPU during our scans: measured so, ours took 37 instead of 23 ms CPU per scan."""
+    out = {label: ([], {}) for label in walks}
+    for phase in ("ours", "others"):
+        for label, (bim_map, ts, gt, scans, T0, moved_xy, guids, compare) in walks.items():
+            for mname, fn in _methods(bim_map, ts, gt, scans, T0, compare).items():
+                if (mname == OURS) == (phase == "ours"):
+                    row, fig = _measure(mname, fn, ts, gt, moved_xy, guids, label)
+                    out[label][0].append(row)
+                    out[label][1][mname] = fig
+    return out
 
 
 HEADER = (
@@ -270,21 +287,15 @@ def main():
         sys.path.append(str(BENCH_PKGS))
     quick = os.environ.get("BIMLOC_BENCH_QUICK")
     data, tables, lines = {"walks": {}, "load_start": os.getloadavg()}, [], []
-    for name, (map_, ts, gt, scans, T0, moved, guids, gap, sw) in _ifc_walks().items():
-        rows, figs = _compare(map_, ts, gt, scans, T0, moved, guids, True, name)
+    ifc = _ifc_walks()
+    gap_figs = {}
+    for name, (map_, ts, gt, _, T0, *_, gap, _) in ifc.items():  # ours alone, first
         try:
-            gap_fig = _gap_figure(map_, ts, gt, gap, T0) if gap else None
+            gap_figs[name] = _gap_figure(map_, ts, gt, gap, T0) if gap else None
         except Exception as exc:  # noqa: BLE001 (a figure, not the run)
-            gap_fig = f"not measured ({type(exc).__name__}: {exc})"
-        pts = float(np.mean([len(x) for x in scans]))
-        data["walks"][name] = {"n_scans": len(scans), "switches": sw, "methods": figs, "gap": gap_fig}
-        tables.append(
-            f"**`synth --preset walk` through {name}** (as built: {', '.join(sw)}; {len(scans)} scans, "
-            f"{pts:.0f} points each; map {len(map_.points)} points at 100/m²)\n\n" + HEADER + "\n".join(rows)
-        )
-        lines.append(_ours_line(name, figs[OURS], gap_fig))
+            gap_figs[name] = f"not measured ({type(exc).__name__}: {exc})"
     n_cmp = 150 if quick else 300
-    walks = {
+    office = {
         f"office, moved-wall+furniture+people+missing-floor (first {n_cmp} scans)": (
             SWITCHES,
             None,
@@ -296,31 +307,44 @@ def main():
         "office, Ouster-style 64 beams (first 60 scans)": (SWITCHES, None, "os64", False),
     }
     if os.environ.get("BIMLOC_BENCH_NO_OFFICE"):
-        walks = {}
+        office = {}
     if quick:  # the long office walks (missing ceiling, the gap) only in a full run
-        walks = {k: v for k, v in walks.items() if v[3] or v[2] == "os64"}
+        office = {k: v for k, v in office.items() if v[3] or v[2] == "os64"}
     from bimloc_addon.lidar.office import MOVED_WALL
 
-    for name, (sw, gap, beams, compare) in walks.items():
+    walks, office_info = {}, {}
+    for name, (map_, ts, gt, scans, T0, moved, guids, _gap, _sw) in ifc.items():
+        walks[name] = (map_, ts, gt, scans, T0, moved, guids, True)
+    for name, (sw, gap, beams, compare) in office.items():
         n = 60 if beams == "os64" else (n_cmp if compare else None)
         bim_map, n_tri, n_el = _office_map(sw)
         ts, gt, scans = _scans(sw, gap, beams, n)
         guids = [i.guid for i in bim_map.elements.values() if i.name == MOVED_WALL]
-        rows, figs = _compare(bim_map, ts, gt, scans, None, MOVED_WALL_XY, guids, compare, name)
+        walks[name] = (bim_map, ts, gt, scans, None, MOVED_WALL_XY, guids, compare)
+        office_info[name] = (n_tri, n_el)
+    results = _compare_all(walks)
+    for name, (map_, _ts, _gt, scans, *_rest) in walks.items():
+        rows, figs = results[name]
         pts = float(np.mean([len(x) for x in scans]))
-        data["walks"][name] = {
-            "n_scans": len(scans),
-            "points_per_scan": pts,
-            "triangles": n_tri,
-            "elements": n_el,
-            "map_points": len(bim_map.points),
-            "methods": figs,
-        }
-        tables.append(
-            f"**{name}** ({len(scans)} scans, {pts:.0f} points each; map {len(bim_map.points)} points "
-            f"from {n_tri} triangles, {n_el} elements)\n\n" + HEADER + "\n".join(rows)
-        )
-        lines.append(_ours_line(name, figs[OURS]))
+        if name in ifc:
+            sw = ifc[name][8]
+            data["walks"][name] = {"n_scans": len(scans), "switches": sw, "methods": figs,
+                                   "gap": gap_figs[name]}
+            tables.append(
+                f"**`synth --preset walk` through {name}** (as built: {', '.join(sw)}; {len(scans)} scans, "
+                f"{pts:.0f} points each; map {len(map_.points)} points at 100/m²)\n\n" + HEADER
+                + "\n".join(rows)
+            )
+            lines.append(_ours_line(name, figs[OURS], gap_figs[name]))
+        else:
+            n_tri, n_el = office_info[name]
+            data["walks"][name] = {"n_scans": len(scans), "points_per_scan": pts, "triangles": n_tri,
+                                   "elements": n_el, "map_points": len(map_.points), "methods": figs}
+            tables.append(
+                f"**{name}** ({len(scans)} scans, {pts:.0f} points each; map {len(map_.points)} points "
+                f"from {n_tri} triangles, {n_el} elements)\n\n" + HEADER + "\n".join(rows)
+            )
+            lines.append(_ours_line(name, figs[OURS]))
     cache = _cache_figures()
     data["map_cache"] = cache
     md = (

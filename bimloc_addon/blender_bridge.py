@@ -66,8 +66,10 @@ def _drop_inherited_scripts_paths() -> None:
     its sys.path, where ``bpy/<version>/scripts/modules`` would shadow the bpy module itself
     (``No module named '_bpy'``); importing bpy adds those folders again."""
     if "bpy" not in sys.modules:
-        sys.path[:] = [p for p in sys.path
-                       if not ((Path(p) / "bpy" / "__init__.py").is_file() and (Path(p) / "bpy_extras").is_dir())]
+        def scripts_side(p: str) -> bool:
+            return (Path(p) / "bpy" / "__init__.py").is_file() and (Path(p) / "bpy_extras").is_dir()
+
+        sys.path[:] = [p for p in sys.path if not scripts_side(p)]
 
 
 def blender_layer():

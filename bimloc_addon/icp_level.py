@@ -38,7 +38,8 @@ def levelled(T: np.ndarray, pivot: np.ndarray) -> np.ndarray:
 
 
 def icp_level(source: np.ndarray, target: align.MapLevels, init: np.ndarray,
-              voxels_m=(0.3, 0.15, 0.1), max_iterations: int = 20, tolerance: float = 1e-5) -> align.AlignResult:
+              voxels_m=(0.3, 0.15, 0.1), max_iterations: int = 20,
+              tolerance: float = 1e-5) -> align.AlignResult:
     """4-DOF point-to-plane ICP (Gauss-Newton, Tukey kernel) of ``source`` (N, 3) onto the BIM map
     ``target``, from ``init`` levelled first (``levelled`` about the source's centroid), coarse to fine
     over ``voxels_m``. Fitness and RMSE (point-to-point, of the matched points) are the finest level's."""

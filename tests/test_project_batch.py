@@ -559,7 +559,8 @@ def test_local_workers_share_the_cores_and_keep_mallocs_defaults(monkeypatch):
         monkeypatch.delenv(name, raising=False)  # a cluster started earlier in this process sets them
     client, cluster = connect(2, None)
     try:
-        env = client.run(lambda: (os.environ.get("MALLOC_TRIM_THRESHOLD_"), os.environ.get("OMP_NUM_THREADS")))
+        env = client.run(lambda: (os.environ.get("MALLOC_TRIM_THRESHOLD_"),
+                                  os.environ.get("OMP_NUM_THREADS")))
     finally:
         client.close()
         cluster.close()

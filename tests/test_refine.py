@@ -134,7 +134,7 @@ def test_a_turn_beyond_the_expected_rough_error_needs_the_bim_s_backing(refiner)
 
 
 def _patch_and_clutter(refiner, seed):
-    """A corridor view cut to a 200 x 180 px patch with six bright random lines over it, and its rough pose."""
+    """A corridor view cut to a 200 x 180 px patch, six bright random lines over it; and its rough pose."""
     import cv2
 
     rng = np.random.default_rng(seed)
