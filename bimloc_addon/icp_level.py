@@ -12,6 +12,7 @@ import numpy as np
 
 from . import align
 from .errors import ConvergenceError
+from .transforms import rotvec_to_matrix
 
 
 def tilt_deg(T: np.ndarray) -> float:
@@ -20,17 +21,12 @@ def tilt_deg(T: np.ndarray) -> float:
     return float(np.degrees(np.arccos(np.clip(up[2], -1.0, 1.0))))
 
 
-def _turn_about_z(angle_rad: float) -> np.ndarray:
-    c, s = np.cos(angle_rad), np.sin(angle_rad)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
 def levelled(T: np.ndarray, pivot: np.ndarray) -> np.ndarray:
     """T with its tilt removed (its heading and scale kept) and the source point ``pivot`` mapped where T
     maps it."""
     s = np.cbrt(np.linalg.det(T[:3, :3]))
     R = T[:3, :3] / s
-    L = _turn_about_z(np.arctan2(R[1, 0], R[0, 0]))
+    L = rotvec_to_matrix([0.0, 0.0, np.arctan2(R[1, 0], R[0, 0])])
     out = T.copy()
     out[:3, :3] = s * L
     out[:3, 3] = T[:3, 3] + s * (R - L) @ pivot
@@ -68,7 +64,7 @@ def icp_level(source: np.ndarray, target: align.MapLevels, init: np.ndarray,
             J = np.column_stack([n[:, 1] * arm[:, 0] - n[:, 0] * arm[:, 1], n])  # d r / d(yaw, t)
             x = np.linalg.lstsq(J.T @ (w[:, None] * J), -J.T @ (w * r), rcond=1e-9)[0]
             step = np.eye(4)
-            step[:3, :3] = _turn_about_z(x[0])
+            step[:3, :3] = rotvec_to_matrix([0.0, 0.0, x[0]])
             step[:3, 3] = centre - step[:3, :3] @ centre + x[1:]
             T = step @ T
             if abs(x[0]) < tolerance and np.linalg.norm(x[1:]) < tolerance:

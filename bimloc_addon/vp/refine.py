@@ -250,9 +250,9 @@ class Refiner:
             res.stages["rotation"] = {"accepted": False, "cost_before": cost0, "cost_after": cost1,
                                       "why": f"segment cost would rise {cost0:.3f} -> {cost1:.3f}"}
             return T_rough.copy(), partial, None
-        support = np.sort(np.bincount(key.assignment[key.assignment >= 0], minlength=3))[::-1]
-        if partial is None and support[1] < THIN_SUPPORT and cost1 > THIN_MAX_COST:
-            why = (f"second direction on {support[1]} segments, and the fit leaves {100 * cost1:.0f}% of the "
+        second = sorted(vp.n_segments for vp in key.vps)[-2]  # vps: one per axis
+        if partial is None and second < THIN_SUPPORT and cost1 > THIN_MAX_COST:
+            why = (f"second direction on {second} segments, and the fit leaves {100 * cost1:.0f}% of the "
                    f"line length unexplained (> {100 * THIN_MAX_COST:.0f}%)")
             res.stages["rotation"] = {"accepted": False, "cost_before": cost0, "cost_after": cost1,
                                       "why": why}
