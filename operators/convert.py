@@ -131,6 +131,33 @@ def intrinsics_of_object(obj, scene) -> Intrinsics:
     return intrinsics_from_camera(obj.data, scene)
 
 
+def set_object_matrices(objects, matrices: np.ndarray) -> None:
+    """Give the objects of ``objects`` (a collection's ``objects``: unparented, rotation mode XYZ) their
+    (4, 4) world matrices (Blender coordinates), in order: one ``foreach_set`` per channel (location,
+    Euler, scale, and the evaluated matrix, so that reads before the next depsgraph update agree), ~20x
+    faster than ``matrix_world`` object by object. Matrices with shear (not rotation times scale) are set
+    object by object, as Blender decomposes them."""
+    M = np.asarray(matrices, dtype=np.float64).reshape(-1, 4, 4)
+    if len(M) == 0:
+        return
+    A = M[:, :3, :3]
+    scale = np.linalg.norm(A, axis=1)  # column norms
+    scale[np.linalg.det(A) < 0] *= -1.0  # a mirror: negative scale (Blender: all three axes)
+    R = A / np.where(scale == 0, 1.0, scale)[:, None, :]
+    sheared = np.abs(np.einsum("nji,njk->nik", R, R) - np.eye(3)).max(axis=(1, 2)) > 1e-5
+    cy = np.hypot(R[:, 0, 0], R[:, 1, 0])
+    gimbal = cy < 16 * np.finfo(np.float32).eps
+    euler = np.stack([np.where(gimbal, np.arctan2(-R[:, 1, 2], R[:, 1, 1]), np.arctan2(R[:, 2, 1], R[:, 2, 2])),
+                      np.arctan2(-R[:, 2, 0], cy),
+                      np.where(gimbal, 0.0, np.arctan2(R[:, 1, 0], R[:, 0, 0]))], axis=1)
+    objects.foreach_set("location", M[:, :3, 3].astype(np.float32).ravel())
+    objects.foreach_set("rotation_euler", euler.astype(np.float32).ravel())
+    objects.foreach_set("scale", scale.astype(np.float32).ravel())
+    objects.foreach_set("matrix_world", M.astype(np.float32).transpose(0, 2, 1).ravel())  # column-major
+    for i in np.flatnonzero(sheared):
+        objects[int(i)].matrix_world = Matrix(M[i].tolist())
+
+
 # --- collections ------------------------------------------------------------------------------------
 def ensure_collection(name: str, parent=None):
     """The child collection ``name`` of ``parent`` (scene collection if None), created when missing."""

@@ -28,7 +28,7 @@ from ..bimloc_addon.bim.report import import_report
 from ..bimloc_addon.errors import BimlocError, Cancelled
 from ..bimloc_addon.progress import ProgressFn, no_progress
 from ..panels.state import set_step_state
-from . import convert
+from . import convert, id_order
 
 FAR_M = 1000.0  # coordinates beyond this get a false origin (float32 keeps ~0.06 mm at 1 km)
 BUILD_BATCH = 250  # objects built between two looks at the clock
@@ -78,7 +78,8 @@ class ImportSession:
         self.model = None
         self._stage = "open"
         self._new: list = []  # datablocks created by this session
-        self._todo: list = []  # element mesh indices (or storey groups) still to build, in build order
+        self._todo: list = []  # what to build, in build order: (kind, element mesh index) or storey groups
+        self._next = 0  # index of the next item of _todo to build
         self._built: list = []  # (guid, object or None when an existing one is updated, mesh, item)
         self._t0 = time.perf_counter()
         self.timings_s: dict[str, float] = {}  # wall seconds from the start to the end of each stage
@@ -148,13 +149,14 @@ class ImportSession:
 
     def _step_build(self) -> bool:
         t0 = time.perf_counter()
-        build = self._build_merged if self.merge_per_storey else self._build_object
-        while self._todo and time.perf_counter() - t0 < STEP_BUDGET_S:
-            batch, self._todo = self._todo[:BUILD_BATCH], self._todo[BUILD_BATCH:]
-            for item in batch:
-                self._built.append(build(item))
-        self.progress(len(self._built), len(self._built) + len(self._todo), "building objects")
-        if not self._todo:
+        build = self._build_merged if self.merge_per_storey else self._build_item
+        todo, n = self._todo, len(self._todo)
+        while self._next < n and time.perf_counter() - t0 < STEP_BUDGET_S:
+            for item in todo[self._next:self._next + BUILD_BATCH]:
+                build(item)
+            self._next = min(n, self._next + BUILD_BATCH)
+        self.progress(self._next, n, "building objects")
+        if self._next == n:
             self._stage = "link"
             self.timings_s["build"] = time.perf_counter() - self._t0
         return True
@@ -198,13 +200,34 @@ class ImportSession:
         T = M.copy()
         offsets = np.stack([self._offsets[em.geometry_id] for em in model.meshes])
         T[:, :3, 3] += np.einsum("nij,nj->ni", T[:, :3, :3], offsets) - self.origin
-        self._rows = T.tolist()
-        self._names = [_object_name(em) for em in model.meshes]
-        # Blender keeps IDs sorted by name (case-insensitive, bytes) and searches from the end: creating
-        # objects in that order keeps each insertion near the end (in file order, 20,000 objects took
-        # ~15 s instead of ~2 s).
-        names = self._names
-        self._todo = sorted(range(len(names)), key=lambda i: names[i].encode().lower())
+        self._matrices = T  # (N, 4, 4) Blender world matrices of the element meshes
+        self._plan_object_build()
+
+    def _plan_object_build(self) -> None:
+        """Unique object and mesh names (as Blender would make them), and the build order: the meshes
+        to create, then the objects, each in the order Blender inserts cheaply (see id_order)."""
+        meshes = self.model.meshes
+        wanted = [_object_name(em) for em in meshes]
+        keys = [id_order.order_key(n) for n in wanted]
+        by_name = sorted(range(len(meshes)), key=keys.__getitem__)  # repeats get .001… in name order
+        names = id_order.unique_names([wanted[i] for i in by_name], id_order.local_names(bpy.data.objects))
+        self._names = [""] * len(meshes)
+        for i, name in zip(by_name, names, strict=True):
+            self._names[i] = name
+        first_user: dict[str, int] = {}  # geometry -> its user with the first name: the mesh's name
+        for i in by_name:
+            first_user.setdefault(meshes[i].geometry_id, i)
+        geometry_users = list(first_user.values())
+        mesh_names = id_order.unique_names([self._names[i] for i in geometry_users],
+                                           id_order.local_names(bpy.data.meshes))
+        self._mesh_names = dict(zip(geometry_users, mesh_names, strict=True))
+        new = [i for i in range(len(meshes)) if meshes[i].element.guid not in self._existing]
+        updated = [i for i in range(len(meshes)) if meshes[i].element.guid in self._existing]
+        mesh_order = id_order.creation_order(mesh_names, id_order.local_names(bpy.data.meshes))
+        object_order = id_order.creation_order([self._names[i] for i in new],
+                                               id_order.local_names(bpy.data.objects))
+        self._todo = [("mesh", geometry_users[k]) for k in mesh_order] + \
+            [("object", i) for i in updated] + [("object", new[k]) for k in object_order]
 
     def _false_origin(self, lo, hi) -> np.ndarray:
         """The scene's false origin, else one for these world bounds (metres): whole metres near the
@@ -245,20 +268,25 @@ class ImportSession:
                                           e)))
             e += n
 
+    def _build_item(self, item: tuple) -> None:
+        kind, i = item
+        if kind == "mesh":
+            em = self.model.meshes[i]
+            self._meshes[em.geometry_id] = self._mesh(em, self._mesh_names[i])
+        else:
+            self._built.append(self._build_object(i))
+
     def _build_object(self, i: int) -> tuple:
         """(guid, new unlinked object or None when an existing object with this GlobalId will be
         updated, mesh, element mesh index)."""
         em = self.model.meshes[i]
-        mesh = self._meshes.get(em.geometry_id)
-        if mesh is None:
-            mesh = self._meshes[em.geometry_id] = self._mesh(em, self._names[i])
+        mesh = self._meshes[em.geometry_id]
         el = em.element
         guid = el.guid
         if guid in self._existing:
             return guid, None, mesh, i
-        obj = bpy.data.objects.new(self._names[i], mesh)
+        obj = bpy.data.objects.new(self._names[i], mesh)  # its matrix is set when linked (_link)
         self._new.append(obj)
-        obj.matrix_world = Matrix(self._rows[i])
         obj["ifc_guid"] = guid
         obj["ifc_class"] = el.ifc_class
         obj["ifc_name"] = el.name
@@ -266,7 +294,7 @@ class ImportSession:
         obj["ifc_file"] = str(self.path)
         return guid, obj, mesh, i
 
-    def _build_merged(self, item) -> tuple:
+    def _build_merged(self, item) -> None:
         guid, mesh, props = self._merged_mesh(*item)
         item = item[:2]
         obj = None
@@ -274,7 +302,7 @@ class ImportSession:
             obj = self._track(bpy.data.objects.new(props["ifc_name"] + " (merged)", mesh))
             for k, v in props.items():
                 obj[k] = v
-        return guid, obj, mesh, item
+        self._built.append((guid, obj, mesh, item))
 
     def _material(self, m: dict, styles: dict):
         key = f"{m['name']}|{','.join(f'{c:.4f}' for c in m['rgba'])}"
@@ -380,7 +408,7 @@ class ImportSession:
         convert.set_false_origin(self.scene, self.origin)
         self.scene["bimloc_georef"] = json.dumps(self.model.georef)
         merged = self.merge_per_storey
-        links: dict[int, tuple] = {}  # id(collection) -> (collection, [objects])
+        links: dict[int, tuple] = {}  # id(collection) -> (collection, [objects], [new object's items])
         updates = [b for b in self._built if b[1] is None]
         membership = _collection_membership() if updates else {}
         old_meshes, meshes, path = [], self.model.meshes, str(self.path)
@@ -399,7 +427,7 @@ class ImportSession:
                     for k, v in self._merged_mesh_props(item).items():
                         obj[k] = v
                 else:
-                    obj.matrix_world = Matrix(self._rows[item])
+                    obj.matrix_world = Matrix(self._matrices[item].tolist())
                     el = meshes[item].element  # ifc_guid is the key: unchanged
                     obj["ifc_class"], obj["ifc_name"] = el.ifc_class, el.name
                     obj["ifc_storey"] = el.storey or ""
@@ -409,11 +437,23 @@ class ImportSession:
                     continue
                 for c in now:
                     c.objects.unlink(obj)
-            links.setdefault(id(coll), (coll, []))[1].append(obj)
-        for coll, objs in links.values():
+                item = None
+            entry = links.setdefault(id(coll), (coll, [], []))
+            entry[1].append(obj)
+            entry[2].append(item)
+        for coll, objs, items in links.values():
             objects = coll.objects
+            fresh = len(objects) == 0
             for obj in objs:
                 objects.link(obj)
+            if merged:
+                continue
+            if fresh and None not in items:  # the collection holds exactly these objects, in this order
+                convert.set_object_matrices(objects, self._matrices[np.asarray(items, dtype=np.int64)])
+                continue
+            for obj, i in zip(objs, items, strict=True):
+                if i is not None:
+                    obj.matrix_world = Matrix(self._matrices[i].tolist())
         unused = [me for me in {me.as_pointer(): me for me in old_meshes}.values() if me.users == 0]
         if unused:
             bpy.data.batch_remove(unused)
