@@ -147,9 +147,10 @@ def set_object_matrices(objects, matrices: np.ndarray) -> None:
     sheared = np.abs(np.einsum("nji,njk->nik", R, R) - np.eye(3)).max(axis=(1, 2)) > 1e-5
     cy = np.hypot(R[:, 0, 0], R[:, 1, 0])
     gimbal = cy < 16 * np.finfo(np.float32).eps
-    euler = np.stack([np.where(gimbal, np.arctan2(-R[:, 1, 2], R[:, 1, 1]), np.arctan2(R[:, 2, 1], R[:, 2, 2])),
-                      np.arctan2(-R[:, 2, 0], cy),
-                      np.where(gimbal, 0.0, np.arctan2(R[:, 1, 0], R[:, 0, 0]))], axis=1)
+    # Blender's mat3_to_eul (XYZ): R = Rz @ Ry @ Rx
+    x = np.where(gimbal, np.arctan2(-R[:, 1, 2], R[:, 1, 1]), np.arctan2(R[:, 2, 1], R[:, 2, 2]))
+    z = np.where(gimbal, 0.0, np.arctan2(R[:, 1, 0], R[:, 0, 0]))
+    euler = np.stack([x, np.arctan2(-R[:, 2, 0], cy), z], axis=1)
     objects.foreach_set("location", M[:, :3, 3].astype(np.float32).ravel())
     objects.foreach_set("rotation_euler", euler.astype(np.float32).ravel())
     objects.foreach_set("scale", scale.astype(np.float32).ravel())

@@ -49,9 +49,10 @@ def test_creation_order_inserts_at_the_second_id_of_a_block(bpy_scene, addon, ex
     import bpy
 
     id_order = addon.operators.id_order
+    prefix = "IfcWall/Basic Wall:Generic - 200mm:"
     for k in range(existing):  # interleaved with the new names, and some after all of them
-        bpy.data.objects.new(f"IfcWall/Basic Wall:Generic - 200mm:{2 * k + 1:06d}" if k % 2 else f"Zz {k}", None)
-    names = [f"IfcWall/Basic Wall:Generic - 200mm:{2 * k:06d}" for k in range(1500)]
+        bpy.data.objects.new(f"{prefix}{2 * k + 1:06d}" if k % 2 else f"Zz {k}", None)
+    names = [f"{prefix}{2 * k:06d}" for k in range(1500)]
     random.Random(2).shuffle(names)
     order = id_order.creation_order(names, id_order.local_names(bpy.data.objects))
     assert sorted(order) == list(range(len(names)))
