@@ -14,7 +14,7 @@ this: only the time does.
 
 from __future__ import annotations
 
-from bisect import bisect_right
+from bisect import bisect_left, bisect_right
 
 import bpy
 
@@ -56,19 +56,24 @@ def creation_order(names: list[str], existing) -> list[int]:
     local names already in that ID type's list (``existing``)."""
     keys = [order_key(n) for n in names]
     idx = sorted(range(len(names)), key=keys.__getitem__)
-    if len(idx) < 2 * BLOCK:  # too few to pay for the descending start
+    n = len(idx)
+    if n < 2 * BLOCK:  # too few to pay for the descending start
         return idx
-    others = sorted(order_key(n) for n in existing)
+    ascending = [keys[i] for i in idx]
+    # Existing names after the i-th ascending name: those that sort after it.
+    passed_at = sorted(bisect_left(ascending, order_key(e)) for e in existing)
     order: list[int] = []
-    lo, hi = 0, len(idx)
+    lo, hi = 0, n
     while lo < hi:
-        after = len(others) - bisect_right(others, keys[idx[lo]]) + len(idx) - hi
-        while (after % BLOCK) != BLOCK - 1 and lo < hi - 1:
-            hi -= 1
-            order.append(idx[hi])
-            after += 1
-        order.append(idx[lo])
-        lo += 1
+        after = len(passed_at) - bisect_right(passed_at, lo) + n - hi
+        top_up = min((BLOCK - 1 - after) % BLOCK, hi - lo - 1)  # large names, descending
+        order.extend(reversed(idx[hi - top_up:hi]))
+        hi -= top_up
+        k = bisect_right(passed_at, lo)  # the next ascending name that passes an existing one
+        end = min(passed_at[k] if k < len(passed_at) else n, hi)
+        end = max(end, lo + 1)
+        order.extend(idx[lo:end])
+        lo = end
     return order
 
 

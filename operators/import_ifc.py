@@ -199,7 +199,9 @@ class ImportSession:
                 self._offsets[em.geometry_id] = np.round((v.min(0) + v.max(0)) / 2.0) if far else np.zeros(3)
         T = M.copy()
         offsets = np.stack([self._offsets[em.geometry_id] for em in model.meshes])
-        T[:, :3, 3] += np.einsum("nij,nj->ni", T[:, :3, :3], offsets) - self.origin
+        if offsets.any():
+            T[:, :3, 3] += np.matmul(T[:, :3, :3], offsets[:, :, None])[:, :, 0]
+        T[:, :3, 3] -= self.origin
         self._matrices = T  # (N, 4, 4) Blender world matrices of the element meshes
         self._plan_object_build()
 

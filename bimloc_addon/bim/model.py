@@ -120,7 +120,7 @@ class BimModel:
                 corners.append(np.where(pick == 0, m.vertices.min(0), m.vertices.max(0)))
             which[n] = b
         M = self.matrices() if matrices is None else matrices
-        world = np.einsum("nij,nkj->nki", M[:, :3, :3], np.stack(corners)[which]) + M[:, None, :3, 3]
+        world = np.matmul(np.stack(corners)[which], M[:, :3, :3].transpose(0, 2, 1)) + M[:, None, :3, 3]
         return world.reshape(-1, 3).min(0), world.reshape(-1, 3).max(0)
 
     def matrices(self) -> np.ndarray:
