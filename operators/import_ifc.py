@@ -58,12 +58,13 @@ def bonsai_ifc_file(path: Path):
 class ImportSession:
     """One IFC import into ``scene``, done in steps.
 
-    Blender's per-object cost is the floor for one object per product (``bpy.data.objects.new`` keeps
-    IDs sorted by name: ~20-60 us per object, growing with the names' common prefixes), so everything
-    else is batched: placements for all objects in one numpy operation before the build, one mesh per
-    geometry built with ``foreach_set`` from one buffer, objects created in a tight loop in name order,
-    linked per collection at the end, and no per-object lookups in Blender (``users_collection`` scans
-    every collection): re-import matches objects by GlobalId from one pass over the collections.
+    Blender's per-object cost is the floor for one object per product, so everything else is batched:
+    placements for all objects in one numpy operation before the build, one mesh per geometry built with
+    ``foreach_set`` from one buffer, meshes and then objects created in a tight loop in the order Blender
+    inserts cheaply (``id_order``: ~11 us an object instead of 75-170 us in name order), matrices set
+    per collection with ``foreach_set`` when linking, and no per-object lookups in Blender
+    (``users_collection`` scans every collection): re-import matches objects by GlobalId from one pass
+    over the collections.
     """
 
     def __init__(self, scene, filepath, skip_classes=DEFAULT_EXCLUDE, storeys=(), merge_per_storey=False,
