@@ -1,7 +1,7 @@
 """Creating thousands of objects or meshes in an order that Blender inserts cheaply.
 
 Blender keeps each ID type's list sorted by name (``id_sort_by_name``). A new ID is compared with the
-IDs of the 512-ID block, counted from the end of the list, that holds its place: in bpy 5.0 one
+IDs of the 512-ID block, counted from the end of the list, that holds its place: in bpy 5.0-5.3 one
 case-insensitive comparison for every ID from the block's start up to that place, each as long as the
 two names' common prefix. Created in plain name order, every new ID lands at the block's end: 511
 comparisons of names that share most of their length (IFC names do: ``IfcWall/Basic Wall:Generic -
@@ -60,7 +60,7 @@ def creation_order(names: list[str], existing) -> list[int]:
     if n < 2 * BLOCK:  # too few to pay for the descending start
         return idx
     ascending = [keys[i] for i in idx]
-    # Existing names after the i-th ascending name: those that sort after it.
+    # For each existing name, the first ascending name not before it: from there on it is no longer after.
     passed_at = sorted(bisect_left(ascending, order_key(e)) for e in existing)
     order: list[int] = []
     lo, hi = 0, n

@@ -210,10 +210,12 @@ class ImportSession:
         """Unique object and mesh names (as Blender would make them), and the build order: the meshes
         to create, then the objects, each in the order Blender inserts cheaply (see id_order)."""
         meshes = self.model.meshes
+        object_names, mesh_names_taken = (id_order.local_names(bpy.data.objects),
+                                          id_order.local_names(bpy.data.meshes))
         wanted = [_object_name(em) for em in meshes]
         keys = [id_order.order_key(n) for n in wanted]
         by_name = sorted(range(len(meshes)), key=keys.__getitem__)  # repeats get .001… in name order
-        names = id_order.unique_names([wanted[i] for i in by_name], id_order.local_names(bpy.data.objects))
+        names = id_order.unique_names([wanted[i] for i in by_name], object_names)
         self._names = [""] * len(meshes)
         for i, name in zip(by_name, names, strict=True):
             self._names[i] = name
@@ -221,14 +223,12 @@ class ImportSession:
         for i in by_name:
             first_user.setdefault(meshes[i].geometry_id, i)
         geometry_users = list(first_user.values())
-        mesh_names = id_order.unique_names([self._names[i] for i in geometry_users],
-                                           id_order.local_names(bpy.data.meshes))
+        mesh_names = id_order.unique_names([self._names[i] for i in geometry_users], mesh_names_taken)
         self._mesh_names = dict(zip(geometry_users, mesh_names, strict=True))
         new = [i for i in range(len(meshes)) if meshes[i].element.guid not in self._existing]
         updated = [i for i in range(len(meshes)) if meshes[i].element.guid in self._existing]
-        mesh_order = id_order.creation_order(mesh_names, id_order.local_names(bpy.data.meshes))
-        object_order = id_order.creation_order([self._names[i] for i in new],
-                                               id_order.local_names(bpy.data.objects))
+        mesh_order = id_order.creation_order(mesh_names, mesh_names_taken)
+        object_order = id_order.creation_order([self._names[i] for i in new], object_names)
         self._todo = [("mesh", geometry_users[k]) for k in mesh_order] + \
             [("object", i) for i in updated] + [("object", new[k]) for k in object_order]
 
