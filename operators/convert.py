@@ -144,7 +144,7 @@ def set_object_matrices(objects, matrices: np.ndarray) -> None:
     scale = np.linalg.norm(A, axis=1)  # column norms
     scale[np.linalg.det(A) < 0] *= -1.0  # a mirror: negative scale (Blender: all three axes)
     R = A / np.where(scale == 0, 1.0, scale)[:, None, :]
-    sheared = np.abs(np.einsum("nji,njk->nik", R, R) - np.eye(3)).max(axis=(1, 2)) > 1e-5
+    sheared = np.abs(np.matmul(R.transpose(0, 2, 1), R) - np.eye(3)).max(axis=(1, 2)) > 1e-5
     cy = np.hypot(R[:, 0, 0], R[:, 1, 0])
     gimbal = cy < 16 * np.finfo(np.float32).eps
     # Blender's mat3_to_eul (XYZ): R = Rz @ Ry @ Rx

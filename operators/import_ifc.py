@@ -10,6 +10,7 @@ what was built. Re-importing a file updates objects in place, matched by ``ifc_g
 
 from __future__ import annotations
 
+import gc
 import hashlib
 import importlib
 import json
@@ -61,7 +62,8 @@ class ImportSession:
     Blender's per-object cost is the floor for one object per product, so everything else is batched:
     placements for all objects in one numpy operation before the build, one mesh per geometry built with
     ``foreach_set`` from one buffer, meshes and then objects created in a tight loop in the order Blender
-    inserts cheaply (``id_order``: ~11 us an object instead of 75-170 us in name order), matrices set
+    inserts cheaply (``id_order``: ~11 us an object instead of 75-170 us in name order), each linked
+    at once to its collection when that is new (not in the scene until the link step), matrices set
     per collection with ``foreach_set`` when linking, and no per-object lookups in Blender
     (``users_collection`` scans every collection): re-import matches objects by GlobalId from one pass
     over the collections.
@@ -79,9 +81,10 @@ class ImportSession:
         self.model = None
         self._stage = "open"
         self._new: list = []  # datablocks created by this session
-        self._todo: list = []  # what to build, in build order: (kind, element mesh index) or storey groups
+        self._todo: list = []  # what to build, in build order: element mesh indices, or storey groups
+        self._n_meshes = 0  # per product: the first _n_meshes items of _todo are meshes, then objects
         self._next = 0  # index of the next item of _todo to build
-        self._built: list = []  # (guid, object or None when an existing one is updated, mesh, item)
+        self._built: list = []  # merged: (guid, object or None when an existing one is updated, mesh, item)
         self._t0 = time.perf_counter()
         self.timings_s: dict[str, float] = {}  # wall seconds from the start to the end of each stage
         self.cpu_s: dict[str, float] = {}  # CPU seconds (all threads) spent in each stage
@@ -90,12 +93,16 @@ class ImportSession:
     def step(self) -> bool:
         """Do the next slice of work; False when finished. Raises BimlocError (after cleaning up)."""
         stage, c0 = self._stage, time.process_time()
+        collecting = gc.isenabled()
+        gc.disable()  # tens of thousands of objects kept alive: no cyclic-GC passes over them mid-step
         try:
             return getattr(self, f"_step_{stage}")()
         except BaseException:
             self.cancel()
             raise
         finally:
+            if collecting:
+                gc.enable()
             self.cpu_s[stage] = self.cpu_s.get(stage, 0.0) + time.process_time() - c0
             if self.report is not None and stage == "link":
                 self.report["cpu_s"] = dict(self.cpu_s)
@@ -150,12 +157,18 @@ class ImportSession:
 
     def _step_build(self) -> bool:
         t0 = time.perf_counter()
-        build = self._build_merged if self.merge_per_storey else self._build_item
-        todo, n = self._todo, len(self._todo)
+        n = len(self._todo)
         while self._next < n and time.perf_counter() - t0 < STEP_BUDGET_S:
-            for item in todo[self._next:self._next + BUILD_BATCH]:
-                build(item)
-            self._next = min(n, self._next + BUILD_BATCH)
+            start = self._next
+            end = min(n if start >= self._n_meshes else self._n_meshes, start + BUILD_BATCH)
+            if self.merge_per_storey:
+                for item in self._todo[start:end]:
+                    self._build_merged(item)
+            elif start < self._n_meshes:
+                self._build_meshes(start, end)
+            else:
+                self._build_objects(start, end)
+            self._next = end
         self.progress(self._next, n, "building objects")
         if self._next == n:
             self._stage = "link"
@@ -187,6 +200,7 @@ class ImportSession:
             key = me.get("ifc_geometry")
             if key:
                 self._reusable_meshes.setdefault(key, []).append(me)
+        self._collections = self._spatial_collections()
         if self.merge_per_storey:
             self._prepare_merged(M)
             return
@@ -226,11 +240,18 @@ class ImportSession:
         mesh_names = id_order.unique_names([self._names[i] for i in geometry_users], mesh_names_taken)
         self._mesh_names = dict(zip(geometry_users, mesh_names, strict=True))
         new = [i for i in range(len(meshes)) if meshes[i].element.guid not in self._existing]
-        updated = [i for i in range(len(meshes)) if meshes[i].element.guid in self._existing]
+        self._updated = [i for i in range(len(meshes)) if meshes[i].element.guid in self._existing]
         mesh_order = id_order.creation_order(mesh_names, mesh_names_taken)
         object_order = id_order.creation_order([self._names[i] for i in new], object_names)
-        self._todo = [("mesh", geometry_users[k]) for k in mesh_order] + \
-            [("object", i) for i in updated] + [("object", new[k]) for k in object_order]
+        self._todo = [geometry_users[k] for k in mesh_order] + [new[k] for k in object_order]
+        self._n_meshes = len(mesh_order)
+        # New objects go straight into the collections this session creates (not in the scene yet);
+        # those for collections of an earlier import wait for the link step.
+        root = self._collections.get(next(iter(self.model.spatial), None))
+        self._fresh = {id(c): (c, [], c.objects.link) for c in self._collections.values()
+                       if c.as_pointer() in self._new_collections}  # id(): the wrappers in _link_to
+        self._link_later: list[tuple] = []  # (object, element mesh index)
+        self._link_to = [self._collections.get(em.element.container, root) for em in meshes]
 
     def _false_origin(self, lo, hi) -> np.ndarray:
         """The scene's false origin, else one for these world bounds (metres): whole metres near the
@@ -271,31 +292,35 @@ class ImportSession:
                                           e)))
             e += n
 
-    def _build_item(self, item: tuple) -> None:
-        kind, i = item
-        if kind == "mesh":
-            em = self.model.meshes[i]
+    def _build_meshes(self, start: int, end: int) -> None:
+        meshes = self.model.meshes
+        for i in self._todo[start:end]:
+            em = meshes[i]
             self._meshes[em.geometry_id] = self._mesh(em, self._mesh_names[i])
-        else:
-            self._built.append(self._build_object(i))
 
-    def _build_object(self, i: int) -> tuple:
-        """(guid, new unlinked object or None when an existing object with this GlobalId will be
-        updated, mesh, element mesh index)."""
-        em = self.model.meshes[i]
-        mesh = self._meshes[em.geometry_id]
-        el = em.element
-        guid = el.guid
-        if guid in self._existing:
-            return guid, None, mesh, i
-        obj = bpy.data.objects.new(self._names[i], mesh)  # its matrix is set when linked (_link)
-        self._new.append(obj)
-        obj["ifc_guid"] = guid
-        obj["ifc_class"] = el.ifc_class
-        obj["ifc_name"] = el.name
-        obj["ifc_storey"] = el.storey or ""
-        obj["ifc_file"] = str(self.path)
-        return guid, obj, mesh, i
+    def _build_objects(self, start: int, end: int) -> None:
+        """New objects for ``_todo[start:end]``, with their IFC properties, linked to their collection
+        when this session created it (their matrices are set when linking, see _link_objects)."""
+        meshes, names, mesh_of, link_to, fresh = (self.model.meshes, self._names, self._meshes,
+                                                  self._link_to, self._fresh)
+        new_object, track, later, path = bpy.data.objects.new, self._new.append, self._link_later, \
+            str(self.path)
+        for i in self._todo[start:end]:
+            em = meshes[i]
+            el = em.element
+            obj = new_object(names[i], mesh_of[em.geometry_id])
+            track(obj)
+            obj["ifc_guid"] = el.guid
+            obj["ifc_class"] = el.ifc_class
+            obj["ifc_name"] = el.name
+            obj["ifc_storey"] = el.storey or ""
+            obj["ifc_file"] = path
+            entry = fresh.get(id(link_to[i]))
+            if entry is None:
+                later.append((obj, i))
+            else:
+                entry[2](obj)
+                entry[1].append(i)
 
     def _build_merged(self, item) -> None:
         guid, mesh, props = self._merged_mesh(*item)
@@ -381,93 +406,97 @@ class ImportSession:
         return guid
 
     # --- linking ------------------------------------------------------------------------------------
-    def _collections(self) -> dict[str, object]:
-        """A collection per spatial node (reused when an earlier import made it), parents first."""
+    def _spatial_collections(self) -> dict[str, object]:
+        """A collection per spatial node: an earlier import's (matched by ``ifc_guid``), else a new one,
+        not linked anywhere until the link step (``_new_collections``: their pointers)."""
         existing = {c.get("ifc_guid"): c for c in bpy.data.collections if c.get("ifc_guid")}
-        out = {}
-
-        def get(guid):
-            if guid in out:
-                return out[guid]
-            node = self.model.spatial[guid]
+        out, self._new_collections = {}, set()
+        for guid, node in self.model.spatial.items():
             coll = existing.get(guid)
             if coll is None:
                 coll = self._track(bpy.data.collections.new(f"{node.ifc_class}/{node.name}"))
                 coll["ifc_guid"], coll["ifc_class"], coll["ifc_name"] = node.guid, node.ifc_class, node.name
-            parent = get(node.parent) if node.parent else self.scene.collection
-            if coll.name not in parent.children:
-                parent.children.link(coll)
+                self._new_collections.add(coll.as_pointer())
             out[guid] = coll
-            return coll
-
-        for guid in self.model.spatial:
-            get(guid)
         return out
 
     def _link(self) -> None:
         """The only step that changes the scene: collections, new objects, existing ones updated."""
-        collections = self._collections()
-        root = collections.get(next(iter(self.model.spatial), None)) or self.scene.collection
+        for guid, coll in self._collections.items():  # parents come before their children
+            parent = self.model.spatial[guid].parent
+            parent = self._collections[parent] if parent else self.scene.collection
+            if coll.name not in parent.children:
+                parent.children.link(coll)
         convert.set_false_origin(self.scene, self.origin)
         self.scene["bimloc_georef"] = json.dumps(self.model.georef)
-        merged = self.merge_per_storey
-        links: dict[int, tuple] = {}  # id(collection) -> (collection, [objects], [new object's items])
-        updates = [b for b in self._built if b[1] is None]
-        membership = _collection_membership() if updates else {}
-        old_meshes, meshes, path = [], self.model.meshes, str(self.path)
-        for guid, obj, mesh, item in self._built:
-            container = item[0] if merged else self.model.meshes[item].element.container
-            coll = collections.get(container, root)
-            if obj is None:  # re-import: update the existing object in place
-                obj = self._existing[guid]
-                old = obj.data
-                if old != mesh:
-                    if old is not None:
-                        old_meshes.append(old)
-                    obj.data = mesh
-                if merged:
-                    obj.matrix_world = Matrix.Identity(4)
-                    for k, v in self._merged_mesh_props(item).items():
-                        obj[k] = v
-                else:
-                    obj.matrix_world = Matrix(self._matrices[item].tolist())
-                    el = meshes[item].element  # ifc_guid is the key: unchanged
-                    obj["ifc_class"], obj["ifc_name"] = el.ifc_class, el.name
-                    obj["ifc_storey"] = el.storey or ""
-                    obj["ifc_file"] = path
-                now = membership.get(obj.as_pointer(), [])
-                if len(now) == 1 and now[0] == coll:
-                    continue
-                for c in now:
-                    c.objects.unlink(obj)
-                item = None
-            entry = links.setdefault(id(coll), (coll, [], []))
-            entry[1].append(obj)
-            entry[2].append(item)
-        for coll, objs, items in links.values():
-            objects = coll.objects
-            fresh = len(objects) == 0
-            for obj in objs:
-                objects.link(obj)
-            if merged:
-                continue
-            if fresh and None not in items:  # the collection holds exactly these objects, in this order
-                convert.set_object_matrices(objects, self._matrices[np.asarray(items, dtype=np.int64)])
-                continue
-            for obj, i in zip(objs, items, strict=True):
-                if i is not None:
-                    obj.matrix_world = Matrix(self._matrices[i].tolist())
+        if self.merge_per_storey:
+            old_meshes, built = self._link_merged(), {b[0] for b in self._built}
+            created = sum(1 for b in self._built if b[1] is not None)
+            updated, n_meshes = len(self._built) - created, len(self._built)
+        else:
+            old_meshes, built = self._link_objects(), {em.element.guid for em in self.model.meshes}
+            created, updated = len(self._todo) - self._n_meshes, len(self._updated)
+            n_meshes = len(self._meshes)
         unused = [me for me in {me.as_pointer(): me for me in old_meshes}.values() if me.users == 0]
         if unused:
             bpy.data.batch_remove(unused)
-        built = {b[0] for b in self._built}
+        path = str(self.path)
         stale = sorted(g for g, o in self._existing.items() if g not in built and o.get("ifc_file") == path)
-        created = sum(1 for b in self._built if b[1] is not None)
-        self.report = import_report(self.model, objects_created=created, objects_updated=len(updates),
-                                    meshes=len(self._built) if merged else len(self._meshes),
-                                    false_origin=self.origin, stale_objects=stale, notes=self.notes,
-                                    timings_s=self.timings_s)
+        self.report = import_report(self.model, objects_created=created, objects_updated=updated,
+                                    meshes=n_meshes, false_origin=self.origin, stale_objects=stale,
+                                    notes=self.notes, timings_s=self.timings_s)
         self._new.clear()
+
+    def _link_objects(self) -> list:
+        """Per product: matrices of the objects already in new collections (one ``foreach_set`` per
+        collection), the other new objects linked, existing objects updated in place; returns the meshes
+        they no longer use."""
+        M, meshes, scene_root = self._matrices, self.model.meshes, self.scene.collection
+        for coll, items, _ in self._fresh.values():
+            if items:
+                convert.set_object_matrices(coll.objects, M[np.asarray(items, dtype=np.int64)])
+        for obj, i in self._link_later:
+            (self._link_to[i] or scene_root).objects.link(obj)
+            obj.matrix_world = Matrix(M[i].tolist())
+        membership = _collection_membership() if self._updated else {}
+        old_meshes, path = [], str(self.path)
+        for i in self._updated:  # re-import: ifc_guid is the key, unchanged
+            em = meshes[i]
+            el, mesh = em.element, self._meshes[em.geometry_id]
+            obj = self._existing[el.guid]
+            if obj.data != mesh:
+                if obj.data is not None:
+                    old_meshes.append(obj.data)
+                obj.data = mesh
+            obj.matrix_world = Matrix(M[i].tolist())
+            obj["ifc_class"], obj["ifc_name"] = el.ifc_class, el.name
+            obj["ifc_storey"] = el.storey or ""
+            obj["ifc_file"] = path
+            _move_to(obj, self._link_to[i] or scene_root, membership)
+        return old_meshes
+
+    def _link_merged(self) -> list:
+        """Merged per storey: new objects linked, existing ones updated in place; returns the meshes
+        they no longer use."""
+        root = self._collections.get(next(iter(self.model.spatial), None)) or self.scene.collection
+        updates = any(b[1] is None for b in self._built)
+        membership = _collection_membership() if updates else {}
+        old_meshes = []
+        for guid, obj, mesh, item in self._built:
+            coll = self._collections.get(item[0], root)
+            if obj is not None:
+                coll.objects.link(obj)
+                continue
+            obj = self._existing[guid]
+            if obj.data != mesh:
+                if obj.data is not None:
+                    old_meshes.append(obj.data)
+                obj.data = mesh
+            obj.matrix_world = Matrix.Identity(4)
+            for k, v in self._merged_mesh_props(item).items():
+                obj[k] = v
+            _move_to(obj, coll, membership)
+        return old_meshes
 
     def _merged_mesh_props(self, item) -> dict:
         key, ems = item
@@ -491,6 +520,16 @@ def _collection_membership() -> dict[int, list]:
         for o in coll.objects:
             out.setdefault(o.as_pointer(), []).append(coll)
     return out
+
+
+def _move_to(obj, coll, membership: dict) -> None:
+    """Make ``coll`` the only collection holding ``obj`` (``membership``: see _collection_membership)."""
+    now = membership.get(obj.as_pointer(), [])
+    if len(now) == 1 and now[0] == coll:
+        return
+    for c in now:
+        c.objects.unlink(obj)
+    coll.objects.link(obj)
 
 
 def _object_name(em) -> str:

@@ -194,6 +194,29 @@ def test_reimport_updates_in_place(bpy_scene, addon, sample):
     assert len(bpy.data.meshes) == len({o.data.name for o in bpy.data.objects if o.type == "MESH"})
 
 
+def test_reimport_recreates_deleted_objects_in_their_collections(bpy_scene, addon, sample):
+    """Objects the user deleted come back on re-import, into the collection of an earlier import that
+    still holds their storey, at the file's placement; the others are updated, not duplicated."""
+    import bpy
+
+    path, truth = sample
+    assert bpy.ops.bimloc.import_ifc(filepath=str(path)) == {"FINISHED"}
+    objs = imported(bpy, path)
+    gone = {o["ifc_guid"]: (o.name, o.users_collection[0].name) for o in objs[::3]}
+    for guid in gone:
+        bpy.data.objects.remove(next(o for o in imported(bpy, path) if o["ifc_guid"] == guid))
+    n_coll = len(bpy.data.collections)
+    assert bpy.ops.bimloc.import_ifc(filepath=str(path)) == {"FINISHED"}
+    again = {o["ifc_guid"]: o for o in imported(bpy, path)}
+    assert len(again) == len(objs) and len(bpy.data.collections) == n_coll
+    for guid, (name, coll) in gone.items():
+        obj = again[guid]
+        assert obj.name == name and [c.name for c in obj.users_collection] == [coll]
+        lo, hi = truth[guid]["bounds_m"]
+        w = addon.operators.convert.mesh_world_vertices(obj, bpy_scene)
+        assert np.abs(w.min(0) - lo).max() < 1e-3 and np.abs(w.max(0) - hi).max() < 1e-3, name
+
+
 def test_options_storey_filter_skip_and_merge(bpy_scene, addon, sample):
     import bpy
 

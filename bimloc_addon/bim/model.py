@@ -287,6 +287,19 @@ class SpatialIndex:
         self._node_of[key] = result
         return result
 
+    def containers(self, products) -> dict[int, str | None]:
+        """{STEP id: ``container_of(product)``} of many products, one lookup each for those contained
+        directly (the node of each spatial structure element is found once)."""
+        node_of_structure: dict[int, str | None] = {}  # id() of the structure's wrapper -> node
+        for structure in {id(s): s for s in self._container.values()}.values():
+            node_of_structure[id(structure)] = self.node_for(structure)
+        container, out = self._container, {}
+        for p in products:
+            pid = p.id()
+            structure = container.get(pid)
+            out[pid] = node_of_structure[id(structure)] if structure is not None else self.container_of(p)
+        return out
+
     def container_of(self, product) -> str | None:
         """The product's nearest collection-level node (through containment and aggregation)."""
         c = self._container.get(product.id())
@@ -453,8 +466,9 @@ class ModelLoader:
         exclude = tuple(exclude_classes or ())
         index = SpatialIndex(self.f)
         products, without_body = select_body_products(self.f, exclude)
-        self.container = {p.id(): index.container_of(p) for p in products}
-        self.storey = {pid: index.storey_name(c) for pid, c in self.container.items()}
+        self.container = index.containers(products)
+        storey_of_node = {c: index.storey_name(c) for c in set(self.container.values())}
+        self.storey = {pid: storey_of_node[c] for pid, c in self.container.items()}
         if storeys:
             wanted = set(storeys)
             storey_nodes = [n for n in index.nodes.values() if n.ifc_class == "IfcBuildingStorey"]
