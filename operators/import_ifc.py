@@ -229,9 +229,15 @@ class ImportSession:
         wanted = [_object_name(em) for em in meshes]
         keys = [id_order.order_key(n) for n in wanted]
         by_name = sorted(range(len(meshes)), key=keys.__getitem__)  # repeats get .001… in name order
-        names = id_order.unique_names([wanted[i] for i in by_name], object_names)
-        self._names = [""] * len(meshes)
-        for i, name in zip(by_name, names, strict=True):
+        self._names = [""] * len(meshes)  # objects updated in place keep theirs
+        new = []
+        for i in by_name:
+            obj = self._existing.get(meshes[i].element.guid)
+            if obj is None:
+                new.append(i)
+            else:
+                self._names[i] = obj.name
+        for i, name in zip(new, id_order.unique_names([wanted[i] for i in new], object_names), strict=True):
             self._names[i] = name
         first_user: dict[str, int] = {}  # geometry -> its user with the first name: the mesh's name
         for i in by_name:
@@ -239,7 +245,6 @@ class ImportSession:
         geometry_users = list(first_user.values())
         mesh_names = id_order.unique_names([self._names[i] for i in geometry_users], mesh_names_taken)
         self._mesh_names = dict(zip(geometry_users, mesh_names, strict=True))
-        new = [i for i in range(len(meshes)) if meshes[i].element.guid not in self._existing]
         self._updated = [i for i in range(len(meshes)) if meshes[i].element.guid in self._existing]
         mesh_order = id_order.creation_order(mesh_names, mesh_names_taken)
         object_order = id_order.creation_order([self._names[i] for i in new], object_names)
