@@ -141,10 +141,13 @@ def set_object_matrices(objects, matrices: np.ndarray) -> None:
     if len(M) == 0:
         return
     A = M[:, :3, :3]
-    scale = np.linalg.norm(A, axis=1)  # column norms
-    scale[np.linalg.det(A) < 0] *= -1.0  # a mirror: negative scale (Blender: all three axes)
+    scale = np.sqrt((A * A).sum(axis=1))  # column norms
+    det = np.einsum("ij,ij->i", A[:, :, 0], np.cross(A[:, :, 1], A[:, :, 2]))
+    scale[det < 0] *= -1.0  # a mirror: negative scale (Blender: all three axes)
     R = A / np.where(scale == 0, 1.0, scale)[:, None, :]
-    sheared = np.abs(np.matmul(R.transpose(0, 2, 1), R) - np.eye(3)).max(axis=(1, 2)) > 1e-5
+    sheared = (scale == 0).any(axis=1)  # column by column: ~10x faster than numpy's batched det/matmul
+    for a, b in ((0, 1), (0, 2), (1, 2)):  # columns not orthogonal
+        sheared |= np.abs(np.einsum("ij,ij->i", R[:, :, a], R[:, :, b])) > 1e-5
     cy = np.hypot(R[:, 0, 0], R[:, 1, 0])
     gimbal = cy < 16 * np.finfo(np.float32).eps
     # Blender's mat3_to_eul (XYZ): R = Rz @ Ry @ Rx

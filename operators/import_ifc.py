@@ -24,7 +24,13 @@ from bpy.props import BoolProperty, StringProperty
 from bpy_extras.io_utils import ImportHelper
 from mathutils import Matrix
 
-from ..bimloc_addon.bim.model import DEFAULT_EXCLUDE, ModelLoader, merged_arrays, require_ifcopenshell
+from ..bimloc_addon.bim.model import (
+    DEFAULT_EXCLUDE,
+    ModelLoader,
+    geometry_index,
+    merged_arrays,
+    require_ifcopenshell,
+)
 from ..bimloc_addon.bim.report import import_report
 from ..bimloc_addon.errors import BimlocError, Cancelled
 from ..bimloc_addon.progress import ProgressFn, no_progress
@@ -186,7 +192,7 @@ class ImportSession:
         """False origin, materials, every object's Blender matrix (or the merged triangle soup), and the
         build order."""
         model = self.model
-        M = model.matrices()
+        M = model.placements if model.placements is not None else model.matrices()  # fresh from the loader
         styles = {m.get("ifc_style"): m for m in bpy.data.materials if m.get("ifc_style")}
         self.materials = [self._material(m, styles) for m in model.materials]
         self._existing = {}
@@ -206,14 +212,15 @@ class ImportSession:
             return
         self.origin = self._false_origin(*model.world_bounds(M))
         # Far-off local coordinates are re-centred per geometry (the offset goes into the placement).
+        first, which = geometry_index(model.meshes)
         self._offsets: dict[str, np.ndarray] = {}
-        for em in model.meshes:
-            if em.geometry_id not in self._offsets:
-                v = em.vertices
-                far = len(v) and np.abs(v).max() > FAR_M
-                self._offsets[em.geometry_id] = np.round((v.min(0) + v.max(0)) / 2.0) if far else np.zeros(3)
+        for i in first:
+            v = model.meshes[i].vertices
+            far = len(v) and np.abs(v).max() > FAR_M
+            self._offsets[model.meshes[i].geometry_id] = np.round((v.min(0) + v.max(0)) / 2.0) if far \
+                else np.zeros(3)
         T = M.copy()
-        offsets = np.stack([self._offsets[em.geometry_id] for em in model.meshes])
+        offsets = np.stack(list(self._offsets.values()))[which]
         if offsets.any():
             T[:, :3, 3] += np.matmul(T[:, :3, :3], offsets[:, :, None])[:, :, 0]
         T[:, :3, 3] -= self.origin
@@ -226,12 +233,12 @@ class ImportSession:
         meshes = self.model.meshes
         object_names, mesh_names_taken = (id_order.local_names(bpy.data.objects),
                                           id_order.local_names(bpy.data.meshes))
-        wanted = [_object_name(em) for em in meshes]
-        keys = [id_order.order_key(n) for n in wanted]
+        wanted = [f"{el.ifc_class}/{el.name or el.guid}" for el in (em.element for em in meshes)]
+        keys = id_order.order_keys(wanted)
         by_name = sorted(range(len(meshes)), key=keys.__getitem__)  # repeats get .001… in name order
         self._names = [""] * len(meshes)  # objects updated in place keep theirs
-        new = []
-        for i in by_name:
+        new = [] if self._existing else by_name  # (a first import: every object is new)
+        for i in by_name if self._existing else ():
             obj = self._existing.get(meshes[i].element.guid)
             if obj is None:
                 new.append(i)
@@ -245,7 +252,8 @@ class ImportSession:
         geometry_users = list(first_user.values())
         mesh_names = id_order.unique_names([self._names[i] for i in geometry_users], mesh_names_taken)
         self._mesh_names = dict(zip(geometry_users, mesh_names, strict=True))
-        self._updated = [i for i in range(len(meshes)) if meshes[i].element.guid in self._existing]
+        self._updated = [i for i in range(len(meshes)) if meshes[i].element.guid in self._existing] \
+            if self._existing else []
         mesh_order = id_order.creation_order(mesh_names, mesh_names_taken)
         object_order = id_order.creation_order([self._names[i] for i in new], object_names)
         self._todo = [geometry_users[k] for k in mesh_order] + [new[k] for k in object_order]
@@ -535,10 +543,6 @@ def _move_to(obj, coll, membership: dict) -> None:
     for c in now:
         c.objects.unlink(obj)
     coll.objects.link(obj)
-
-
-def _object_name(em) -> str:
-    return f"{em.element.ifc_class}/{em.element.name or em.element.guid}"
 
 
 def _proper_triangles(faces: np.ndarray) -> np.ndarray:

@@ -144,3 +144,29 @@ def test_bad_input(tmp_path, sample):
         with pytest.raises((InputError, GeometryError), match=message) as info:
             load_model(tmp_path / name)
         assert name in str(info.value)
+
+
+@pytest.mark.parametrize("name", ["duplex.ifc", "AC20-FZK-Haus.ifc"])
+def test_world_bounds_and_placements(shared_models, name):
+    """world_bounds is the box of every geometry's local box corners placed by each of its matrices, and
+    matrices() follows a mesh's matrix when it is replaced."""
+    import copy
+
+    model = copy.copy(shared_models(name))
+    model.meshes = list(model.meshes)
+    pick = np.array([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)])
+    corners = np.vstack([
+        (np.where(pick == 0, m.vertices.min(0), m.vertices.max(0)) @ m.matrix[:3, :3].T) + m.matrix[:3, 3]
+        for m in model.meshes])
+    lo, hi = model.world_bounds()
+    assert np.abs(lo - corners.min(0)).max() < 1e-9 and np.abs(hi - corners.max(0)).max() < 1e-9
+    assert any(np.abs(m.matrix[:3, :3] - np.diag(np.diag(m.matrix[:3, :3]))).max() > 0.1
+               for m in model.meshes)  # the file places some geometry rotated
+    assert np.array_equal(model.matrices(), model.placements)
+    assert all(m.matrix.base is model.placements for m in model.meshes)
+    moved = copy.copy(model.meshes[3])
+    moved.matrix = moved.matrix.copy()
+    moved.matrix[:3, 3] += [100.0, 0.0, 0.0]
+    model.meshes[3] = moved
+    assert model.matrices()[3, 0, 3] == moved.matrix[0, 3]
+    assert model.world_bounds()[1][0] >= moved.matrix[0, 3]

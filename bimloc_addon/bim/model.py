@@ -86,6 +86,8 @@ class BimModel:
     georef: dict = field(default_factory=dict)  # see georeference()
     repaired_attributes: dict = field(default_factory=dict)  # IFC class -> '*' placeholders unset in memory
     timings_s: dict = field(default_factory=dict)  # stage -> seconds
+    placements: np.ndarray | None = field(default=None, repr=False)  # as loaded (ModelLoader): (N, 4, 4),
+    # the meshes' matrices are views of it, in order (matrices() without stacking, until meshes change)
 
     @property
     def elements(self) -> list[Element]:
@@ -110,22 +112,29 @@ class BimModel:
         corners placed by every matrix that uses it). ``matrices``: ``self.matrices()`` if known."""
         if not self.meshes:
             return np.zeros(3), np.zeros(3)
-        pick = np.array([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)])
-        boxes: dict[str, int] = {}
-        corners, which = [], np.empty(len(self.meshes), dtype=np.int64)
-        for n, m in enumerate(self.meshes):
-            b = boxes.get(m.geometry_id)
-            if b is None:
-                b = boxes[m.geometry_id] = len(corners)
-                corners.append(np.where(pick == 0, m.vertices.min(0), m.vertices.max(0)))
-            which[n] = b
+        first, which = geometry_index(self.meshes)
+        lo = np.stack([self.meshes[i].vertices.min(0) for i in first])[which]
+        hi = np.stack([self.meshes[i].vertices.max(0) for i in first])[which]
         M = self.matrices() if matrices is None else matrices
-        world = np.matmul(np.stack(corners)[which], M[:, :3, :3].transpose(0, 2, 1)) + M[:, None, :3, 3]
-        return world.reshape(-1, 3).min(0), world.reshape(-1, 3).max(0)
+        R = M[:, :3, :3]
+        # the world box of a placed box (centre c, half size h): R c + t -+ |R| h, as of its 8 corners
+        centre = np.einsum("nij,nj->ni", R, (lo + hi) / 2.0) + M[:, :3, 3]
+        half = np.einsum("nij,nj->ni", np.abs(R), (hi - lo) / 2.0)
+        return (centre - half).min(0), (centre + half).max(0)
 
     def matrices(self) -> np.ndarray:
         """(N, 4, 4) placements of ``meshes`` (world = matrix @ local)."""
         return np.stack([m.matrix for m in self.meshes]) if self.meshes else np.zeros((0, 4, 4))
+
+
+def geometry_index(meshes: list[ElementMesh]) -> tuple[list[int], np.ndarray]:
+    """(index of the first mesh of each distinct ``geometry_id``, (N,) index into that list per mesh)."""
+    first: dict[str, int] = {}
+    which = np.fromiter((first.setdefault(m.geometry_id, len(first)) for m in meshes), dtype=np.int64,
+                        count=len(meshes))
+    starts = np.full(len(first), len(meshes), dtype=np.int64)
+    np.minimum.at(starts, which, np.arange(len(meshes)))
+    return starts.tolist(), which
 
 
 MIN_IFCOPENSHELL = (0, 8)
@@ -599,7 +608,7 @@ class ModelLoader:
 
     def finish(self) -> BimModel:
         done = {s[0] for s in self._shapes}
-        for p in self.products:
+        for p in self.products if len(done) < len(self.products) else ():
             if p.id() not in done:
                 self.model.failures.append({"guid": p.GlobalId, "ifc_class": p.is_a(), "name": p[2] or "",
                                             "reason": _failure_reason(p)})
@@ -611,12 +620,13 @@ class ModelLoader:
         M = np.frombuffer(b"".join(s[3] for s in shapes), dtype=np.float64).reshape(-1, 4, 4)
         M = np.ascontiguousarray(M.transpose(0, 2, 1))
         storey, container, geometry = self.storey, self.container, self._canonical_materials()
-        meshes = self.model.meshes
-        for i, (sid, guid, gid, _, ifc_class, name) in enumerate(shapes):
-            verts, faces, mat_ids, rep = geometry[gid]
-            meshes.append(ElementMesh(Element(i, guid, ifc_class, name or "", storey.get(sid), sid,
-                                              container.get(sid)), verts, faces, M[i], rep, mat_ids, gid))
-        if not meshes:
+        self.model.placements = M
+        self.model.meshes[:] = [
+            ElementMesh(Element(i, guid, ifc_class, name or "", storey.get(sid), sid, container.get(sid)),
+                        verts, faces, m, rep, mat_ids, gid)
+            for i, ((sid, guid, gid, _, ifc_class, name), m) in enumerate(zip(shapes, M, strict=True))
+            for verts, faces, mat_ids, rep in (geometry[gid],)]
+        if not self.model.meshes:
             raise GeometryError(f"{self.path}: none of the {self.total} products with a body representation "
                                 "could be triangulated (first reason: "
                                 f"{self.model.failures[0]['reason'] if self.model.failures else 'none'})")
