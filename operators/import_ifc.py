@@ -477,10 +477,7 @@ class ImportSession:
             em = meshes[i]
             el, mesh = em.element, self._meshes[em.geometry_id]
             obj = self._existing[el.guid]
-            if obj.data != mesh:
-                if obj.data is not None:
-                    old_meshes.append(obj.data)
-                obj.data = mesh
+            _use_mesh(obj, mesh, old_meshes)
             obj.matrix_world = Matrix(M[i].tolist())
             obj["ifc_class"], obj["ifc_name"] = el.ifc_class, el.name
             obj["ifc_storey"] = el.storey or ""
@@ -501,10 +498,7 @@ class ImportSession:
                 coll.objects.link(obj)
                 continue
             obj = self._existing[guid]
-            if obj.data != mesh:
-                if obj.data is not None:
-                    old_meshes.append(obj.data)
-                obj.data = mesh
+            _use_mesh(obj, mesh, old_meshes)
             obj.matrix_world = Matrix.Identity(4)
             for k, v in self._merged_mesh_props(item).items():
                 obj[k] = v
@@ -533,6 +527,14 @@ def _collection_membership() -> dict[int, list]:
         for o in coll.objects:
             out.setdefault(o.as_pointer(), []).append(coll)
     return out
+
+
+def _use_mesh(obj, mesh, old_meshes: list) -> None:
+    """Give ``obj`` the mesh ``mesh``; the one it had goes to ``old_meshes`` (removed when unused)."""
+    if obj.data != mesh:
+        if obj.data is not None:
+            old_meshes.append(obj.data)
+        obj.data = mesh
 
 
 def _move_to(obj, coll, membership: dict) -> None:
