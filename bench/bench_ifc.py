@@ -16,6 +16,7 @@ import multiprocessing
 import os
 import re
 import resource
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -213,6 +214,7 @@ def _plot(scaling: list[dict], out: Path) -> bool:
     return True
 
 
+SEQUENTIAL_PAIRS = 6  # the large model alone, alternating import and iterator (the goal's file)
 PARALLEL = 4  # workers at once: on a shared machine, more of its CPU for the benchmark (CPU times stand)
 
 
@@ -259,7 +261,24 @@ def main():
                                       for m in ("iterator", "import", "import_merged")}}
         row["products"] = row["import"]["products_with_body"]
         data["scaling"].append(row)
+    large = files[-1][0]
+    print(f"  {SEQUENTIAL_PAIRS} sequential import/iterator pairs of the large model", flush=True)
+    data["large_sequential"] = [{"import": _run_worker("import", large)["cpu_s"],
+                                 "iterator": _run_worker("iterator", large)["cpu_s"]}
+                                for _ in range(SEQUENTIAL_PAIRS)]
     render(data)
+
+
+def _sequential_line(pairs: list[dict]) -> str:
+    """The large model's import/iterator ratio with one process at a time (see SEQUENTIAL_PAIRS)."""
+    if not pairs:
+        return ""
+    r = sorted(p["import"] / p["iterator"] for p in pairs)
+    best = min(p["import"] for p in pairs) / min(p["iterator"] for p in pairs)
+    return (f"\n\nThe large model once more, one process at a time (import, then the iterator, "
+            f"{len(pairs)} pairs; 4 workers at once load the iterator's threads more than the import): "
+            f"ratio median **{statistics.median(r):.2f}x** (pairs {r[0]:.2f}-{r[-1]:.2f}x, least CPU of each "
+            f"{best:.2f}x).")
 
 
 def render(data: dict) -> None:
@@ -311,7 +330,7 @@ def render(data: dict) -> None:
         "| file | body products | meshes | iterator CPU s | import CPU s | merged CPU s | re-import CPU s | "
         "re-import merged CPU s |\n|---|---|---|---|---|---|---|---|\n"
         + "\n".join(ratio_rows)
-        + "\n\n" + verdict
+        + "\n\n" + verdict + _sequential_line(data.get("large_sequential", []))
         + "\n\nWhere the time goes beyond the iterator (per product, large model): the product list and "
         "spatial structure (attributes read by index, bodies decided once per shared "
         "IfcProductDefinitionShape), one record per shape (geometry id, placement buffer), the placements of "
@@ -324,11 +343,15 @@ def render(data: dict) -> None:
         "up to its place, each comparison as long as the two names' common prefix. Created in name order "
         "that is 511 comparisons, 75-170 us per object with `IfcClass/Name` names; the importer creates "
         "objects and meshes in an order that puts each one at its block's second ID "
-        "(`operators/id_order.py`): ~11 us (up to ~25 us at 100k objects). Matrices are set per collection "
-        "with `foreach_set` (location, Euler, scale). What remains per object is about 11-25 us for "
-        "`objects.new`, 3-7 us for five custom properties and ~5 us for the collection link, against "
-        "80-100 us of iterator CPU per product on this model. Re-import creates no objects and reuses "
-        "unchanged meshes.\n\n"
+        "(`operators/id_order.py`): ~11 us (up to ~25 us at 100k objects). Each object is linked to its "
+        "collection as it is created (a new collection, not in the scene until the last step), and matrices "
+        "are set per collection with `foreach_set` (location, Euler, scale). Measured alone at 21 k "
+        "objects on bpy 5.0, Blender's floor per object is 11.4 us for `objects.new`, 2.5 us for five "
+        "custom properties and 3.1 us for the link: ~0.37 s of the large model's import, against 75-80 "
+        "us of iterator CPU per product. The importer's own Python on the main thread (product list and "
+        "spatial index ~7 us, one record per shape ~7 us, ElementMesh list ~3 us, build plan and "
+        "placements ~3 us, links ~3 us per product) is most of the rest. Re-import creates no objects and "
+        "reuses unchanged meshes.\n\n"
         "Wall seconds, load and peak memory (VmHWM reset before the work, minus the resident size "
         "before it):\n\n| file | iterator wall s | import wall s | merged wall s | "
         "load (iterator / import) | "
