@@ -276,7 +276,7 @@ def _sequential_line(pairs: list[dict]) -> str:
     r = sorted(p["import"] / p["iterator"] for p in pairs)
     best = min(p["import"] for p in pairs) / min(p["iterator"] for p in pairs)
     return (f"\n\nThe large model once more, one process at a time (import, then the iterator, "
-            f"{len(pairs)} pairs; 4 workers at once load the iterator's threads more than the import): "
+            f"{len(pairs)} pairs, less noisy than 4 workers at once): "
             f"ratio median **{statistics.median(r):.2f}x** (pairs {r[0]:.2f}-{r[-1]:.2f}x, least CPU of each "
             f"{best:.2f}x).")
 
