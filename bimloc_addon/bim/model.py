@@ -87,7 +87,7 @@ class BimModel:
     repaired_attributes: dict = field(default_factory=dict)  # IFC class -> '*' placeholders unset in memory
     timings_s: dict = field(default_factory=dict)  # stage -> seconds
     placements: np.ndarray | None = field(default=None, repr=False)  # as loaded (ModelLoader): (N, 4, 4),
-    # the meshes' matrices are views of it, in order (matrices() without stacking, until meshes change)
+    # the meshes' matrices are views of it, in order; once meshes are edited, matrices() is the truth
 
     @property
     def elements(self) -> list[Element]:
@@ -132,9 +132,7 @@ def geometry_index(meshes: list[ElementMesh]) -> tuple[list[int], np.ndarray]:
     first: dict[str, int] = {}
     which = np.fromiter((first.setdefault(m.geometry_id, len(first)) for m in meshes), dtype=np.int64,
                         count=len(meshes))
-    starts = np.full(len(first), len(meshes), dtype=np.int64)
-    np.minimum.at(starts, which, np.arange(len(meshes)))
-    return starts.tolist(), which
+    return np.unique(which, return_index=True)[1].tolist(), which
 
 
 MIN_IFCOPENSHELL = (0, 8)
