@@ -260,11 +260,10 @@ class ImportSession:
         self._n_meshes = len(mesh_order)
         # New objects go straight into the collections this session creates (not in the scene yet);
         # those for collections of an earlier import wait for the link step.
-        root = self._collections.get(next(iter(self.model.spatial), None))
         self._fresh = {id(c): (c, [], c.objects.link) for c in self._collections.values()
                        if c.as_pointer() in self._new_collections}  # id(): the wrappers in _link_to
         self._link_later: list[tuple] = []  # (object, element mesh index)
-        self._link_to = [self._collections.get(em.element.container, root) for em in meshes]
+        self._link_to = [self._collections.get(em.element.container, self._root) for em in meshes]
 
     def _false_origin(self, lo, hi) -> np.ndarray:
         """The scene's false origin, else one for these world bounds (metres): whole metres near the
@@ -431,6 +430,7 @@ class ImportSession:
                 coll["ifc_guid"], coll["ifc_class"], coll["ifc_name"] = node.guid, node.ifc_class, node.name
                 self._new_collections.add(coll.as_pointer())
             out[guid] = coll
+        self._root = out.get(next(iter(self.model.spatial), None))  # the project's: unplaced products
         return out
 
     def _link(self) -> None:
@@ -488,7 +488,7 @@ class ImportSession:
     def _link_merged(self) -> list:
         """Merged per storey: new objects linked, existing ones updated in place; returns the meshes
         they no longer use."""
-        root = self._collections.get(next(iter(self.model.spatial), None)) or self.scene.collection
+        root = self._root or self.scene.collection
         updates = any(b[1] is None for b in self._built)
         membership = _collection_membership() if updates else {}
         old_meshes = []
